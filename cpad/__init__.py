@@ -1,0 +1,45 @@
+"""cpad — Checkpoint/Priority/Action Database coordination for teams of ground vehicles.
+
+Each robot plans its own path; :func:`cpad.build` finds where the paths conflict, places
+checkpoints and assigns priorities; the runtime (:mod:`cpad.runtime`) grants regions so that
+no two robots meet and none deadlocks.
+
+>>> import cpad
+>>> c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]},
+...                {"a": cpad.Footprint(0.5), "b": cpad.Footprint(0.5)})
+>>> len(c.regions)
+1
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ._deps import MissingDependency
+from .geometry import Footprint, Interval, Path
+from .transport import InProcessTransport, Transport
+from .types import (Action, ActionKind, Checkpoint, CheckpointKind, ConflictRegion, Convoy,
+                    CriticalSection, HardPrecedence, MissionPlan, Observation, ObstaclePath, Problem,
+                    ProblemKind, RegionKind)
+from .vehicle import (Pose, Vehicle, VehicleCapabilities, VehicleState, VehicleStatus,
+                      check_vehicle)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Path", "Footprint", "Interval", "ConflictRegion", "RegionKind", "Checkpoint",
+    "CheckpointKind", "CriticalSection", "HardPrecedence", "Convoy", "Action", "ActionKind",
+    "MissionPlan", "Observation", "Problem", "ProblemKind", "Pose", "Vehicle",
+    "VehicleCapabilities", "VehicleState", "VehicleStatus", "check_vehicle", "Transport",
+    "InProcessTransport", "MissingDependency", "build", "Coordination", "ObstaclePath",
+]
+
+_LAZY = {"build": "builder", "Coordination": "builder"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'cpad' has no attribute {name!r}")

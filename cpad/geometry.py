@@ -1,0 +1,213 @@
+"""Geometric value types: :class:`Path`, :class:`Footprint`, :class:`Interval`.
+
+Units are SI throughout: metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["Path", "Footprint", "Interval"]
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+class Path:
+    """A polyline parametrised by arc length ``s`` in ``[0, length]`` [m].
+
+    Consecutive duplicate waypoints are dropped; fewer than two distinct points or any
+    non-finite coordinate raise :class:`ValueError`.
+
+    >>> p = Path([(0, 0), (3, 0), (3, 4)])
+    >>> p.length
+    7.0
+    >>> p.point_at(5.0).tolist()
+    [3.0, 2.0]
+    """
+
+    __slots__ = ("_pts", "_s", "_seg_len", "_dirs")
+
+    def __init__(self, waypoints: Iterable[Sequence[float]] | np.ndarray, *, name: str = "path"):
+        try:
+            pts = np.array(waypoints, dtype=float)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{name}: waypoints must be an (N, 2) array of numbers: {e}") from None
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"{name}: waypoints must have shape (N, 2), got {pts.shape}")
+        bad = ~np.isfinite(pts).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{name}: waypoint {i} is not finite: {pts[i].tolist()}")
+        if len(pts) > 1:
+            keep = np.ones(len(pts), dtype=bool)
+            keep[1:] = np.any(np.diff(pts, axis=0) != 0.0, axis=1)
+            pts = pts[keep]
+        if len(pts) < 2:
+            raise ValueError(f"{name}: needs at least two distinct waypoints, got {len(pts)}")
+        d = np.diff(pts, axis=0)
+        seg = np.hypot(d[:, 0], d[:, 1])
+        self._pts = _readonly(pts)
+        self._seg_len = _readonly(seg)
+        self._s = _readonly(np.concatenate([[0.0], np.cumsum(seg)]))
+        self._dirs = _readonly(d / seg[:, None])
+
+    # -- basic properties -------------------------------------------------------------
+    @property
+    def points(self) -> np.ndarray:
+        """Waypoints, read-only (N, 2) [m]."""
+        return self._pts
+
+    @property
+    def s(self) -> np.ndarray:
+        """Arc length at each waypoint, read-only (N,) [m]."""
+        return self._s
+
+    @property
+    def length(self) -> float:
+        return float(self._s[-1])
+
+    @property
+    def start(self) -> np.ndarray:
+        return self._pts[0]
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self._pts[-1]
+
+    def __len__(self) -> int:
+        return len(self._pts)
+
+    def as_array(self) -> np.ndarray:
+        return self._pts.copy()
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Path) and np.array_equal(self._pts, other._pts)
+
+    def __hash__(self) -> int:
+        return hash(self._pts.tobytes())
+
+    def __repr__(self) -> str:
+        return f"Path({len(self._pts)} points, length={self.length:.3f} m)"
+
+    # -- queries ------------------------------------------------------------------------
+    def _segment(self, s: np.ndarray) -> np.ndarray:
+        i = np.searchsorted(self._s, s, side="right") - 1
+        return np.clip(i, 0, len(self._seg_len) - 1)
+
+    def point_at(self, s: float | np.ndarray) -> np.ndarray:
+        """Point(s) at arc length ``s`` (clamped to ``[0, length]``): (2,) or (M, 2) [m]."""
+        sa = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = self._segment(sa)
+        p = self._pts[i] + self._dirs[i] * (sa - self._s[i])[..., None]
+        return p
+
+    def heading_at(self, s: float | np.ndarray) -> np.ndarray | float:
+        """Heading [rad] (atan2 of the travel direction) at arc length ``s``."""
+        sa = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        d = self._dirs[self._segment(sa)]
+        h = np.arctan2(d[..., 1], d[..., 0])
+        return float(h) if np.ndim(h) == 0 else h
+
+    def project(self, point: Sequence[float], *, s_min: float = 0.0, s_max: float | None = None) -> float:
+        """Arc length of the closest point of the path to ``point``, searched in ``[s_min, s_max]``."""
+        q = np.asarray(point, dtype=float)
+        s_max = self.length if s_max is None else s_max
+        a, b = self._pts[:-1], self._pts[1:]
+        t = np.einsum("ij,ij->i", q - a, self._dirs)
+        t = np.clip(t, 0.0, self._seg_len)
+        s = np.clip(self._s[:-1] + t, s_min, s_max)
+        foot = self.point_at(s)
+        k = int(np.argmin(np.hypot(*(foot - q).T)))
+        return float(s[k])
+
+    def resample(self, step: float) -> "Path":
+        """A path through points at most ``step`` apart, keeping every original vertex."""
+        if not (step > 0 and math.isfinite(step)):
+            raise ValueError(f"step must be a positive finite number, got {step}")
+        out = [self._pts[:1]]
+        for i, L in enumerate(self._seg_len):
+            n = max(1, int(math.ceil(L / step)))
+            t = np.arange(1, n + 1) / n
+            out.append(self._pts[i] + np.outer(t, self._pts[i + 1] - self._pts[i]))
+        return Path(np.vstack(out))
+
+    def sample(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """Arc lengths and points every ``step`` metres, both ends included."""
+        n = max(1, int(math.ceil(self.length / step)))
+        s = np.linspace(0.0, self.length, n + 1)
+        return s, self.point_at(s)
+
+    def slice(self, s0: float, s1: float) -> "Path":
+        """The part of the path between arc lengths ``s0 < s1``."""
+        s0, s1 = max(0.0, s0), min(self.length, s1)
+        if not s1 > s0:
+            raise ValueError(f"empty slice [{s0}, {s1}] of a path of length {self.length}")
+        inner = self._pts[(self._s > s0) & (self._s < s1)]
+        return Path(np.vstack([self.point_at(s0), inner, self.point_at(s1)]))
+
+    def reversed(self) -> "Path":
+        return Path(self._pts[::-1])
+
+    def to_list(self) -> list[list[float]]:
+        return self._pts.tolist()
+
+
+@dataclass(frozen=True, slots=True)
+class Footprint:
+    """A robot's footprint: a disc of ``radius`` [m], or a polygon (robot frame, x forward)
+    bounded by a disc whose radius is used for conflicts."""
+
+    radius: float
+    polygon: tuple[tuple[float, float], ...] | None = None
+
+    def __post_init__(self) -> None:
+        r = self.radius
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+            raise ValueError(f"footprint radius must be a positive finite number [m], got {r!r}")
+        if self.polygon is not None:
+            poly = tuple((float(x), float(y)) for x, y in self.polygon)
+            if len(poly) < 3 or not all(math.isfinite(c) for p in poly for c in p):
+                raise ValueError(f"footprint polygon needs 3+ finite vertices, got {self.polygon!r}")
+            reach = max(math.hypot(x, y) for x, y in poly)
+            if reach > r + 1e-9:
+                raise ValueError(
+                    f"footprint polygon reaches {reach:.3f} m from the centre, beyond radius {r}")
+            object.__setattr__(self, "polygon", poly)
+
+    @classmethod
+    def from_polygon(cls, polygon: Sequence[Sequence[float]]) -> "Footprint":
+        """The polygon with its bounding disc (centred on the robot's reference point)."""
+        reach = max(math.hypot(float(x), float(y)) for x, y in polygon)
+        return cls(reach, tuple((float(x), float(y)) for x, y in polygon))
+
+
+@dataclass(frozen=True, slots=True)
+class Interval:
+    """A closed arc-length interval ``[lo, hi]`` on a path [m]."""
+
+    lo: float
+    hi: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi)) or self.hi < self.lo:
+            raise ValueError(f"invalid interval [{self.lo}, {self.hi}]")
+
+    @property
+    def length(self) -> float:
+        return self.hi - self.lo
+
+    def contains(self, s: float) -> bool:
+        return self.lo <= s <= self.hi
+
+    def overlaps(self, other: "Interval") -> bool:
+        return self.lo <= other.hi and other.lo <= self.hi
+
+    def hull(self, other: "Interval") -> "Interval":
+        return Interval(min(self.lo, other.lo), max(self.hi, other.hi))

@@ -1,0 +1,1 @@
+"""motion_structure — see DESIGN.md."""

@@ -1,0 +1,1 @@
+"""occupancy — see DESIGN.md."""

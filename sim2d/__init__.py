@@ -1,0 +1,1 @@
+"""sim2d — see DESIGN.md."""
