@@ -214,17 +214,18 @@ class Problem:
     region: int | None
     where: tuple[float, float] | None  # (x, y) [m]
     message: str
+    blocking: bool = False  # True: the runtime cannot execute these paths safely as they are
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind.value, "robots": list(self.robots), "region": self.region,
                 "where": list(self.where) if self.where is not None else None,
-                "message": self.message}
+                "message": self.message, "blocking": self.blocking}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Problem":
         w = d.get("where")
         return cls(ProblemKind(d["kind"]), tuple(d["robots"]), d.get("region"),
-                   tuple(w) if w is not None else None, d["message"])
+                   tuple(w) if w is not None else None, d["message"], bool(d.get("blocking")))
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,240 @@
+"""Exact conflict sets between footprint-swept polylines, vectorised.
+
+Two robots on paths A and B conflict at arc lengths (u, v) when ``|A(u) - B(v)| < R`` with
+``R = r_a + r_b + margin``. Over one pair of segments the set is convex (the distance between two
+affine functions is convex), and non-empty exactly when the segments are closer than ``R``. The
+conflict set of two paths is the union of these convex pieces; two pieces in neighbouring cells of
+the (segment of A, segment of B) grid are connected exactly when the shared edge of the cells meets
+the set, i.e. when the shared vertex is closer than ``R`` to the other segment. Connected components
+of that piece graph are the conflict regions, and their projections on each path are the hulls of
+the pieces' projections (the projection of a connected set is an interval).
+
+The projection of one piece on A is the set of ``u`` for which ``A(u)`` lies in the open capsule
+of radius ``R`` around segment B: the union of a rectangle and two discs, each cut by a line in an
+interval, so it is computed in closed form.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["SegmentTable", "candidate_pairs", "segment_distance", "capsule_interval",
+           "point_segment_distance", "conflict_components"]
+
+
+class SegmentTable:
+    """All segments of a set of polylines, as flat arrays.
+
+    ``owner[k]`` is the polyline index of segment ``k``, ``local[k]`` its index in that polyline,
+    ``p0``/``p1`` its ends, ``s0`` the arc length at ``p0``, ``length`` and ``unit`` its length and
+    direction, ``radius[k]`` the owner's footprint radius.
+    """
+
+    __slots__ = ("owner", "local", "p0", "p1", "s0", "length", "unit", "radius", "first")
+
+    def __init__(self, polylines: list[np.ndarray], arclengths: list[np.ndarray],
+                 radii: np.ndarray):
+        counts = np.array([len(p) - 1 for p in polylines], dtype=np.int64)
+        self.first = np.concatenate([[0], np.cumsum(counts)])
+        self.owner = np.repeat(np.arange(len(polylines), dtype=np.int64), counts)
+        self.local = np.arange(self.first[-1], dtype=np.int64) - self.first[self.owner]
+        if polylines:
+            self.p0 = np.concatenate([p[:-1] for p in polylines])
+            self.p1 = np.concatenate([p[1:] for p in polylines])
+            self.s0 = np.concatenate([s[:-1] for s in arclengths])
+        else:
+            self.p0 = self.p1 = np.zeros((0, 2))
+            self.s0 = np.zeros(0)
+        d = self.p1 - self.p0
+        self.length = np.hypot(d[:, 0], d[:, 1])
+        self.unit = d / np.where(self.length > 0, self.length, 1.0)[:, None]
+        self.radius = np.asarray(radii, dtype=float)[self.owner]
+
+    def __len__(self) -> int:
+        return len(self.owner)
+
+
+def point_segment_distance(q: np.ndarray, p0: np.ndarray, unit: np.ndarray,
+                           length: np.ndarray) -> np.ndarray:
+    t = np.clip(np.einsum("ij,ij->i", q - p0, unit), 0.0, length)
+    foot = p0 + unit * t[:, None]
+    return np.hypot(*(q - foot).T)
+
+
+def segment_distance(a0, a1, au, al, b0, b1, bu, bl) -> np.ndarray:
+    """Distance between segments (vectorised over rows)."""
+    d = np.minimum.reduce([
+        point_segment_distance(a0, b0, bu, bl), point_segment_distance(a1, b0, bu, bl),
+        point_segment_distance(b0, a0, au, al), point_segment_distance(b1, a0, au, al)])
+
+    def orient(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1])
+                       - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    crossing = ((orient(a0, a1, b0) * orient(a0, a1, b1) < 0)
+                & (orient(b0, b1, a0) * orient(b0, b1, a1) < 0))
+    return np.where(crossing, 0.0, d)
+
+
+def _line_disc(o, e, c, R):
+    """Interval of t with |o + t e - c| < R (e unit): (lo, hi), NaN where empty."""
+    w = o - c
+    b = np.einsum("ij,ij->i", w, e)
+    cc = np.einsum("ij,ij->i", w, w) - R * R
+    disc = b * b - cc
+    root = np.sqrt(np.where(disc > 0, disc, np.nan))
+    return -b - root, -b + root
+
+
+def _linear_between(c0, c1, lo, hi):
+    """Interval of t with lo < c0 + c1 t < hi (unbounded -> inf), NaN where empty."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_a = (lo - c0) / c1
+        t_b = (hi - c0) / c1
+    tl = np.where(c1 > 0, t_a, np.where(c1 < 0, t_b, -np.inf))
+    th = np.where(c1 > 0, t_b, np.where(c1 < 0, t_a, np.inf))
+    const_ok = (c0 > lo) & (c0 < hi)
+    tl = np.where((c1 == 0) & ~const_ok, np.nan, tl)
+    th = np.where((c1 == 0) & ~const_ok, np.nan, th)
+    return tl, th
+
+
+def capsule_interval(o, e, L, b0, bu, bl, R):
+    """Interval of ``t`` in ``[0, L]`` where ``o + t e`` lies in the open capsule of radius ``R``
+    around segment (b0, bu, bl). Returns (lo, hi); NaN where empty. Vectorised over rows."""
+    w = o - b0
+    nb = np.stack([-bu[:, 1], bu[:, 0]], axis=1)
+    # rectangle: 0 <= longitudinal <= bl and |lateral| < R
+    l_lo, l_hi = _linear_between(np.einsum("ij,ij->i", w, bu), np.einsum("ij,ij->i", e, bu),
+                                 -1e-12 * (1 + bl), bl * (1 + 1e-12))
+    n_lo, n_hi = _linear_between(np.einsum("ij,ij->i", w, nb), np.einsum("ij,ij->i", e, nb), -R, R)
+    r_lo, r_hi = np.maximum(l_lo, n_lo), np.minimum(l_hi, n_hi)
+    empty = ~(r_lo < r_hi)
+    r_lo = np.where(empty, np.nan, r_lo)
+    r_hi = np.where(empty, np.nan, r_hi)
+    d0_lo, d0_hi = _line_disc(o, e, b0, R)
+    d1_lo, d1_hi = _line_disc(o, e, b0 + bu * bl[:, None], R)
+    lo = np.fmin(np.fmin(r_lo, d0_lo), d1_lo)
+    hi = np.fmax(np.fmax(r_hi, d0_hi), d1_hi)
+    lo = np.maximum(lo, 0.0)
+    hi = np.minimum(hi, L)
+    bad = ~(lo < hi)
+    return np.where(bad, np.nan, lo), np.where(bad, np.nan, hi)
+
+
+def candidate_pairs(seg: SegmentTable, margin: float, *, query_rows: np.ndarray | None = None,
+                    allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Segment pairs (i, j) of different owners closer than ``r_i + r_j + margin``.
+
+    ``query_rows`` restricts the left side to those segments (incremental updates); otherwise each
+    unordered pair is returned once with ``owner[i] < owner[j]``. ``allowed(owner_i, owner_j)`` as a
+    boolean matrix may exclude owner pairs (e.g. obstacle–obstacle).
+    """
+    import shapely
+
+    if len(seg) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    lines = shapely.linestrings(np.stack([seg.p0, seg.p1], axis=1))
+    tree = shapely.STRtree(lines)
+    rmax = float(seg.radius.max())
+    rows = np.arange(len(seg)) if query_rows is None else np.asarray(query_rows, dtype=np.int64)
+    qi, qj = tree.query(lines[rows], predicate="dwithin", distance=seg.radius[rows] + rmax + margin)
+    i, j = rows[qi], qj
+    oi, oj = seg.owner[i], seg.owner[j]
+    keep = (oi < oj) if query_rows is None else (oi != oj)
+    if allowed is not None:
+        keep &= allowed[oi, oj]
+    i, j = i[keep], j[keep]
+    R = seg.radius[i] + seg.radius[j] + margin
+    d = segment_distance(seg.p0[i], seg.p1[i], seg.unit[i], seg.length[i],
+                         seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
+    close = d < R
+    return i[close], j[close]
+
+
+def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin: float,
+                        parallel_cos: float = 0.985):
+    """Group conflicting segment pairs into regions.
+
+    Returns a dict of arrays, one row per region: ``a``, ``b`` (owners, as ordered in the pairs),
+    ``a_lo``, ``a_hi``, ``b_lo``, ``b_hi`` (arc-length intervals), ``cos`` (in [-1, 1]: the
+    length-weighted share of the region where the paths run parallel, minus the share where they
+    run opposite; pieces within ``parallel_cos`` of neither count as crossing).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(i)
+    empty = {k: np.zeros(0) for k in ("a_lo", "a_hi", "b_lo", "b_hi", "cos")}
+    if n == 0:
+        return {"a": np.zeros(0, np.int64), "b": np.zeros(0, np.int64), **empty}
+    oa, ob = seg.owner[i], seg.owner[j]
+    la, lb = seg.local[i], seg.local[j]
+    R = seg.radius[i] + seg.radius[j] + margin
+
+    # Projections of each convex piece onto each path.
+    ua_lo, ua_hi = capsule_interval(seg.p0[i], seg.unit[i], seg.length[i],
+                                    seg.p0[j], seg.unit[j], seg.length[j], R)
+    ub_lo, ub_hi = capsule_interval(seg.p0[j], seg.unit[j], seg.length[j],
+                                    seg.p0[i], seg.unit[i], seg.length[i], R)
+    # Pieces that only touch (distance == R within rounding) have empty projections: drop them.
+    ok = np.isfinite(ua_lo) & np.isfinite(ub_lo)
+    if not ok.all():
+        i, j, oa, ob, la, lb, R = (x[ok] for x in (i, j, oa, ob, la, lb, R))
+        ua_lo, ua_hi, ub_lo, ub_hi = ua_lo[ok], ua_hi[ok], ub_lo[ok], ub_hi[ok]
+        n = len(i)
+        if n == 0:
+            return {"a": np.zeros(0, np.int64), "b": np.zeros(0, np.int64), **empty}
+
+    # Piece graph: neighbours (a+1, b) and (a, b+1) within one owner pair.
+    _, pair = np.unique(oa * (int(seg.owner.max()) + 1) + ob, return_inverse=True)
+    pair = pair.astype(np.int64)
+    span = int(max(la.max(), lb.max())) + 2
+    key = (pair * span + la) * span + lb
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    rows, cols = [], []
+    for da, db in ((1, 0), (0, 1)):
+        nkey = (pair * span + la + da) * span + lb + db
+        pos = np.searchsorted(skey, nkey)
+        pos_c = np.minimum(pos, n - 1)
+        hit = skey[pos_c] == nkey
+        src = np.flatnonzero(hit)
+        dst = order[pos_c[hit]]
+        if da:  # shared vertex: end of A's segment i, tested against B's segment j
+            q = seg.p1[i[src]]
+            dist = point_segment_distance(q, seg.p0[j[src]], seg.unit[j[src]], seg.length[j[src]])
+        else:
+            q = seg.p1[j[src]]
+            dist = point_segment_distance(q, seg.p0[i[src]], seg.unit[i[src]], seg.length[i[src]])
+        link = dist < R[src]
+        rows.append(src[link])
+        cols.append(dst[link])
+    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
+    g = coo_matrix((np.ones(len(rows_a), dtype=np.int8), (rows_a, cols_a)), shape=(n, n))
+    ncomp, label = connected_components(g, directed=False)
+
+    a_lo = seg.s0[i] + ua_lo
+    a_hi = seg.s0[i] + ua_hi
+    b_lo = seg.s0[j] + ub_lo
+    b_hi = seg.s0[j] + ub_hi
+    w = ua_hi - ua_lo
+    cosang = np.einsum("ij,ij->i", seg.unit[i], seg.unit[j])
+
+    out_a = np.zeros(ncomp, np.int64)
+    out_b = np.zeros(ncomp, np.int64)
+    out_a[label] = oa
+    out_b[label] = ob
+    res = {"a": out_a, "b": out_b}
+    for name, vals, fn in (("a_lo", a_lo, np.minimum), ("b_lo", b_lo, np.minimum),
+                           ("a_hi", a_hi, np.maximum), ("b_hi", b_hi, np.maximum)):
+        init = np.full(ncomp, np.inf if fn is np.minimum else -np.inf)
+        fn.at(init, label, vals)
+        res[name] = init
+    # Kind score: +1 where the directions agree within `parallel_cos`, -1 where they oppose,
+    # 0 otherwise, weighted by the piece's extent along A; the sign of the majority decides.
+    score = np.where(cosang >= parallel_cos, 1.0, np.where(cosang <= -parallel_cos, -1.0, 0.0))
+    wsum = np.bincount(label, weights=w, minlength=ncomp)
+    csum = np.bincount(label, weights=w * score, minlength=ncomp)
+    res["cos"] = csum / np.where(wsum > 0, wsum, 1.0)
+    return res

@@ -1,0 +1,665 @@
+"""The CPAD builder: from a set of planned paths to conflict regions, checkpoints, priorities and
+per-robot mission plans.
+
+>>> import cpad
+>>> c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]},
+...                {"a": cpad.Footprint(0.5), "b": cpad.Footprint(0.5)}, margin=0.2)
+>>> r = c.regions[0]
+>>> r.kind.value, round(r.on_a.lo, 2), round(r.on_a.hi, 2)
+('crossing', 3.8, 6.2)
+>>> [round(cp.s, 2) for cp in c.checkpoints]
+[3.3, 3.3]
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from . import _conflicts as K
+from .geometry import Footprint, Interval, Path
+from .types import (Action, ActionKind, Checkpoint, CheckpointKind, ConflictRegion, Convoy,
+                    CriticalSection, HardPrecedence, MissionPlan, ObstaclePath, Problem,
+                    ProblemKind, RegionKind, RobotId)
+
+__all__ = ["build", "Coordination", "HardCycleError", "DEFAULT_MARGIN", "DEFAULT_STOPPING_DISTANCE"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MARGIN = 0.2             # [m] clearance kept between footprints outside regions
+DEFAULT_STOPPING_DISTANCE = 0.5  # [m] hold points lie at least this far before a region
+SAME_DIRECTION_COS = math.cos(math.radians(10.0))
+_EPS = 1e-9
+
+
+class HardCycleError(ValueError):
+    """Hard precedences that form a cycle with path order: no execution can satisfy them."""
+
+
+def _per_robot(value: Any, robots: Sequence[RobotId], name: str, default: float) -> dict:
+    if value is None:
+        return {r: default for r in robots}
+    if isinstance(value, Mapping):
+        out = {}
+        for r in robots:
+            v = value.get(r, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name}[{r!r}] must be a non-negative finite number, got {v!r}")
+            out[r] = float(v)
+        return out
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+    return {r: float(value) for r in robots}
+
+
+@dataclass
+class _Index:
+    """Segments of every path (robots first, then obstacles) and a spatial index over them."""
+
+    owners: list[RobotId]
+    seg: K.SegmentTable
+    tree: Any = None
+    stale: set = field(default_factory=set)  # owners whose segments in the tree are out of date
+
+
+@dataclass(eq=False)
+class Coordination:
+    """The CPAD: regions, critical sections, checkpoints, priorities and mission plans.
+
+    ``priority[region_id]`` is the robot (or obstacle) with right of way through that region.
+    ``problems`` lists what fixed paths cannot coordinate; ``blocking`` problems make
+    :attr:`feasible` false and should go to replanning.
+    """
+
+    paths: dict[RobotId, Path]
+    footprints: dict[RobotId, Footprint]
+    speeds: dict[RobotId, float]
+    stopping_distance: dict[RobotId, float]
+    margin: float
+    regions: list[ConflictRegion]
+    sections: dict[RobotId, list[CriticalSection]]
+    checkpoints: list[Checkpoint]
+    priority: dict[int, RobotId]
+    hard: list[HardPrecedence]           # resolved: one per region, with s set
+    convoys: list[Convoy]
+    obstacles: dict[RobotId, ObstaclePath]
+    problems: list[Problem]
+    plans: dict[RobotId, MissionPlan]
+    forced: list[HardPrecedence] = field(default_factory=list)  # from goals parked in regions
+    initial_owner: dict[int, RobotId] = field(default_factory=dict)  # starts inside regions
+    _user_hard: tuple = ()
+    _user_priorities: Any = None
+    _index: _Index | None = None
+
+    # -- queries ---------------------------------------------------------------------------
+    @property
+    def robots(self) -> list[RobotId]:
+        return list(self.paths)
+
+    @property
+    def feasible(self) -> bool:
+        return not any(p.blocking for p in self.problems)
+
+    def region(self, rid: int) -> ConflictRegion:
+        return self._region_by_id[rid]
+
+    @property
+    def _region_by_id(self) -> dict[int, ConflictRegion]:
+        return {r.id: r for r in self.regions}
+
+    def regions_of(self, robot: RobotId) -> list[ConflictRegion]:
+        """Regions on ``robot``'s path, by where they start on it."""
+        return sorted((r for r in self.regions if robot in (r.a, r.b)),
+                      key=lambda r: r.interval(robot).lo)
+
+    def sections_of(self, robot: RobotId) -> list[CriticalSection]:
+        return self.sections.get(robot, [])
+
+    def section(self, sid: int) -> CriticalSection:
+        for secs in self.sections.values():
+            for s in secs:
+                if s.id == sid:
+                    return s
+        raise KeyError(f"no critical section {sid}")
+
+    def hard_for(self, robot: RobotId) -> list[HardPrecedence]:
+        """Resolved hard precedences (user and forced) that hold ``robot`` back."""
+        return [h for h in (*self.hard, *self.forced) if h.after == robot]
+
+    def convoy(self, a: RobotId, b: RobotId) -> Convoy | None:
+        for c in self.convoys:
+            if {c.leader, c.follower} == {a, b}:
+                return c
+        return None
+
+    def summary(self) -> str:
+        kinds = {}
+        for r in self.regions:
+            kinds[r.kind.value] = kinds.get(r.kind.value, 0) + 1
+        return (f"{len(self.paths)} robots, {len(self.regions)} regions {kinds}, "
+                f"{len(self.checkpoints)} checkpoints, {len(self.problems)} problems")
+
+    # -- serialisation ---------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": 1,
+            "margin": self.margin,
+            "robots": {str(r): {"path": p.to_list(), "radius": self.footprints[r].radius,
+                                "speed": self.speeds[r],
+                                "stopping_distance": self.stopping_distance[r]}
+                       for r, p in self.paths.items()},
+            "obstacles": {str(o): {"path": op.path.to_list(), "radius": op.radius,
+                                   "speed": op.speed} for o, op in self.obstacles.items()},
+            "regions": [r.to_dict() for r in self.regions],
+            "sections": {str(r): [s.to_dict() for s in secs] for r, secs in self.sections.items()},
+            "checkpoints": [c.to_dict() for c in self.checkpoints],
+            "priority": {str(k): v for k, v in self.priority.items()},
+            "hard": [h.to_dict() for h in self.hard],
+            "forced": [h.to_dict() for h in self.forced],
+            "convoys": [c.to_dict() for c in self.convoys],
+            "problems": [p.to_dict() for p in self.problems],
+            "initial_owner": {str(k): v for k, v in self.initial_owner.items()},
+            "plans": {str(r): p.to_dict() for r, p in self.plans.items()},
+        }
+
+    def to_json(self, **kw: Any) -> str:
+        return json.dumps(self.to_dict(), **kw)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Coordination":
+        if d.get("format") != 1:
+            raise ValueError(f"coordination: unsupported format {d.get('format')!r} (expected 1)")
+        robots = d["robots"]
+        return cls(
+            paths={r: Path(v["path"]) for r, v in robots.items()},
+            footprints={r: Footprint(v["radius"]) for r, v in robots.items()},
+            speeds={r: float(v["speed"]) for r, v in robots.items()},
+            stopping_distance={r: float(v["stopping_distance"]) for r, v in robots.items()},
+            margin=float(d["margin"]),
+            regions=[ConflictRegion.from_dict(x) for x in d["regions"]],
+            sections={r: [CriticalSection.from_dict(s) for s in v] for r, v in d["sections"].items()},
+            checkpoints=[Checkpoint.from_dict(x) for x in d["checkpoints"]],
+            priority={int(k): v for k, v in d["priority"].items()},
+            hard=[HardPrecedence.from_dict(x) for x in d["hard"]],
+            forced=[HardPrecedence.from_dict(x) for x in d.get("forced", [])],
+            convoys=[Convoy(**x) for x in d["convoys"]],
+            obstacles={o: ObstaclePath(v["path"], v["radius"], v.get("speed", 1.3))
+                       for o, v in d.get("obstacles", {}).items()},
+            problems=[Problem.from_dict(x) for x in d["problems"]],
+            initial_owner={int(k): v for k, v in d.get("initial_owner", {}).items()},
+            plans={r: MissionPlan.from_dict(p) for r, p in d["plans"].items()},
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> "Coordination":
+        return cls.from_dict(json.loads(text))
+
+    # -- incremental update ----------------------------------------------------------------
+    def replace_path(self, robot: RobotId, path: Path | Any, *,
+                     progress: Mapping[RobotId, float] | None = None) -> "Coordination":
+        """Swap ``robot``'s path and update the coordination in place, touching only the
+        regions of that robot and the sections of the robots it shares regions with.
+
+        ``progress`` (current arc length of each robot) makes the default priority of the new
+        regions "who gets there first from now". Returns ``self``.
+        """
+        if robot not in self.paths:
+            raise KeyError(f"unknown robot {robot!r}")
+        path = path if isinstance(path, Path) else Path(path, name=f"paths[{robot!r}]")
+        old = [r for r in self.regions if robot in (r.a, r.b)]
+        affected = {robot} | {r.other(robot) for r in old}
+        self.paths[robot] = path
+        idx = self._index
+        next_id = max((r.id for r in self.regions), default=-1) + 1
+        new_rows = _regions_for_owner(idx, self, robot, path)
+        self.regions = [r for r in self.regions if robot not in (r.a, r.b)]
+        old_ids = {r.id for r in old}
+        for k in old_ids:
+            self.priority.pop(k, None)
+            self.initial_owner.pop(k, None)
+        new_regions = []
+        for rid, (a, b, ia, ib, cos, obstacle) in enumerate(new_rows, start=next_id):
+            reg = ConflictRegion(rid, a, b, ia, ib, _kind(cos), obstacle)
+            new_regions.append(reg)
+            affected.add(reg.other(robot))
+        self.regions.extend(new_regions)
+        prog = dict(progress or {})
+        prog[robot] = 0.0
+        _assign_priorities(self, new_regions, self._user_priorities, prog)
+        affected -= set(self.obstacles)
+        _finish(self, affected)
+        return self
+
+
+def _kind(score: float) -> RegionKind:
+    """SAME_DIRECTION / HEAD_ON when most of the region (by length) runs parallel / opposite
+    within 10 degrees; CROSSING otherwise."""
+    if score > 0.5:
+        return RegionKind.SAME_DIRECTION
+    if score < -0.5:
+        return RegionKind.HEAD_ON
+    return RegionKind.CROSSING
+
+
+def _normalise_paths(paths: Mapping[RobotId, Any]) -> dict[RobotId, Path]:
+    if not isinstance(paths, Mapping) or not paths:
+        raise ValueError("paths must be a non-empty mapping from robot id to a path")
+    return {r: p if isinstance(p, Path) else Path(p, name=f"paths[{r!r}]") for r, p in paths.items()}
+
+
+def _normalise_footprints(footprints: Any, robots: Sequence[RobotId]) -> dict[RobotId, Footprint]:
+    out = {}
+    for r in robots:
+        f = footprints.get(r) if isinstance(footprints, Mapping) else footprints
+        if f is None:
+            raise ValueError(f"footprints: no footprint for robot {r!r}")
+        if not isinstance(f, Footprint):
+            try:
+                f = Footprint(float(f))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"footprints[{r!r}]: {e}") from None
+        out[r] = f
+    return out
+
+
+def build(
+    paths: Mapping[RobotId, Path | Any],
+    footprints: Mapping[RobotId, Footprint | float] | Footprint | float,
+    *,
+    margin: float = DEFAULT_MARGIN,
+    stopping_distance: float | Mapping[RobotId, float] = DEFAULT_STOPPING_DISTANCE,
+    speeds: float | Mapping[RobotId, float] | None = None,
+    hard: Iterable[HardPrecedence] = (),
+    convoys: Iterable[Convoy] = (),
+    obstacles: Mapping[RobotId, ObstaclePath] | None = None,
+    priorities: Sequence[RobotId] | Mapping[Any, RobotId] | None = None,
+) -> Coordination:
+    """Find every conflict region between the paths, place checkpoints, assign priorities.
+
+    Parameters
+    ----------
+    paths : mapping robot id -> :class:`Path` or (N, 2) array-like of waypoints [m]
+    footprints : mapping robot id -> :class:`Footprint` or radius [m] (or one for all)
+    margin : clearance kept between footprints outside regions [m]
+    stopping_distance : how far before a region a robot's hold point lies [m]
+    speeds : nominal speeds [m/s] (default 1.0), for the default priorities
+    hard : hard precedences; a cycle with path order raises :class:`HardCycleError`
+    convoys : leader/follower pairs that may share same-direction regions with a gap
+    obstacles : moving obstacles' virtual paths (top, unshiftable priority)
+    priorities : overrides of the default soft priorities, either a ranking (earlier wins) or a
+        mapping ``(i, j) -> winner`` or ``region_id -> winner``.
+
+    Default priority: whoever reaches the region first at nominal speed; ties go to the robot
+    listed first in ``paths``.
+    """
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin < 0:
+        raise ValueError(f"margin must be a non-negative finite number [m], got {margin!r}")
+    P = _normalise_paths(paths)
+    robots = list(P)
+    F = _normalise_footprints(footprints, robots)
+    obstacles = dict(obstacles or {})
+    for o, op in obstacles.items():
+        if o in P:
+            raise ValueError(f"obstacles: id {o!r} is also a robot id")
+        if not isinstance(op, ObstaclePath):
+            raise ValueError(f"obstacles[{o!r}] must be an ObstaclePath, got {type(op).__name__}")
+    coord = Coordination(
+        paths=P, footprints=F,
+        speeds=_per_robot(speeds, robots, "speeds", 1.0),
+        stopping_distance=_per_robot(stopping_distance, robots, "stopping_distance",
+                                     DEFAULT_STOPPING_DISTANCE),
+        margin=float(margin), regions=[], sections={}, checkpoints=[], priority={}, hard=[],
+        convoys=list(convoys), obstacles=obstacles, problems=[], plans={},
+        _user_hard=tuple(hard), _user_priorities=priorities)
+    for r, v in coord.speeds.items():
+        if v <= 0:
+            raise ValueError(f"speeds[{r!r}] must be positive, got {v}")
+    for c in coord.convoys:
+        for who in (c.leader, c.follower):
+            if who not in P:
+                raise ValueError(f"convoy names unknown robot {who!r}")
+
+    owners = robots + list(obstacles)
+    polylines = [P[r].points for r in robots] + [op.path.points for op in obstacles.values()]
+    arcs = [P[r].s for r in robots] + [op.path.s for op in obstacles.values()]
+    radii = np.array([F[r].radius for r in robots] + [op.radius for op in obstacles.values()])
+    seg = K.SegmentTable(polylines, arcs, radii)
+    idx = _Index(owners, seg)
+    coord._index = idx
+    n_rob = len(robots)
+    allowed = np.ones((len(owners), len(owners)), dtype=bool)
+    allowed[n_rob:, n_rob:] = False  # obstacles do not conflict with each other
+    i, j = K.candidate_pairs(seg, coord.margin, allowed=allowed)
+    comp = K.conflict_components(seg, i, j, coord.margin, SAME_DIRECTION_COS)
+    regions = _regions_from_components(comp, owners, n_rob)
+    coord.regions = regions
+    _assign_priorities(coord, regions, priorities, None)
+    _finish(coord, set(robots))
+    return coord
+
+
+def _regions_from_components(comp, owners, n_rob, first_id: int = 0) -> list[ConflictRegion]:
+    order = np.lexsort((comp["a_lo"], comp["b"], comp["a"]))
+    out = []
+    for rid, k in enumerate(order, start=first_id):
+        a, b = int(comp["a"][k]), int(comp["b"][k])
+        out.append(ConflictRegion(
+            rid, owners[a], owners[b],
+            Interval(float(comp["a_lo"][k]), float(comp["a_hi"][k])),
+            Interval(float(comp["b_lo"][k]), float(comp["b_hi"][k])),
+            _kind(float(comp["cos"][k])), obstacle=b >= n_rob))
+    return out
+
+
+def _regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: Path):
+    """Regions between ``robot``'s new ``path`` and every other path, from the spatial index."""
+    import shapely
+
+    seg = idx.seg
+    if idx.tree is None:
+        idx.tree = shapely.STRtree(shapely.linestrings(np.stack([seg.p0, seg.p1], axis=1)))
+    me = idx.owners.index(robot)
+    r_me = coord.footprints[robot].radius
+    rmax = float(seg.radius.max()) if len(seg) else r_me
+    new_lines = shapely.linestrings(np.stack([path.points[:-1], path.points[1:]], axis=1))
+    _, hits = idx.tree.query(new_lines, predicate="dwithin", distance=r_me + rmax + coord.margin)
+    hits = np.unique(hits)
+    stale_idx = {idx.owners.index(o) for o in idx.stale} | {me}
+    hits = hits[~np.isin(seg.owner[hits], list(stale_idx))]
+    # Rows of the local table: my new path (owner 0), fresh segments of other owners, and the
+    # current paths of owners replaced earlier (their rows in the tree are stale).
+    local_owner = [me]
+    polylines, arcs, radii = [path.points], [path.s], [r_me]
+    extra = []
+    for o in sorted(set(seg.owner[hits].tolist())):
+        rows = hits[seg.owner[hits] == o]
+        extra.append((o, rows))
+    for o in sorted(stale_idx - {me}):
+        oid = idx.owners[o]
+        p = coord.paths.get(oid) or coord.obstacles[oid].path
+        local_owner.append(o)
+        polylines.append(p.points)
+        arcs.append(p.s)
+        radii.append(float(seg.radius[seg.first[o]]) if seg.first[o] < seg.first[o + 1]
+                     else coord.footprints[oid].radius)
+    sub = K.SegmentTable(polylines, arcs, np.array(radii))
+    # Append the fresh rows of other owners, keeping their own local index and arc length.
+    for o, rows in extra:
+        local_owner.append(o)
+        k = len(local_owner) - 1
+        sub.owner = np.concatenate([sub.owner, np.full(len(rows), k)])
+        sub.local = np.concatenate([sub.local, seg.local[rows]])
+        for name in ("p0", "p1", "s0", "length", "unit", "radius"):
+            setattr(sub, name, np.concatenate([getattr(sub, name), getattr(seg, name)[rows]]))
+    n_rob = len(coord.paths)
+    is_obst = np.array([o >= n_rob for o in local_owner])
+    allowed = np.zeros((len(local_owner), len(local_owner)), dtype=bool)
+    allowed[0, 1:] = True
+    allowed[1:, 0] = True
+    i, j = K.candidate_pairs(sub, coord.margin, allowed=allowed)
+    comp = K.conflict_components(sub, i, j, coord.margin, SAME_DIRECTION_COS)
+    idx.stale.add(robot)
+    rows_out = []
+    for k in np.lexsort((comp["a_lo"], comp["b"], comp["a"])):
+        a, b = int(comp["a"][k]), int(comp["b"][k])
+        ga, gb = local_owner[a], local_owner[b]
+        ia = Interval(float(comp["a_lo"][k]), float(comp["a_hi"][k]))
+        ib = Interval(float(comp["b_lo"][k]), float(comp["b_hi"][k]))
+        if ga > gb and not is_obst[a]:  # keep the robot listed first as region.a
+            ga, gb, ia, ib = gb, ga, ib, ia
+        obstacle = bool(is_obst[a] or is_obst[b])
+        if is_obst[a]:
+            ga, gb, ia, ib = gb, ga, ib, ia
+        rows_out.append((idx.owners[ga], idx.owners[gb], ia, ib, float(comp["cos"][k]), obstacle))
+    return rows_out
+
+
+def _assign_priorities(coord: Coordination, regions: list[ConflictRegion], priorities,
+                       progress: Mapping[RobotId, float] | None) -> None:
+    order = {r: k for k, r in enumerate(coord.paths)}
+    rank = None
+    pair: dict = {}
+    per_region: dict = {}
+    if priorities is not None:
+        if isinstance(priorities, Mapping):
+            for key, winner in priorities.items():
+                if isinstance(key, int):
+                    per_region[key] = winner
+                else:
+                    try:
+                        i, j = key
+                    except (TypeError, ValueError):
+                        raise ValueError(f"priorities: key {key!r} must be a region id or a pair "
+                                         "(i, j)") from None
+                    if winner not in (i, j):
+                        raise ValueError(f"priorities[{key!r}] = {winner!r} is not one of the pair")
+                    pair[frozenset((i, j))] = winner
+        else:
+            rank = {r: k for k, r in enumerate(priorities)}
+            unknown = [r for r in rank if r not in coord.paths]
+            if unknown:
+                raise ValueError(f"priorities: unknown robots {unknown!r}")
+    prog = progress or {}
+    for reg in regions:
+        if reg.obstacle:
+            if per_region.get(reg.id, reg.b) != reg.b:
+                raise ValueError(f"priorities[{reg.id}]: region {reg.id} lies on moving obstacle "
+                                 f"{reg.b!r}'s virtual path; its top priority cannot be lowered")
+            coord.priority[reg.id] = reg.b
+            continue
+        if reg.id in per_region:
+            w = per_region[reg.id]
+            if w not in (reg.a, reg.b):
+                raise ValueError(f"priorities[{reg.id}] = {w!r} is not a robot of that region")
+        elif frozenset((reg.a, reg.b)) in pair:
+            w = pair[frozenset((reg.a, reg.b))]
+        elif rank is not None and (reg.a in rank or reg.b in rank):
+            w = min((reg.a, reg.b), key=lambda r: rank.get(r, math.inf))
+        else:
+            def eta(r):
+                return max(0.0, reg.interval(r).lo - prog.get(r, 0.0)) / coord.speeds[r]
+            w = min((reg.a, reg.b), key=lambda r: (round(eta(r), 9), order[r]))
+        coord.priority[reg.id] = w
+
+
+def _sections_for(coord: Coordination, robot: RobotId, next_id: int):
+    """Critical sections of ``robot``: regions merged where no hold point fits between them."""
+    regs = coord.regions_of(robot)
+    d = coord.stopping_distance[robot]
+    sections: list[tuple[Interval, list[int]]] = []
+    for r in regs:
+        iv = r.interval(robot)
+        if sections and iv.lo - d < sections[-1][0].hi + _EPS:
+            span, ids = sections[-1]
+            sections[-1] = (span.hull(iv), ids + [r.id])
+        else:
+            sections.append((iv, [r.id]))
+    out = []
+    for span, ids in sections:
+        hold = max(0.0, span.lo - d) if span.lo > _EPS else 0.0
+        if out and hold < out[-1].span.hi:
+            hold = out[-1].span.hi
+        out.append(CriticalSection(next_id, robot, span, tuple(ids), hold))
+        next_id += 1
+    return out, next_id
+
+
+def _resolve_hard(coord: Coordination) -> list[HardPrecedence]:
+    out = []
+    for h in coord._user_hard:
+        if not isinstance(h, HardPrecedence):
+            raise ValueError(f"hard: expected HardPrecedence, got {h!r}")
+        for who in (h.before, h.after):
+            if who not in coord.paths:
+                raise ValueError(f"hard precedence names unknown robot {who!r}")
+        shared = [r for r in coord.regions if {r.a, r.b} == {h.before, h.after}]
+        if h.region is not None:
+            shared = [r for r in shared if r.id == h.region]
+            if not shared:
+                raise ValueError(f"hard precedence {h.before!r} before {h.after!r}: region "
+                                 f"{h.region} is not shared by them")
+        for reg in shared:
+            iv = reg.interval(h.before)
+            s = iv.hi if h.s is None else float(h.s)
+            if not (0.0 <= s <= coord.paths[h.before].length):
+                raise ValueError(f"hard precedence {h.before!r} before {h.after!r}: s={s} is not "
+                                 f"on {h.before!r}'s path (length {coord.paths[h.before].length:.3f})")
+            if s < iv.hi - _EPS:
+                cv = coord.convoy(h.before, h.after)
+                if cv is None or cv.leader != h.before or reg.kind is not RegionKind.SAME_DIRECTION:
+                    raise ValueError(
+                        f"hard precedence {h.before!r} before {h.after!r} at s={s} lets "
+                        f"{h.after!r} enter region {reg.id} while {h.before!r} is still inside it "
+                        f"(its interval ends at {iv.hi:.3f}); declare Convoy(leader={h.before!r}, "
+                        f"follower={h.after!r}) or leave s unset")
+            out.append(HardPrecedence(h.before, h.after, reg.id, s))
+    return out
+
+
+def _section_of_region(coord: Coordination, robot: RobotId, rid: int) -> CriticalSection:
+    for s in coord.sections[robot]:
+        if rid in s.regions:
+            return s
+    raise KeyError(rid)
+
+
+def _precedence_cycle(coord: Coordination, precs: list[HardPrecedence]):
+    """A cycle of precedences with path order, as a list of (robot, s) events, or None."""
+    import networkx as nx
+
+    g = nx.DiGraph()
+    events: dict[RobotId, set] = {r: set() for r in coord.paths}
+    edges = []
+    for h in precs:
+        sec = _section_of_region(coord, h.after, h.region)
+        a = (h.before, float(h.s))
+        b = (h.after, sec.hold_s)
+        events[h.before].add(a[1])
+        events[h.after].add(b[1])
+        edges.append((a, b, h))
+    for r, ss in events.items():
+        ss = sorted(ss)
+        for x, y in zip(ss, ss[1:]):
+            g.add_edge((r, x), (r, y), prec=None)
+    for a, b, h in edges:
+        if a == b:
+            continue
+        g.add_edge(a, b, prec=h)
+    try:
+        cyc = nx.find_cycle(g)
+    except nx.NetworkXNoCycle:
+        return None
+    return [g.edges[u, v]["prec"] for u, v in cyc if g.edges[u, v]["prec"] is not None]
+
+
+def _finish(coord: Coordination, affected: set) -> None:
+    """(Re)compute sections, checkpoints, problems, precedences and plans."""
+    robots = list(coord.paths)
+    next_id = max((s.id for secs in coord.sections.values() for s in secs), default=-1) + 1
+    for r in robots:
+        if r in affected or r not in coord.sections:
+            coord.sections[r], next_id = _sections_for(coord, r, next_id)
+    by_id = coord._region_by_id
+
+    # Starts inside regions: the robot owns its whole first section from the start.
+    problems: list[Problem] = []
+    initial: dict[int, RobotId] = {}
+    for r in robots:
+        secs = coord.sections[r]
+        if not secs or secs[0].span.lo > _EPS:
+            continue
+        pt = tuple(float(x) for x in coord.paths[r].start)
+        for rid in secs[0].regions:
+            reg = by_id[rid]
+            other = reg.other(r)
+            if reg.obstacle:
+                problems.append(Problem(ProblemKind.START_IN_REGION, (r, other), rid, pt,
+                                        f"{r!r} starts on obstacle path {other!r}'s band"))
+            elif rid in initial:
+                problems.append(Problem(ProblemKind.START_IN_REGION, (initial[rid], r), rid, pt,
+                                        f"{initial[rid]!r} and {r!r} both start in sections "
+                                        f"that share region {rid}", blocking=True))
+            else:
+                initial[rid] = r
+                problems.append(Problem(ProblemKind.START_IN_REGION, (r, other), rid, pt,
+                                        f"{r!r} starts inside region {rid} with {other!r}: "
+                                        f"{other!r} waits until it has left"))
+    # Goals inside regions: the robot parks there for good, so the other must pass first.
+    forced: list[HardPrecedence] = []
+    parked: dict[int, list[RobotId]] = {}
+    for reg in coord.regions:
+        for who in (reg.a, reg.b):
+            if who in coord.obstacles:
+                continue
+            path = coord.paths[who]
+            if reg.interval(who).hi >= path.length - _EPS:
+                parked.setdefault(reg.id, []).append(who)
+    for rid, whos in parked.items():
+        reg = by_id[rid]
+        for who in whos:
+            other = reg.other(who)
+            pt = tuple(float(x) for x in coord.paths[who].goal)
+            both = len(whos) > 1
+            problems.append(Problem(
+                ProblemKind.GOAL_IN_REGION, (who, other), rid, pt,
+                f"{who!r} and {other!r} both park inside region {rid}" if both else
+                f"{who!r}'s goal lies inside region {rid} with {other!r}: {other!r} must pass first",
+                blocking=both or reg.obstacle))
+            if not both and not reg.obstacle:
+                forced.append(HardPrecedence(other, who, rid, reg.interval(other).hi))
+
+    coord.hard = _resolve_hard(coord)
+    cyc = _precedence_cycle(coord, coord.hard)
+    if cyc:
+        desc = ", ".join(f"{h.before!r} before {h.after!r} in region {h.region}" for h in cyc)
+        raise HardCycleError(f"hard precedences form a cycle with path order: {desc}")
+    cyc = _precedence_cycle(coord, coord.hard + forced)
+    if cyc:
+        names = tuple(dict.fromkeys(x for h in cyc for x in (h.before, h.after)))
+        problems.append(Problem(ProblemKind.HARD_CYCLE, names, cyc[0].region, None,
+                                "goals parked inside regions force an order that cannot be kept: "
+                                + ", ".join(f"{h.before!r} before {h.after!r} (region {h.region})"
+                                            for h in cyc), blocking=True))
+        bad = {h.region for h in cyc}
+        forced = [f for f in forced if f.region not in bad]
+    coord.forced = forced
+    coord.initial_owner = initial
+    coord.problems = problems
+
+    # Checkpoints and mission plans.
+    hard_after = {}
+    for h in (*coord.hard, *coord.forced):
+        hard_after.setdefault(h.after, set()).add(h.region)
+    coord.checkpoints = []
+    coord.plans = {}
+    for r in robots:
+        actions: list[Action] = []
+        for sec in coord.sections[r]:
+            regs = [by_id[k] for k in sec.regions]
+            if any(g.obstacle for g in regs):
+                kind = CheckpointKind.OBSTACLE
+            elif set(sec.regions) & hard_after.get(r, set()):
+                kind = CheckpointKind.HARD
+            else:
+                kind = CheckpointKind.SOFT
+            if not (sec.span.lo <= _EPS and sec.hold_s <= _EPS):
+                coord.checkpoints.append(Checkpoint(r, sec.hold_s, sec.id, sec.regions, kind))
+                actions.append(Action(ActionKind.DRIVE_TO, sec.hold_s, sec.id))
+                actions.append(Action(ActionKind.HOLD, sec.hold_s, sec.id, kind.value))
+            for g in regs:
+                cv = coord.convoy(g.a, g.b)
+                if cv is not None and cv.follower == r and g.kind is RegionKind.SAME_DIRECTION:
+                    actions.append(Action(ActionKind.FOLLOW_LEADER, g.interval(r).lo, sec.id,
+                                          str(cv.leader)))
+            actions.append(Action(ActionKind.ENTER, sec.span.lo, sec.id))
+            actions.append(Action(ActionKind.EXIT, sec.span.hi, sec.id))
+        for p in problems:
+            if r in p.robots and p.blocking:
+                actions.append(Action(ActionKind.REQUEST_REPLAN, 0.0, None, p.message))
+        actions.append(Action(ActionKind.ARRIVE, coord.paths[r].length))
+        coord.plans[r] = MissionPlan(r, tuple(actions))
