@@ -1,0 +1,281 @@
+"""A simulated PACMod v2 drive-by-wire ECU on a python-can virtual bus, with vehicle kinematics.
+
+Written for the tests (and the CAN benchmark) straight from the DBC: it decodes the command
+messages and encodes the report messages with cantools by their PACMod names, independently
+of the driver's role mapping, so a mapping bug cannot cancel out against the emulator.
+
+Behaviour modelled (after PACMod v2's documented semantics):
+
+* ``GLOBAL_CMD.PACMOD_ENABLE`` enables by-wire control unless an override is latched; a
+  person's input (:meth:`DbwEcu.press_pedal`) latches ``OVERRIDE_STATUS`` and disables until a
+  ``CLEAR_OVERRIDE``; no ``GLOBAL_CMD`` for ``user_timeout`` disables and sets
+  ``USR_CAN_TIMEOUT``;
+* while enabled the accelerator and brake outputs follow their commands through first-order
+  lags, the steering wheel moves towards its command at ``min(SPEED_LIMIT, actuator rate)``;
+  while disabled the pedals are released (manual inputs 0);
+* longitudinal dynamics ``a = a_t u_acc - a_b u_brk sgn(v) - c_d v - c_r sgn(v)`` (FORWARD
+  gear drives, NEUTRAL does not, PARK locks), bicycle-model kinematics on the rear axle;
+* reports (GLOBAL, VEHICLE_SPEED, STEERING_1, ACCEL, BRAKE, SHIFT) at ``report_rate``.
+
+Fault injection: :meth:`silence`, :meth:`press_pedal`, :meth:`set_flag`, :meth:`send_raw`.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import can
+import cantools
+import numpy as np
+
+
+@dataclass
+class EcuParams:
+    wheelbase: float = 1.75          # [m]
+    steering_ratio: float = 18.0     # steering-wheel rad per road-wheel rad
+    max_wheel_angle: float = 0.61    # [rad]
+    actuator_rate: float = 8.0       # [rad/s] steering-wheel actuator limit
+    throttle_accel: float = 2.2      # [m/s^2] at full accelerator
+    brake_decel: float = 5.5         # [m/s^2] at full brake
+    drag: float = 0.10               # [1/s]
+    rolling: float = 0.05            # [m/s^2]
+    accel_tau: float = 0.05          # [s] pedal actuator lag
+    brake_tau: float = 0.08          # [s]
+
+
+class DbwEcu:
+    """Simulated PACMod v2 on ``can.Bus(interface="virtual", channel=channel)``.
+
+    Parameters
+    ----------
+    channel : virtual bus channel (unique per test).
+    dbc : path of as_pacmod_v2.0.1.dbc.
+    x, y, yaw : true initial pose of the rear axle [m, m, rad].
+    report_rate : [Hz] report period of every report message.
+    physics_rate : [Hz] integration rate.
+    speed_noise : [m/s] standard deviation of the reported speed's noise (``rng`` needed).
+    """
+
+    def __init__(self, channel: str, dbc, *, x: float = 0.0, y: float = 0.0, yaw: float = 0.0,
+                 report_rate: float = 30.0, physics_rate: float = 200.0,
+                 params: EcuParams | None = None, speed_noise: float = 0.0,
+                 rng: np.random.Generator | None = None, user_timeout: float = 0.25):
+        self.db = cantools.database.load_file(str(dbc))
+        self.p = params or EcuParams()
+        self.report_dt = 1.0 / report_rate
+        self.physics_dt = 1.0 / physics_rate
+        self.speed_noise = speed_noise
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.user_timeout = user_timeout
+        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.lock = threading.Lock()
+        # true state
+        self.x, self.y, self.yaw, self.v = x, y, yaw, 0.0
+        self.wheel = 0.0                  # steering-wheel angle [rad]
+        self.acc_out = 0.0
+        self.brk_out = 0.0
+        self.gear = 2                     # NEUTRAL
+        # command state
+        self.cmd_enable = False
+        self.cmd_acc = 0.0
+        self.cmd_brk = 0.0
+        self.cmd_wheel = 0.0
+        self.cmd_rate = 0.0
+        self.cmd_gear = 2
+        self.last_global_cmd: float | None = None
+        # status
+        self.enabled = False
+        self.override = False
+        self.flags = {"VEH_CAN_TIMEOUT": 0, "STR_CAN_TIMEOUT": 0, "BRK_CAN_TIMEOUT": 0,
+                      "USR_CAN_TIMEOUT": 0}
+        self.silent = False
+        self.command_log: collections.deque = collections.deque(maxlen=5000)
+        self.trace: collections.deque = collections.deque(maxlen=200000)  # (t, x, y, yaw, v)
+        self.frames_rx = 0
+        self._names = {m.frame_id: m for m in self.db.messages}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"dbw-ecu-{channel}", daemon=True)
+        self._thread.start()
+
+    # -- context -----------------------------------------------------------------------
+    def __enter__(self) -> "DbwEcu":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        """Stop the ECU thread and close its bus (idempotent)."""
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+        self.bus.shutdown()
+
+    # -- fault injection ---------------------------------------------------------------
+    def silence(self, on: bool = True) -> None:
+        """Stop (or restart) sending every report."""
+        with self.lock:
+            self.silent = on
+
+    def press_pedal(self) -> None:
+        """A person presses a pedal: override latched, by-wire control disabled."""
+        with self.lock:
+            self.override = True
+            self.enabled = False
+
+    def set_flag(self, name: str, value: int = 1) -> None:
+        with self.lock:
+            if name not in self.flags:
+                raise KeyError(name)
+            self.flags[name] = value
+
+    def send_raw(self, arbitration_id: int, data: bytes, *, extended: bool = False,
+                 remote: bool = False) -> None:
+        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                  is_extended_id=extended, is_remote_frame=remote,
+                                  dlc=len(data)))
+
+    # -- observation -------------------------------------------------------------------
+    def state(self) -> dict:
+        with self.lock:
+            return {"x": self.x, "y": self.y, "yaw": self.yaw, "v": self.v,
+                    "wheel": self.wheel, "enabled": self.enabled, "override": self.override,
+                    "acc": self.acc_out, "brake": self.brk_out, "gear": self.gear,
+                    "cmd_brake": self.cmd_brk, "cmd_acc": self.cmd_acc}
+
+    def wait_for(self, pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred(self.state()):
+                return True
+            time.sleep(0.01)
+        return pred(self.state())
+
+    # -- loop ----------------------------------------------------------------------------
+    def _run(self) -> None:
+        now = time.monotonic()
+        next_phys = now + self.physics_dt
+        next_rep = now
+        while not self._stop.is_set():
+            now = time.monotonic()
+            timeout = max(0.0, min(next_phys, next_rep) - now)
+            msg = self.bus.recv(timeout=timeout)
+            if msg is not None:
+                self._on_frame(msg)
+                continue
+            now = time.monotonic()
+            if now >= next_phys:
+                # catch up in fixed steps so the physics stays deterministic in dt
+                while next_phys <= now:
+                    self._physics(self.physics_dt, next_phys)
+                    next_phys += self.physics_dt
+            if now >= next_rep:
+                self._report()
+                next_rep += self.report_dt
+                if next_rep < now:
+                    next_rep = now + self.report_dt
+
+    def _on_frame(self, msg: can.Message) -> None:
+        m = self._names.get(msg.arbitration_id)
+        if m is None or m.senders != ["CUSTOMER_ECU"] or len(msg.data) != m.length:
+            return
+        try:
+            d = m.decode(bytes(msg.data), decode_choices=False)
+        except Exception:
+            return
+        t = time.monotonic()
+        with self.lock:
+            self.frames_rx += 1
+            self.command_log.append((t, m.name, d))
+            if m.name == "GLOBAL_CMD":
+                self.last_global_cmd = t
+                if d["CLEAR_OVERRIDE"]:
+                    self.override = False
+                    self.flags["USR_CAN_TIMEOUT"] = 0
+                self.cmd_enable = bool(d["PACMOD_ENABLE"])
+                self.enabled = self.cmd_enable and not self.override
+            elif m.name == "ACCEL_CMD":
+                self.cmd_acc = float(d["ACCEL_CMD"])
+            elif m.name == "BRAKE_CMD":
+                self.cmd_brk = float(d["BRAKE_CMD"])
+            elif m.name == "STEERING_CMD":
+                self.cmd_wheel = float(d["POSITION_VALUE"])
+                self.cmd_rate = float(d["SPEED_LIMIT"])
+            elif m.name == "SHIFT_CMD":
+                self.cmd_gear = int(d["SHIFT_CMD"])
+
+    def _physics(self, dt: float, t: float) -> None:
+        p = self.p
+        with self.lock:
+            if self.enabled and self.last_global_cmd is not None and \
+                    t - self.last_global_cmd > self.user_timeout:
+                self.enabled = False
+                self.flags["USR_CAN_TIMEOUT"] = 1
+            if self.enabled:
+                acc_cmd, brk_cmd = self.cmd_acc, self.cmd_brk
+                rate = min(self.cmd_rate if self.cmd_rate > 0 else p.actuator_rate, p.actuator_rate)
+                dw = self.cmd_wheel - self.wheel
+                self.wheel += max(-rate * dt, min(rate * dt, dw))
+                if abs(self.v) < 0.1:
+                    self.gear = self.cmd_gear
+            else:
+                acc_cmd, brk_cmd = 0.0, 0.0
+            self.acc_out += (acc_cmd - self.acc_out) * min(1.0, dt / p.accel_tau)
+            self.brk_out += (brk_cmd - self.brk_out) * min(1.0, dt / p.brake_tau)
+            drive = p.throttle_accel * self.acc_out if self.gear == 3 else 0.0
+            resist = p.brake_decel * self.brk_out + p.rolling + (1e3 if self.gear == 0 else 0.0)
+            v = self.v
+            if v == 0.0 and drive <= resist:
+                a = 0.0
+            else:
+                a = drive - resist * math.copysign(1.0, v if v != 0 else 1.0) - p.drag * v
+            v1 = v + a * dt
+            if v > 0 and v1 < 0 or (v == 0 and v1 < 0):
+                v1 = 0.0
+            self.v = v1
+            delta = max(-p.max_wheel_angle, min(p.max_wheel_angle, self.wheel / p.steering_ratio))
+            vm = 0.5 * (v + v1)
+            ds = vm * dt
+            dyaw = ds * math.tan(delta) / p.wheelbase
+            mid = self.yaw + 0.5 * dyaw
+            self.x += ds * math.cos(mid)
+            self.y += ds * math.sin(mid)
+            self.yaw = (self.yaw + dyaw + math.pi) % (2 * math.pi) - math.pi
+            self.trace.append((t, self.x, self.y, self.yaw, self.v))
+
+    def _encode(self, name: str, values: dict) -> can.Message:
+        m = self.db.get_message_by_name(name)
+        full = {s.name: values.get(s.name, 0) for s in m.signals}
+        return can.Message(arbitration_id=m.frame_id, data=m.encode(full, strict=False),
+                           is_extended_id=False)
+
+    def _report(self) -> None:
+        with self.lock:
+            if self.silent:
+                return
+            v_rep = self.v + (self.rng.normal(0.0, self.speed_noise) if self.speed_noise else 0.0)
+            msgs = [
+                self._encode("GLOBAL_RPT", {"PACMOD_STATUS": int(self.enabled),
+                                            "OVERRIDE_STATUS": int(self.override), **self.flags}),
+                self._encode("VEHICLE_SPEED_RPT", {"VEHICLE_SPEED": v_rep,
+                                                   "VEHICLE_SPEED_VALID": 1}),
+                self._encode("STEERING_RPT_1", {"MANUAL_INPUT": 0.0,
+                                                "COMMANDED_VALUE": self.cmd_wheel,
+                                                "OUTPUT_VALUE": self.wheel}),
+                self._encode("ACCEL_RPT", {"MANUAL_INPUT": 0.0, "COMMANDED_VALUE": self.cmd_acc,
+                                           "OUTPUT_VALUE": self.acc_out}),
+                self._encode("BRAKE_RPT", {"MANUAL_INPUT": 0.0, "COMMANDED_VALUE": self.cmd_brk,
+                                           "OUTPUT_VALUE": self.brk_out,
+                                           "BRAKE_ON_OFF": int(self.brk_out > 0.01)}),
+                self._encode("SHIFT_RPT", {"MANUAL_INPUT": 3, "COMMANDED_VALUE": self.cmd_gear,
+                                           "OUTPUT_VALUE": self.gear}),
+            ]
+        for m in msgs:
+            try:
+                self.bus.send(m)
+            except can.CanError:  # pragma: no cover - virtual bus closing
+                return
