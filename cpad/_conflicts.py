@@ -134,11 +134,11 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, query_rows: np.ndarray 
 
     if len(seg) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    lines = shapely.linestrings(np.stack([seg.p0, seg.p1], axis=1))
-    tree = shapely.STRtree(lines)
-    rmax = float(seg.radius.max())
+    tree = segment_tree(seg)
     rows = np.arange(len(seg)) if query_rows is None else np.asarray(query_rows, dtype=np.int64)
-    qi, qj = tree.query(lines[rows], predicate="dwithin", distance=seg.radius[rows] + rmax + margin)
+    # Box queries and an exact distance test in numpy: much faster than GEOS' dwithin per pair.
+    reach = seg.radius[rows] + float(seg.radius.max()) + margin
+    qi, qj = tree.query(expanded_boxes(seg.p0[rows], seg.p1[rows], reach))
     i, j = rows[qi], qj
     oi, oj = seg.owner[i], seg.owner[j]
     keep = (oi < oj) if query_rows is None else (oi != oj)
@@ -150,6 +150,23 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, query_rows: np.ndarray 
                          seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
     close = d < R
     return i[close], j[close]
+
+
+def segment_tree(seg: SegmentTable):
+    """A shapely STRtree over the segments (as line strings)."""
+    import shapely
+
+    return shapely.STRtree(shapely.linestrings(np.stack([seg.p0, seg.p1], axis=1)))
+
+
+def expanded_boxes(p0: np.ndarray, p1: np.ndarray, reach: np.ndarray | float):
+    """Axis-aligned boxes around segments, grown by ``reach`` [m]."""
+    import shapely
+
+    reach = np.broadcast_to(np.asarray(reach, dtype=float), (len(p0),))
+    lo = np.minimum(p0, p1) - reach[:, None]
+    hi = np.maximum(p0, p1) + reach[:, None]
+    return shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])
 
 
 def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin: float,

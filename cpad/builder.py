@@ -95,6 +95,7 @@ class Coordination:
     _user_hard: tuple = ()
     _user_priorities: Any = None
     _index: _Index | None = None
+    _cache: Any = None
 
     # -- queries ---------------------------------------------------------------------------
     @property
@@ -106,26 +107,35 @@ class Coordination:
         return not any(p.blocking for p in self.problems)
 
     def region(self, rid: int) -> ConflictRegion:
-        return self._region_by_id[rid]
-
-    @property
-    def _region_by_id(self) -> dict[int, ConflictRegion]:
-        return {r.id: r for r in self.regions}
+        return self._lookup()[0][rid]
 
     def regions_of(self, robot: RobotId) -> list[ConflictRegion]:
-        """Regions on ``robot``'s path, by where they start on it."""
-        return sorted((r for r in self.regions if robot in (r.a, r.b)),
-                      key=lambda r: r.interval(robot).lo)
+        """Regions on ``robot``'s path (or an obstacle's), by where they start on it."""
+        return list(self._lookup()[1].get(robot, ()))
 
     def sections_of(self, robot: RobotId) -> list[CriticalSection]:
         return self.sections.get(robot, [])
 
     def section(self, sid: int) -> CriticalSection:
-        for secs in self.sections.values():
-            for s in secs:
-                if s.id == sid:
-                    return s
-        raise KeyError(f"no critical section {sid}")
+        try:
+            return self._lookup()[2][sid]
+        except KeyError:
+            raise KeyError(f"no critical section {sid}") from None
+
+    def _lookup(self):
+        """(region by id, regions by robot in path order, section by id), cached; whatever
+        changes regions or sections sets ``_cache = None``."""
+        if self._cache is None:
+            by_id = {r.id: r for r in self.regions}
+            by_robot: dict[RobotId, list[ConflictRegion]] = {}
+            for r in self.regions:
+                by_robot.setdefault(r.a, []).append(r)
+                by_robot.setdefault(r.b, []).append(r)
+            for who, regs in by_robot.items():
+                regs.sort(key=lambda r, w=who: r.interval(w).lo)
+            secs = {s.id: s for v in self.sections.values() for s in v}
+            self._cache = (by_id, by_robot, secs)
+        return self._cache
 
     def hard_for(self, robot: RobotId) -> list[HardPrecedence]:
         """Resolved hard precedences (user and forced) that hold ``robot`` back."""
@@ -228,6 +238,7 @@ class Coordination:
             new_regions.append(reg)
             affected.add(reg.other(robot))
         self.regions.extend(new_regions)
+        self._cache = None
         prog = dict(progress or {})
         prog[robot] = 0.0
         _assign_priorities(self, new_regions, self._user_priorities, prog)
@@ -530,6 +541,8 @@ def _section_of_region(coord: Coordination, robot: RobotId, rid: int) -> Critica
 
 def _precedence_cycle(coord: Coordination, precs: list[HardPrecedence]):
     """A cycle of precedences with path order, as a list of (robot, s) events, or None."""
+    if not precs:
+        return None
     import networkx as nx
 
     g = nx.DiGraph()
@@ -560,11 +573,13 @@ def _precedence_cycle(coord: Coordination, precs: list[HardPrecedence]):
 def _finish(coord: Coordination, affected: set) -> None:
     """(Re)compute sections, checkpoints, problems, precedences and plans."""
     robots = list(coord.paths)
+    coord._cache = None
     next_id = max((s.id for secs in coord.sections.values() for s in secs), default=-1) + 1
     for r in robots:
         if r in affected or r not in coord.sections:
             coord.sections[r], next_id = _sections_for(coord, r, next_id)
-    by_id = coord._region_by_id
+    coord._cache = None
+    by_id = coord._lookup()[0]
 
     # Starts inside regions: the robot owns its whole first section from the start.
     problems: list[Problem] = []
