@@ -1,0 +1,162 @@
+"""Vectorised grid traversal (Amanatides & Woo's DDA, without the per-ray loop).
+
+A segment from ``(u0, v0)`` to ``(u1, v1)`` in *cell coordinates* (cell ``(i, j)`` covers
+``[i, i+1) x [j, j+1)``) passes through its start cell and then enters exactly one new cell at
+every crossing of a vertical (``u`` integer) or horizontal (``v`` integer) grid line. Along one
+ray those crossings form two arithmetic sequences in the segment parameter ``t``, and the cell
+entered at the k-th crossing is an affine function of k. So the cells of all rays come out of flat
+index arrays at once, without sorting: the grid update needs the *set* of cells of a scan, not
+their order; ``t`` is returned for the callers (ray casts) that need the order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["traverse", "free_cell_ids"]
+
+
+class _Axis:
+    """Per-ray description of the crossings of the integer lines of one axis ``a``.
+
+    The k-th crossing (k = 0 .. n-1) enters cell ``ia = ia0 + step * k`` along ``a``; there the
+    other coordinate is ``b = b_at0 + k * db_dk`` and the segment parameter ``t = t0 + k * dt``.
+    """
+
+    __slots__ = ("n", "ia0", "step", "b_at0", "db_dk", "t0", "dt")
+
+    def __init__(self, a0, a1, b0, b1):
+        fa0 = np.floor(a0)
+        da = a1 - a0
+        self.n = np.abs(np.floor(a1) - fa0).astype(np.int64)
+        pos = da > 0
+        self.step = np.where(pos, 1, -1).astype(np.int64)
+        first_boundary = fa0 + pos  # fa0 + 1 going up, fa0 going down
+        self.ia0 = (fa0 + np.where(pos, 1, -1)).astype(np.int64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.t0 = np.where(self.n > 0, (first_boundary - a0) / da, 0.0)
+            self.dt = np.where(self.n > 0, self.step / da, 0.0)
+        db = b1 - b0
+        self.b_at0 = b0 + self.t0 * db
+        self.db_dk = self.dt * db
+
+    def t_last(self) -> np.ndarray:
+        """Segment parameter of the last crossing (-1 where there is none)."""
+        return np.where(self.n > 0, self.t0 + (self.n - 1) * self.dt, -1.0)
+
+    def cells(self, counts: np.ndarray):
+        """(ray, k, ia, ib) for the first ``counts[ray]`` crossings of every ray."""
+        total = int(counts.sum())
+        ray = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+        starts = np.cumsum(counts) - counts
+        k = np.arange(total, dtype=np.int64) - starts[ray]
+        ia = self.ia0[ray] + self.step[ray] * k
+        ib = np.floor(self.b_at0[ray] + k * self.db_dk[ray]).astype(np.int64)
+        return ray, k, ia, ib
+
+
+def _prepare(u0, v0, u1, v1):
+    u1 = np.asarray(u1, dtype=float)
+    v1 = np.asarray(v1, dtype=float)
+    u0 = np.broadcast_to(np.asarray(u0, dtype=float), u1.shape)
+    v0 = np.broadcast_to(np.asarray(v0, dtype=float), u1.shape)
+    return u0, v0, u1, v1
+
+
+def traverse(u0, v0, u1, v1, *, with_start: bool = True):
+    """All cells that segments ``(u0, v0) -> (u1, v1)`` pass through, in cell coordinates.
+
+    Parameters
+    ----------
+    u0, v0, u1, v1 : float arrays of shape (R,) (the start may be scalars: one sensor origin)
+        Segment ends in cell units (``x / resolution`` in the grid frame).
+    with_start : bool
+        Include each ray's start cell (``t = 0``).
+
+    Returns
+    -------
+    ray, iu, iv, t : flat arrays
+        For every visited cell: the ray it belongs to, its cell indices and the segment parameter
+        ``t`` in [0, 1] at which the ray enters it. The end cell of each ray is included (it is
+        the cell entered last). A ray through an exact grid corner lists the cell after the
+        corner twice, which callers that deduplicate or take minima do not mind.
+    """
+    u0, v0, u1, v1 = _prepare(u0, v0, u1, v1)
+    ax = _Axis(u0, u1, v0, v1)
+    ay = _Axis(v0, v1, u0, u1)
+    rx, kx, ixu, ixv = ax.cells(ax.n)
+    ry, ky, iyv, iyu = ay.cells(ay.n)
+    tx = ax.t0[rx] + kx * ax.dt[rx]
+    ty = ay.t0[ry] + ky * ay.dt[ry]
+    rays, us, vs, ts = [rx, ry], [ixu, iyu], [ixv, iyv], [tx, ty]
+    if with_start:
+        rays.insert(0, np.arange(u1.size, dtype=np.int64))
+        us.insert(0, np.floor(u0).astype(np.int64))
+        vs.insert(0, np.floor(v0).astype(np.int64))
+        ts.insert(0, np.zeros(u1.size))
+    return np.concatenate(rays), np.concatenate(us), np.concatenate(vs), np.concatenate(ts)
+
+
+def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.ndarray:
+    """Flat ids of the cells entered at the crossings of the ``a`` axis, last one optionally left out.
+
+    Along one ray both the ``a`` index and the ``b`` coordinate of the k-th crossing are affine in
+    k, hence affine in the flat position ``g`` of that crossing in the output: the whole axis is a
+    few ``np.repeat`` of per-ray coefficients and one multiply-add on a shared ``arange``.
+    Coordinates are non-negative here (the caller shifts them into its window), so the cast to
+    int truncates as ``floor`` does.
+    """
+    fa0 = np.floor(a0)
+    da = a1 - a0
+    n = np.abs(np.floor(a1) - fa0).astype(np.int64)
+    has = n > 0
+    pos = da > 0
+    step = np.where(pos, 1.0, -1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = np.where(has, (fa0 + pos - a0) / da, 0.0)
+        dt = np.where(has, step / da, 0.0)
+    n = n - drop_last
+    db = dt * (b1 - b0)
+    b_at0 = b0 + t0 * (b1 - b0)
+    ia0 = fa0 + step
+    start = (np.cumsum(n) - n).astype(float)
+    g = np.arange(int(n.sum()), dtype=float)
+    b = (np.repeat(b_at0 - start * db, n) + g * np.repeat(db, n)).astype(np.int32)
+    a = (np.repeat(ia0 - start * step, n) + g * np.repeat(step, n)).astype(np.int32)
+    if b_stride != 1:
+        b *= b_stride
+    if a_stride != 1:
+        a *= a_stride
+    a += b
+    return a
+
+
+def _t_last(a0, a1) -> np.ndarray:
+    """Segment parameter of the last integer-line crossing of one axis (-1 where none)."""
+    fa0 = np.floor(a0)
+    n = np.abs(np.floor(a1) - fa0)
+    da = a1 - a0
+    pos = da > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (fa0 + pos + np.where(pos, 1.0, -1.0) * (n - 1) - a0) / da
+    return np.where(n > 0, t, -1.0)
+
+
+def free_cell_ids(u0, v0, u1, v1, width: int) -> np.ndarray:
+    """Flat ids ``iv * width + iu`` of the cells each segment passes through before its end cell.
+
+    The start cell is included unless it is the end cell. The end cell (where a hit is recorded,
+    or a max-range reading stops) is left out, as in OctoMap's ``computeRayKeys``. Coordinates
+    must be non-negative (cell units inside the caller's window). Ids repeat across rays; callers
+    deduplicate (the once-per-scan rule).
+    """
+    u0, v0, u1, v1 = _prepare(u0, v0, u1, v1)
+    # The end cell is entered at the last crossing of whichever axis crosses last: drop that one.
+    tlx, tly = _t_last(u0, u1), _t_last(v0, v1)
+    drop_x = (tlx >= 0) & (tlx >= tly)
+    drop_y = (tly >= 0) & ~drop_x
+    ids_x = _axis_ids(u0, u1, v0, v1, drop_x, 1, width)
+    ids_y = _axis_ids(v0, v1, u0, u1, drop_y, width, 1)
+    keep = (tlx >= 0) | (tly >= 0)
+    start = (v0[keep].astype(np.int32) * width + u0[keep].astype(np.int32)).astype(np.int32)
+    return np.concatenate([start, ids_x, ids_y])

@@ -1,0 +1,594 @@
+"""The Bayesian occupancy grid: log-odds updates from 2D range scans, static versus moving.
+
+Two per-cell layers, after Wolf & Sukhatme (2005, "Mobile robot simultaneous localization and
+mapping in dynamic environments"):
+
+* the **static layer** ``L_s``: log-odds that a static obstacle occupies the cell, updated with
+  OctoMap's inverse sensor model (hit ``+logit(p_hit)``, miss ``+logit(p_miss)``, clamped);
+* the **dynamic layer** ``L_d``: log-odds that a *moving* object occupies the cell now.
+
+A hit is evidence of motion rather than of an obstacle when it falls where the static layer is
+confidently free (``P_s <= free_confidence``, observed, and no static-occupied cell within
+``static_margin`` cells: the blur of walls under noise and grazing rays must not read as motion),
+or where the dynamic layer already says "moving" and the static layer does not say "occupied".
+Such a hit raises ``L_d`` and leaves the static layer almost untouched (``absorb`` of a hit, so an
+object that parks for long enough does join the static map); any other hit is a static hit and
+lowers ``L_d``; a miss lowers both. Cells that are moving in the current scan are grouped into
+connected components, each one becoming a :class:`cpad.Observation`.
+
+Each scan updates a cell at most once: the cells crossed by beams are misses, the cells of beam
+endpoints are hits, and a cell that is both is a hit (occupied wins). Readings at or beyond
+``max_range`` clear their beam up to ``max_range`` without marking a hit.
+
+Bad readings follow REP 117 (ROS' rule for laser scans), and are dropped, counted in the update's
+``dropped``: NaN (an invalid measurement), negative or ``-inf`` (too close / invalid) and readings
+below ``min_range``. ``+inf`` means "no return within range" and clears to ``max_range``.
+Malformed input (shapes, lengths, non-finite angles or pose, a pose outside the grid) raises a
+``ValueError`` naming the field and value. Beams that leave the grid are cut at its edge (a cut
+beam marks no hit).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cpad.types import Observation
+
+from ._raycast import free_cell_ids
+from .spec import GridSpec, as_points
+from .static_map import StaticMap, _exit_parameter
+
+__all__ = ["SensorModel", "DynamicModel", "Scan", "ScanUpdate", "OccupancyGrid", "logit",
+           "expit"]
+
+log = logging.getLogger(__name__)
+
+
+def logit(p: float) -> float:
+    """log(p / (1 - p))."""
+    return math.log(p / (1.0 - p))
+
+
+def expit(x):
+    """Inverse of :func:`logit` (array-friendly)."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=float)))
+
+
+def _check_prob(name: str, p: float) -> float:
+    if not (isinstance(p, (int, float)) and 0.0 < p < 1.0):
+        raise ValueError(f"{name} must be a probability in (0, 1), got {p!r}")
+    return float(p)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorModel:
+    """Inverse sensor model of the static layer (OctoMap's defaults).
+
+    ``p_hit`` / ``p_miss``: P(occupied) given a hit / a pass-through; ``p_min`` / ``p_max``: the
+    clamping bounds that keep the map able to change; ``occupied_threshold``: above it a cell is
+    occupied.
+    """
+
+    p_hit: float = 0.7
+    p_miss: float = 0.4
+    p_min: float = 0.12
+    p_max: float = 0.97
+    occupied_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        for n in ("p_hit", "p_miss", "p_min", "p_max", "occupied_threshold"):
+            _check_prob(n, getattr(self, n))
+        if not self.p_hit > 0.5 > self.p_miss:
+            raise ValueError(f"need p_hit > 0.5 > p_miss, got {self.p_hit}, {self.p_miss}")
+        if not self.p_min < self.occupied_threshold < self.p_max:
+            raise ValueError("need p_min < occupied_threshold < p_max, got "
+                             f"{self.p_min}, {self.occupied_threshold}, {self.p_max}")
+
+    @property
+    def l_hit(self) -> float:
+        return logit(self.p_hit)
+
+    @property
+    def l_miss(self) -> float:
+        return logit(self.p_miss)
+
+    @property
+    def l_min(self) -> float:
+        return logit(self.p_min)
+
+    @property
+    def l_max(self) -> float:
+        return logit(self.p_max)
+
+
+@dataclass(frozen=True, slots=True)
+class DynamicModel:
+    """Static-versus-moving model and the grouping of moving cells into observations.
+
+    Parameters
+    ----------
+    free_confidence : float
+        A hit is a candidate for motion where the static P(occupied) is at most this (and the cell
+        was observed). The default needs three misses from "unknown" with ``p_miss = 0.4``.
+    static_margin : int
+        Cells around a candidate that must not be static-occupied [cells].
+    p_moving_hit, p_static_hit, p_miss : float
+        Inverse model of the dynamic layer: P(moving) after a motion hit, after a static hit and
+        after a pass-through.
+    p_min, p_max : float
+        Clamping of the dynamic layer.
+    absorb : float
+        Fraction of a static hit that a motion hit still adds to the static layer, so that an
+        object that stops and stays is mapped after about ``|logit(free_confidence)| /
+        (absorb * l_hit)`` scans. 0 never maps stopped objects.
+    cluster_gap : float
+        Moving cells closer than this [m] belong to the same object.
+    min_cells : int
+        Smallest component reported as an observation [cells]; smaller ones are taken as noise
+        (kept out of the static map all the same).
+    """
+
+    free_confidence: float = 0.25
+    static_margin: int = 1
+    p_moving_hit: float = 0.9
+    p_static_hit: float = 0.3
+    p_miss: float = 0.1
+    p_min: float = 0.12
+    p_max: float = 0.97
+    absorb: float = 0.1
+    cluster_gap: float = 0.1
+    min_cells: int = 2
+
+    def __post_init__(self) -> None:
+        for n in ("free_confidence", "p_moving_hit", "p_static_hit", "p_miss", "p_min", "p_max"):
+            _check_prob(n, getattr(self, n))
+        if not self.free_confidence < 0.5:
+            raise ValueError(f"free_confidence must be below 0.5, got {self.free_confidence}")
+        if not self.p_moving_hit > 0.5:
+            raise ValueError(f"p_moving_hit must be above 0.5, got {self.p_moving_hit}")
+        if int(self.static_margin) != self.static_margin or self.static_margin < 0:
+            raise ValueError(f"static_margin must be a non-negative integer, got {self.static_margin!r}")
+        if int(self.min_cells) != self.min_cells or self.min_cells < 1:
+            raise ValueError(f"min_cells must be a positive integer, got {self.min_cells!r}")
+        if not (0.0 <= self.absorb <= 1.0):
+            raise ValueError(f"absorb must be in [0, 1], got {self.absorb!r}")
+        if not (math.isfinite(self.cluster_gap) and self.cluster_gap >= 0):
+            raise ValueError(f"cluster_gap must be a non-negative length [m], got {self.cluster_gap!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Scan:
+    """One planar range scan, as sim2d's lidar gives it.
+
+    ``pose = (x, y, yaw)`` of the sensor in the world [m, m, rad]; ``angles`` (N,) [rad] relative
+    to the sensor's heading; ``ranges`` (N,) [m]; ``max_range`` [m]; ``t`` [s].
+    """
+
+    t: float
+    pose: tuple[float, float, float]
+    angles: np.ndarray
+    ranges: np.ndarray
+    max_range: float
+
+    @classmethod
+    def from_tuple(cls, scan) -> "Scan":
+        """From ``(t, pose, angles, ranges, max_range)``."""
+        if isinstance(scan, Scan):
+            return scan
+        try:
+            t, pose, angles, ranges, max_range = scan
+        except (TypeError, ValueError):
+            raise ValueError("a scan must be a Scan or a (t, pose, angles, ranges, max_range) "
+                             f"tuple, got {type(scan).__name__}") from None
+        return cls(float(t), tuple(pose), np.asarray(angles), np.asarray(ranges), float(max_range))
+
+
+class _WindowCells:
+    """Row-major grid ids of the True cells of a scan-window mask, computed when first asked."""
+
+    __slots__ = ("_mask", "_v0", "_u0", "_ww", "_width", "_ids")
+
+    def __init__(self, mask: np.ndarray, v0: int, u0: int, ww: int, width: int) -> None:
+        self._mask, self._v0, self._u0, self._ww, self._width = mask, v0, u0, ww, width
+        self._ids = None
+
+    def ids(self) -> np.ndarray:
+        if self._ids is None:
+            lid = np.flatnonzero(self._mask)
+            self._ids = (lid // self._ww + self._v0) * self._width + (lid % self._ww + self._u0)
+            self._mask = None
+        return self._ids
+
+
+@dataclass(frozen=True, eq=False)
+class ScanUpdate:
+    """What one :meth:`OccupancyGrid.insert_scan` did.
+
+    ``hit_cells`` / ``free_cells``: row-major ids of the cells updated as hits / misses;
+    ``moving_cells``: ids of the hit cells in reported moving objects; ``observations``: one
+    :class:`cpad.Observation` per moving object; ``dropped``: beams dropped, by reason.
+    """
+
+    t: float
+    n_beams: int
+    hit_cells: np.ndarray
+    _free: _WindowCells = field(repr=False)
+    moving_cells: np.ndarray
+    observations: list[Observation]
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def free_cells(self) -> np.ndarray:
+        return self._free.ids()
+
+    @property
+    def n_dropped(self) -> int:
+        return sum(self.dropped.values())
+
+
+class OccupancyGrid:
+    """A 2D Bayesian occupancy grid that maps static obstacles and reports moving ones.
+
+    Parameters
+    ----------
+    spec : GridSpec
+        Resolution, size and origin.
+    sensor : SensorModel
+        Static layer's inverse sensor model (OctoMap's defaults).
+    dynamic : DynamicModel
+        Static-versus-moving model.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from occupancy import GridSpec, OccupancyGrid
+    >>> g = OccupancyGrid(GridSpec.from_bounds(-5, -5, 5, 5, 0.05))
+    >>> angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    >>> up = g.insert_scan((0.0, 0.0, 0.0), angles, np.full(360, 2.0), 10.0, t=0.0)
+    >>> bool(g.is_free([(1.0, 0.0)])[0]), bool(g.is_free([(2.0, 0.0)])[0])
+    (True, False)
+    """
+
+    def __init__(self, spec: GridSpec, sensor: SensorModel | None = None,
+                 dynamic: DynamicModel | None = None) -> None:
+        if not isinstance(spec, GridSpec):
+            raise TypeError(f"spec must be a GridSpec, got {type(spec).__name__}")
+        self.spec = spec
+        self.sensor = sensor or SensorModel()
+        self.dynamic = dynamic or DynamicModel()
+        self._ls = np.zeros(spec.shape, dtype=np.float32)
+        self._ld = np.zeros(spec.shape, dtype=np.float32)
+        self._observed = np.zeros(spec.shape, dtype=bool)
+        self.n_scans = 0
+        self._version = 0
+        self._snapshot: tuple[int, StaticMap] | None = None
+        self.last_update: ScanUpdate | None = None
+
+    # --- constructors -------------------------------------------------------------------------
+    @classmethod
+    def from_map(cls, static_map: StaticMap, sensor: SensorModel | None = None,
+                 dynamic: DynamicModel | None = None) -> "OccupancyGrid":
+        """A grid that starts from a known static map (probabilities clamped to the model)."""
+        g = cls(static_map.spec, sensor, dynamic)
+        s = g.sensor
+        p = np.clip(np.asarray(static_map.probability, dtype=float), s.p_min, s.p_max)
+        g._ls[...] = np.where(static_map.observed, np.log(p / (1 - p)), 0.0)
+        g._observed[...] = static_map.observed
+        g._version += 1
+        return g
+
+    def copy(self) -> "OccupancyGrid":
+        g = OccupancyGrid(self.spec, self.sensor, self.dynamic)
+        g._ls[...] = self._ls
+        g._ld[...] = self._ld
+        g._observed[...] = self._observed
+        g.n_scans = self.n_scans
+        g._version = self._version
+        return g
+
+    # --- read access --------------------------------------------------------------------------
+    @property
+    def logodds(self) -> np.ndarray:
+        """(H, W) float32 static log-odds (read-only view)."""
+        v = self._ls.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def dynamic_logodds(self) -> np.ndarray:
+        """(H, W) float32 log-odds that a moving object is in the cell (read-only view)."""
+        v = self._ld.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def observed(self) -> np.ndarray:
+        """(H, W) bool: cells with at least one measurement (read-only view)."""
+        v = self._observed.view()
+        v.setflags(write=False)
+        return v
+
+    def probability(self) -> np.ndarray:
+        """(H, W) float32 static P(occupied)."""
+        return (1.0 / (1.0 + np.exp(-self._ls))).astype(np.float32)
+
+    def static_map(self) -> StaticMap:
+        """A frozen copy of the static map now (cached until the next update)."""
+        if self._snapshot is None or self._snapshot[0] != self._version:
+            sm = StaticMap(self.spec, self.probability(), self._observed,
+                           self.sensor.occupied_threshold)
+            self._snapshot = (self._version, sm)
+        return self._snapshot[1]
+
+    # planner-facing shortcuts (on the current static snapshot)
+    def world_to_cell(self, points) -> np.ndarray:
+        return self.spec.world_to_cell(points)
+
+    def cell_to_world(self, cells) -> np.ndarray:
+        return self.spec.cell_to_world(cells)
+
+    def is_free(self, points, radius: float = 0.0, *, unknown_is_free: bool = False) -> np.ndarray:
+        """See :meth:`StaticMap.is_free`."""
+        return self.static_map().is_free(points, radius, unknown_is_free=unknown_is_free)
+
+    def clearance(self, points, *, unknown_is_free: bool = False) -> np.ndarray:
+        """See :meth:`StaticMap.clearance`."""
+        return self.static_map().clearance(points, unknown_is_free=unknown_is_free)
+
+    def inflated_free(self, radius: float, unknown_is_free: bool = False) -> np.ndarray:
+        """See :meth:`StaticMap.inflated_free`."""
+        return self.static_map().inflated_free(radius, unknown_is_free)
+
+    def cast_rays(self, origins, angles, max_range: float, *,
+                  unknown_is_occupied: bool = False) -> np.ndarray:
+        """See :meth:`StaticMap.cast_rays`."""
+        return self.static_map().cast_rays(origins, angles, max_range,
+                                           unknown_is_occupied=unknown_is_occupied)
+
+    # --- updates ------------------------------------------------------------------------------
+    def insert_scan(self, pose, angles=None, ranges=None, max_range: float | None = None, *,
+                    t: float | None = None, min_range: float = 0.0) -> ScanUpdate:
+        """Fuse one 2D range scan.
+
+        Parameters
+        ----------
+        pose : (x, y, yaw) or Scan or (t, pose, angles, ranges, max_range)
+            Sensor pose in the world [m, m, rad]; or a whole scan (then leave the rest out).
+        angles : (N,) array [rad]
+            Beam directions relative to the sensor heading.
+        ranges : (N,) array [m]
+            Measured ranges (bad values: see the module's drop rules).
+        max_range : float
+            The sensor's maximum range [m].
+        t : float, optional
+            Time of the scan [s], stamped on the observations (default: the scan count).
+        min_range : float
+            Readings below it are dropped [m].
+
+        Returns
+        -------
+        ScanUpdate
+        """
+        if angles is None and ranges is None and max_range is None:
+            scan = Scan.from_tuple(pose)
+            pose, angles, ranges, max_range = scan.pose, scan.angles, scan.ranges, scan.max_range
+            t = scan.t if t is None else t
+        if angles is None or ranges is None or max_range is None:
+            raise ValueError("insert_scan needs pose, angles, ranges and max_range (or one Scan)")
+        x, y, yaw = _check_pose(pose)
+        ang = np.asarray(angles, dtype=float)
+        rng = np.asarray(ranges, dtype=float)
+        if ang.ndim != 1 or rng.ndim != 1:
+            raise ValueError(f"angles and ranges must be 1-D, got shapes {ang.shape} and {rng.shape}")
+        if ang.shape != rng.shape:
+            raise ValueError(f"angles ({ang.size}) and ranges ({rng.size}) differ in length")
+        if not np.isfinite(ang).all():
+            i = int(np.flatnonzero(~np.isfinite(ang))[0])
+            raise ValueError(f"angles[{i}] is not finite: {ang[i]!r}")
+        max_range = float(max_range)
+        if not (math.isfinite(max_range) and max_range > 0):
+            raise ValueError(f"max_range must be a positive finite number [m], got {max_range!r}")
+        min_range = float(min_range)
+        if not (math.isfinite(min_range) and 0 <= min_range < max_range):
+            raise ValueError(f"min_range must be in [0, max_range), got {min_range!r}")
+        if t is None:
+            t = float(self.n_scans)
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite, got {t!r}")
+        spec = self.spec
+        res = spec.resolution
+        sensor_g = spec.to_grid_frame([(x, y)])[0] / res
+        su, sv = float(sensor_g[0]), float(sensor_g[1])
+        if not (0 <= su < spec.width and 0 <= sv < spec.height):
+            raise ValueError(f"pose ({x:.3f}, {y:.3f}) lies outside the grid "
+                             f"(origin {spec.origin[:2]}, {spec.width * res:.3f} x "
+                             f"{spec.height * res:.3f} m)")
+
+        # Drop rules (REP 117), then the clearing length of every kept beam.
+        with np.errstate(invalid="ignore"):
+            nan = np.isnan(rng)
+            neg = ~nan & (rng < 0)
+            short = ~nan & ~neg & (rng < min_range)
+        keep = ~(nan | neg | short)
+        dropped = {k: int(v.sum()) for k, v in
+                   (("nan", nan), ("negative", neg), ("below_min_range", short)) if v.any()}
+        ang, rng = ang[keep], rng[keep]
+        is_hit = rng < max_range  # +inf and >= max_range: no return, clear only
+        length = np.where(is_hit, rng, max_range) / res  # [cells]
+        theta = ang + (yaw - spec.origin[2])
+        d = np.column_stack([np.cos(theta) * length, np.sin(theta) * length])
+        t_exit = _exit_parameter(np.array([[su, sv]]), d, spec.width, spec.height)
+        cut = t_exit < 1.0
+        is_hit &= ~cut
+        scale = np.minimum(t_exit, 1.0)
+        eu = su + d[:, 0] * scale
+        ev = sv + d[:, 1] * scale
+        n_out = int(cut.sum())
+        if n_out:
+            log.debug("%d beams cut at the grid's edge", n_out)
+
+        # Work in the scan's window so the cost does not grow with the map.
+        u_lo = int(math.floor(min(su, eu.min(initial=su))))
+        v_lo = int(math.floor(min(sv, ev.min(initial=sv))))
+        u_hi = min(int(math.floor(max(su, eu.max(initial=su)))), spec.width - 1)
+        v_hi = min(int(math.floor(max(sv, ev.max(initial=sv)))), spec.height - 1)
+        u_lo, v_lo = max(u_lo, 0), max(v_lo, 0)
+        ww, wh = u_hi - u_lo + 1, v_hi - v_lo + 1
+        lu0, lv0 = su - u_lo, sv - v_lo
+        leu = np.clip(eu - u_lo, 0.0, np.nextafter(ww, 0))
+        lev = np.clip(ev - v_lo, 0.0, np.nextafter(wh, 0))
+        free_ids = free_cell_ids(lu0, lv0, leu, lev, ww)
+        hit_local = (lev[is_hit].astype(np.int64) * ww + leu[is_hit].astype(np.int64))
+        hit_mask = np.zeros(ww * wh, dtype=bool)
+        hit_mask[hit_local] = True
+        free_mask = np.zeros(ww * wh, dtype=bool)
+        free_mask[free_ids] = True
+        free_mask &= ~hit_mask  # occupied wins
+        hit_l = np.flatnonzero(hit_mask)
+        hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
+
+        moving_hit = self._classify_hits(hit_g)
+        window = (slice(v_lo, v_lo + wh), slice(u_lo, u_lo + ww))
+        self._apply(window, free_mask.reshape(wh, ww), hit_mask.reshape(wh, ww),
+                    hit_l[~moving_hit], hit_l[moving_hit])
+        moving_g = hit_g[moving_hit]
+        observations, reported = self._group(moving_g, t)
+        self.n_scans += 1
+        self._version += 1
+        n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
+        if n_cut_hits:
+            dropped["hit_beyond_grid_edge"] = n_cut_hits
+        up = ScanUpdate(t, int(keep.size), hit_g, _WindowCells(free_mask, v_lo, u_lo, ww,
+                                                                spec.width),
+                        reported, observations, dropped)
+        self.last_update = up
+        return up
+
+    def _classify_hits(self, hit_g: np.ndarray) -> np.ndarray:
+        """Which hit cells are evidence of motion (see the module docstring)."""
+        if hit_g.size == 0:
+            return np.zeros(0, dtype=bool)
+        dm, sm = self.dynamic, self.sensor
+        ls = self._ls.ravel()
+        ld = self._ld.ravel()
+        obs = self._observed.ravel()
+        l_s = ls[hit_g]
+        confident_free = obs[hit_g] & (l_s <= logit(dm.free_confidence))
+        m = dm.static_margin
+        if m > 0:
+            W, H = self.spec.width, self.spec.height
+            iy, ix = hit_g // W, hit_g % W
+            neigh = np.full(hit_g.size, -np.inf, dtype=np.float32)
+            for dy in range(-m, m + 1):
+                yy = np.clip(iy + dy, 0, H - 1) * W
+                for dx in range(-m, m + 1):
+                    neigh = np.maximum(neigh, ls[yy + np.clip(ix + dx, 0, W - 1)])
+            confident_free &= neigh <= logit(sm.occupied_threshold)
+        still_moving = (ld[hit_g] > 0.0) & (l_s <= logit(sm.occupied_threshold))
+        return confident_free | still_moving
+
+    def _apply(self, window, free_w: np.ndarray, hit_w: np.ndarray, static_l: np.ndarray,
+               moving_l: np.ndarray) -> None:
+        """Update both layers inside the scan's window: dense arithmetic on the window (cheaper
+        than scattering ~1e5 free cells), the values stay within their clamping bounds."""
+        sm, dm = self.sensor, self.dynamic
+        f32 = np.float32
+        ls = self._ls[window]
+        ld = self._ld[window]
+        delta_s = free_w.astype(f32) * f32(sm.l_miss)
+        delta_d = free_w.astype(f32) * f32(logit(dm.p_miss))
+        ds, dd = delta_s.ravel(), delta_d.ravel()
+        ds[static_l] = sm.l_hit
+        dd[static_l] = logit(dm.p_static_hit)
+        ds[moving_l] = dm.absorb * sm.l_hit
+        dd[moving_l] = logit(dm.p_moving_hit)
+        ls += delta_s
+        np.clip(ls, f32(sm.l_min), f32(sm.l_max), out=ls)
+        ld += delta_d
+        np.clip(ld, f32(logit(dm.p_min)), f32(logit(dm.p_max)), out=ld)
+        obs = self._observed[window]
+        obs |= free_w
+        obs |= hit_w
+
+    def _group(self, moving_g: np.ndarray, t: float) -> tuple[list[Observation], np.ndarray]:
+        """Connected components of moving cells -> observations (and the cells reported)."""
+        if moving_g.size == 0:
+            return [], moving_g
+        from scipy import ndimage
+
+        spec, dm = self.spec, self.dynamic
+        W = spec.width
+        iy, ix = moving_g // W, moving_g % W
+        gap = int(math.ceil(dm.cluster_gap / spec.resolution - 1e-9))
+        pad = gap + 1
+        y0, x0 = iy.min() - pad, ix.min() - pad
+        img = np.zeros((iy.max() - y0 + pad + 1, ix.max() - x0 + pad + 1), dtype=bool)
+        img[iy - y0, ix - x0] = True
+        joined = ndimage.binary_dilation(img, iterations=gap) if gap > 0 else img
+        labels, n = ndimage.label(joined, structure=np.ones((3, 3), dtype=bool))
+        lab = labels[iy - y0, ix - x0]
+        counts = np.bincount(lab, minlength=n + 1)
+        good = counts[lab] >= dm.min_cells
+        if not good.any():
+            return [], moving_g[:0]
+        lab, cells = lab[good], np.column_stack([ix[good], iy[good]])
+        centres = spec.cell_to_world(cells)
+        k = counts.copy()
+        k[k == 0] = 1
+        cx = np.bincount(lab, centres[:, 0], minlength=n + 1) / k
+        cy = np.bincount(lab, centres[:, 1], minlength=n + 1) / k
+        r = np.hypot(centres[:, 0] - cx[lab], centres[:, 1] - cy[lab])
+        rmax = np.zeros(n + 1)
+        np.maximum.at(rmax, lab, r)
+        obs = [Observation(t, (float(cx[i]), float(cy[i])), float(2 * rmax[i] + spec.resolution))
+               for i in np.unique(lab)]
+        return obs, moving_g[good]
+
+    def mark_observations(self, observations, *, p_moving: float | None = None) -> np.ndarray:
+        """Mark moving objects seen by another sensor (e.g. perception) in the dynamic layer.
+
+        Every cell whose centre lies within ``size / 2`` of an observation's position gets the
+        evidence of a motion hit, so the next scans treat hits there as motion even where the
+        static layer is not yet confident. The static layer is not changed. Returns the ids of
+        the cells marked.
+        """
+        dm = self.dynamic
+        l_add = logit(_check_prob("p_moving", p_moving) if p_moving is not None else dm.p_moving_hit)
+        ids = []
+        spec = self.spec
+        for o in observations:
+            if not isinstance(o, Observation):
+                raise TypeError(f"expected cpad.Observation, got {type(o).__name__}")
+            r = max(o.size / 2.0, spec.resolution / 2.0)
+            n = int(math.ceil(r / spec.resolution)) + 1
+            c = spec.world_to_cell([o.position])[0]
+            gx, gy = np.meshgrid(np.arange(c[0] - n, c[0] + n + 1), np.arange(c[1] - n, c[1] + n + 1))
+            cells = np.column_stack([gx.ravel(), gy.ravel()])
+            cells = cells[spec.contains_cells(cells)]
+            if cells.size == 0:
+                continue
+            centres = spec.cell_to_world(cells)
+            near = np.hypot(*(centres - o.position).T) <= r
+            ids.append(spec.flat_ids(cells[near]))
+        if not ids:
+            return np.zeros(0, dtype=np.int64)
+        ids = np.unique(np.concatenate(ids))
+        ld = self._ld.ravel()
+        ld[ids] = np.clip(ld[ids] + l_add, logit(dm.p_min), logit(dm.p_max))
+        self._version += 1
+        return ids
+
+
+def _check_pose(pose) -> tuple[float, float, float]:
+    try:
+        p = tuple(float(v) for v in pose)
+    except (TypeError, ValueError):
+        raise ValueError(f"pose must be (x, y, yaw), got {pose!r}") from None
+    if len(p) != 3 or not all(math.isfinite(v) for v in p):
+        raise ValueError(f"pose must be three finite numbers (x, y, yaw), got {pose!r}")
+    return p
