@@ -7,10 +7,10 @@
 - :class:`PathFollower`: pure pursuit with a speed-scaled lookahead and a speed controller that
   respects acceleration and deceleration limits and stops exactly at a stop point.
 
-The stop profile is exact for the discrete controller: with step ``dt`` and deceleration
-``d``, the highest speed from which braking by ``d*dt`` per step covers at most ``r`` metres is
-``sqrt((d*dt/2)**2 + 2*d*r) - d*dt/2``, capped by ``r/dt`` for the last step. Following it
-never needs more than ``d`` and never passes the stop point.
+The stop profile is exact for the discrete controller: :func:`stop_speed` is the highest speed
+from which braking by ``d*dt`` per step (step ``dt``, deceleration ``d``) covers at most the
+remaining distance (about ``sqrt(2*d*r)`` far from the stop, ``r/dt`` in the last step).
+Following it never needs more than ``d`` and never passes the stop point.
 
 Reference: R. C. Coulter, "Implementation of the Pure Pursuit Path Tracking Algorithm",
 CMU-RI-TR-92-01 (1992) — curvature ``2 sin(alpha) / L_d`` towards a point ``L_d`` ahead.
@@ -42,8 +42,17 @@ def stop_speed(remaining: float, decel: float, dt: float) -> float:
     ``decel`` [m/s^2]) stops within ``remaining`` [m]; 0 when ``remaining <= 0``."""
     if remaining <= 0.0:
         return 0.0
-    c = 0.5 * decel * dt
-    return min(math.sqrt(c * c + 2.0 * decel * remaining) - c, remaining / dt)
+    # braking from v covers dt * sum_k max(v - k*a, 0) with a = decel*dt; with n full
+    # decrements that is dt * ((n+1) v - a n (n+1) / 2). Invert it for the largest v.
+    a = decel * dt
+    q = remaining / dt
+    n = int((math.sqrt(1.0 + 8.0 * q / a) - 1.0) * 0.5)
+    # guard the integer part against rounding at the breakpoints
+    while n > 0 and a * n * (n + 1) * 0.5 > q:
+        n -= 1
+    while a * (n + 1) * (n + 2) * 0.5 <= q:
+        n += 1
+    return q / (n + 1) + 0.5 * a * n
 
 
 def _check_positive(name: str, v: float, *, allow_inf: bool = False) -> float:

@@ -54,6 +54,7 @@ class SimVehicle:
         self._v = 0.0        # [m/s] longitudinal speed (wheel odometry)
         self._w = 0.0        # [rad/s] yaw rate
         self._steer = 0.0    # [rad] steering angle (bicycle)
+        self._cmd = (0.0, 0.0)  # [m/s] body velocity set for the current step
         self._state = _S.IDLE
         self._follower: PathFollower | None = None
         self._path: Path | None = None
@@ -142,6 +143,7 @@ class SimVehicle:
         """Stop at once and refuse further commands; the body stays in the world as an
         obstacle. Safe to call any number of times."""
         self._v = self._w = 0.0
+        self._cmd = (0.0, 0.0)
         self._body.velocity = (0.0, 0.0)
         self._body.angular_velocity = 0.0
         self._state = _S.CLOSED
@@ -220,7 +222,8 @@ class SimVehicle:
         self._v, self._w = v, w
         h = self._yaw + 0.5 * w * dt  # midpoint heading: exact for straight lines, 2nd order on arcs
         body = self._body
-        body.velocity = (v * math.cos(h), v * math.sin(h))
+        self._cmd = (v * math.cos(h), v * math.sin(h))
+        body.velocity = self._cmd
         body.angular_velocity = w
 
     def _observe(self, dt: float) -> None:

@@ -116,6 +116,7 @@ class World:
         space = pymunk.Space()
         space.gravity = (0.0, 0.0)
         space.damping = 1.0
+        space.collision_slop = 0.005  # [m] allowed overlap: contacts are ground truth, keep it tight
         self._space = space
         self._step = 0
         self._t_next = 0.0
@@ -402,13 +403,15 @@ class World:
         self._t_next = (self._step + 1) * dt
         self._new_contacts = []
         self._fresh_scans = []
-        for sp in self._spawners:
-            while sp.due(t):
-                walker = RouteWalker(sp.route, rng=sp.child_rng(), **sp.kwargs)
-                self._schedule(walker, sp.radius, t, sp, "person")
         pend = self._people_pending
         while pend and pend[0].start <= t + 1e-9:
             self._activate(pend.pop(0), t)
+        for sp in self._spawners:
+            while sp.due(t):
+                walker = RouteWalker(sp.route, rng=sp.child_rng(), **sp.kwargs)
+                pid = self._next_pid
+                self._next_pid += 1
+                self._activate(_Person(pid, walker, sp.radius, t, sp, "person"), t)
         for veh in self._vlist:
             veh._control(dt)
         gone = []
@@ -425,13 +428,22 @@ class World:
         self._space.step(dt)
         self._step += 1
         for veh in self._vlist:
+            # pymunk moves bodies before it solves contacts, and the controller overwrites the
+            # solved velocity next step; apply the solver's correction to this step's motion so
+            # that a robot pushing into something is stopped by it instead of sinking in.
+            body = veh._body
+            vel = body.velocity
+            cx, cy = veh._cmd
+            if vel.x != cx or vel.y != cy:
+                p = body.position
+                body.position = (p.x + (vel.x - cx) * dt, p.y + (vel.y - cy) * dt)
             veh._observe(dt)
         if self._lidars:
             k = self._step
             space = self._space
             tn = self.t
             for veh, lid in self._lidars:
-                if (k + lid.phase) % lid.every == 0:
+                if (k - 1 + lid.phase) % lid.every == 0:
                     self._fresh_scans.append(lid.scan(space, veh.id, tn, veh._x, veh._y, veh._yaw))
 
     def run(self, duration: float) -> None:
