@@ -1,0 +1,252 @@
+"""The camera pipeline: detector → blobs → classifier → correspondence → ground projection,
+with the classifier's verdicts fed back to the detector's learning rates (CyberScout Fig. 1).
+
+:class:`CameraPipeline` works frame by frame; :class:`VideoSource` is the observation source
+(plugin name ``"camera"``) that reads a video file and yields ``list[cpad.Observation]``
+batches in world coordinates.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Iterator
+
+import numpy as np
+
+from cpad import Observation
+
+from .classifier import CLASSES, SequenceClassifier, SilhouetteClassifier
+from .detector import Blob, BlobParams, DetectorParams, MultimodalBackground, Verdict, find_blobs
+from .ground import GroundProjection
+from .tracker import Tracker, TrackerParams, appearance
+
+__all__ = ["PipelineParams", "FrameResult", "CameraPipeline", "VideoSource",
+           "default_model_path", "load_default_models"]
+
+log = logging.getLogger(__name__)
+
+MODEL_FILE = "silhouette_v1.npz"
+
+
+def default_model_path() -> str:
+    """Path of the classifier shipped in ``perception/models/``."""
+    return str(resources.files("perception") / "models" / MODEL_FILE)
+
+
+def load_default_models(path: str | os.PathLike | None = None
+                        ) -> tuple[SilhouetteClassifier, SequenceClassifier | None]:
+    clf = SilhouetteClassifier.load(path or default_model_path())
+    seq = clf.info.get("sequence")
+    return clf, SequenceClassifier.from_dict(seq) if seq else None
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineParams:
+    detector: DetectorParams = field(default_factory=DetectorParams)
+    blobs: BlobParams = field(default_factory=BlobParams)
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+    background: str = "multimodal"   # or "mog2": OpenCV's MOG2 (3 mixtures), a baseline
+    feedback: bool = True            # classifier verdicts steer the detector's learning rates
+    drop_rejected: bool = True       # rejected blobs are not reported as objects
+    confident_gap: float = 0.3       # an accepted chip with top-two gap >= this is confident
+    moving_speed: float = 0.3        # [px/frame] a track this fast counts as moving
+    warmup: int = 10                 # frames before anything is reported (model settling)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FrameResult:
+    """What one frame gave: every blob, its image label (``None`` = rejected, or no
+    classifier), the track id each blob got, which blobs are reported, and observations."""
+
+    index: int
+    t: float
+    blobs: list[Blob]
+    labels: list[str | None]
+    track_ids: list[int]
+    reported: list[bool]
+    observations: list[Observation]
+    foreground: np.ndarray = field(repr=False)
+
+
+class CameraPipeline:
+    """Turns grayscale frames into :class:`FrameResult` s (and :class:`cpad.Observation` s).
+
+    Parameters
+    ----------
+    shape
+        ``(height, width)`` [px].
+    ground
+        Image-to-ground projection; without it observations are not made (boxes only).
+    classifier, sequence
+        Image and sequence classifiers; ``classifier=None`` turns classification and feedback
+        off (every blob is reported, kind ``"unknown"``).
+    """
+
+    def __init__(self, shape: tuple[int, int], *, ground: GroundProjection | None = None,
+                 classifier: SilhouetteClassifier | None = None,
+                 sequence: SequenceClassifier | None = None,
+                 params: PipelineParams | None = None) -> None:
+        self.params = p = params or PipelineParams()
+        self.shape = tuple(shape)
+        self.ground = ground
+        self.classifier, self.sequence = classifier, sequence
+        self.tracker = Tracker(p.tracker)
+        self.index = 0
+        if p.background == "multimodal":
+            self.background = MultimodalBackground(self.shape, p.detector)
+            self._mog = None
+        elif p.background == "mog2":
+            import cv2
+
+            self.background = None
+            self._mog = cv2.createBackgroundSubtractorMOG2()
+            self._mog.setNMixtures(3)
+            self._mog.setDetectShadows(False)
+        else:
+            raise ValueError(f"PipelineParams.background must be 'multimodal' or 'mog2', "
+                             f"got {p.background!r}")
+        self._ground_prev: dict[int, tuple[float, np.ndarray]] = {}
+
+    def _verdict(self, label, tid: int) -> int:
+        """Feedback for one blob. Only *moving* objects earn the low rate: a still object (or
+        the ghost a departed one leaves) is absorbed at the default rate, as the paper's
+        "longer time constant" for objects that stop."""
+        t = self.tracker.track(tid)
+        moving = t is not None and t.hits > 1 and \
+            float(np.hypot(*t.velocity)) >= self.params.moving_speed
+        if label is None:
+            return Verdict.DEFAULT
+        if t is not None and t.kind in CLASSES and t.confidence >= 0.8:
+            return Verdict.CONFIDENT if moving else Verdict.DEFAULT
+        if label.rejected:
+            return Verdict.REJECTED
+        if label.gap >= self.params.confident_gap and moving:
+            return Verdict.CONFIDENT
+        return Verdict.DEFAULT
+
+    def process(self, gray: np.ndarray, t: float) -> FrameResult:
+        """Process one grayscale frame taken at time ``t`` [s]."""
+        gray = np.asarray(gray)
+        if gray.shape != self.shape:
+            raise ValueError(f"frame {self.index}: shape {gray.shape} != pipeline shape "
+                             f"{self.shape}")
+        p = self.params
+        fg = self.background.segment(gray) if self._mog is None else self._mog.apply(gray) > 0
+        blobs = find_blobs(fg, p.blobs)
+        labels_full = [self.classifier.classify(b.mask) for b in blobs] if self.classifier else \
+            [None] * len(blobs)
+        feats = [appearance(gray, b.bbox, b.mask, p.tracker.patch) for b in blobs]
+        ids = self.tracker.update([b.bbox for b in blobs], feats)
+        n_cls = len(self.classifier.classes) if self.classifier else 0
+        for lab, tid in zip(labels_full, ids):
+            tr = self.tracker.track(tid)
+            if tr is None or self.classifier is None:
+                continue
+            if tr.label_counts is None:
+                tr.label_counts = np.zeros(n_cls + 1)
+            tr.label_counts[n_cls if lab.rejected else self.classifier.classes.index(lab.label)] += 1
+            if self.sequence is not None:
+                tr.kind, tr.confidence = self.sequence.predict(tr.label_counts)
+        if self._mog is None:
+            if self.classifier is not None and p.feedback:
+                verdicts = [self._verdict(lab, tid) for lab, tid in zip(labels_full, ids)]
+                self.background.adapt(self.background.learning_rates(blobs, verdicts))
+            else:
+                self.background.adapt()
+        labels = [None if lab is None or lab.rejected else lab.label for lab in labels_full]
+        reported, obs = [], []
+        for b, lab, tid in zip(blobs, labels_full, ids):
+            tr = self.tracker.track(tid)
+            rejected = lab is not None and lab.rejected and not (
+                tr is not None and tr.kind in CLASSES and tr.confidence >= 0.8)
+            ok = self.index >= p.warmup and not (p.drop_rejected and rejected)
+            reported.append(ok)
+            if ok and self.ground is not None and self.tracker.confirmed(tid):
+                obs_ = self._observation(b, lab, tr, t)
+                if obs_ is not None:
+                    obs.append(obs_)
+        self.index += 1
+        return FrameResult(self.index - 1, t, blobs, labels, ids, reported, obs, fg)
+
+    def _observation(self, blob: Blob, lab, tr, t: float) -> Observation | None:
+        pos, size = self.ground.footprint(blob.bbox)
+        if not np.all(np.isfinite(pos)) or not np.isfinite(size):
+            return None  # at or beyond the horizon: drop (documented)
+        kind = tr.kind if tr.kind != "unknown" else (lab.label if lab is not None and lab.label
+                                                     else "unknown")
+        vel = None
+        prev = self._ground_prev.get(tr.id)
+        if prev is not None and t > prev[0]:
+            vel = tuple((pos - prev[1]) / (t - prev[0]))
+        self._ground_prev[tr.id] = (t, pos)
+        return Observation(t=float(t), position=(float(pos[0]), float(pos[1])), size=float(size),
+                           kind=kind, track_id=int(tr.id), velocity=vel)
+
+
+class VideoSource:
+    """Observation source over a video file: ``for batch in VideoSource(...)`` yields one
+    ``list[cpad.Observation]`` per frame (possibly empty).
+
+    Parameters
+    ----------
+    path
+        Video file (anything ``cv2.VideoCapture`` decodes).
+    homography
+        3x3 image → ground homography (array) or a path to an ``H.txt`` file.
+    fps
+        Frame rate [1/s] for time stamps; default: the file's own, else 10.
+    model
+        Classifier file (default: the shipped model); ``model=False`` disables classification.
+    start_time
+        Time of the first frame [s].
+    """
+
+    def __init__(self, path: str | os.PathLike, homography, *, fps: float | None = None,
+                 model: str | os.PathLike | bool | None = None, start_time: float = 0.0,
+                 world_to_image: bool = False, params: PipelineParams | None = None,
+                 max_frames: int | None = None) -> None:
+        from .datasets import video_info
+
+        self.path = os.fspath(path)
+        self.info = video_info(self.path)      # fails early and clearly on a bad file
+        if isinstance(homography, (str, os.PathLike)):
+            self.ground = GroundProjection.from_file(homography, world_to_image=world_to_image)
+        else:
+            H = np.asarray(homography, float)
+            self.ground = GroundProjection(np.linalg.inv(H) if world_to_image else H)
+        self.fps = float(fps or self.info["fps"] or 10.0)
+        if not self.fps > 0:
+            raise ValueError(f"fps must be positive, got {fps!r}")
+        if model is False:
+            clf, seq = None, None
+        else:
+            clf, seq = load_default_models(None if model in (None, True) else model)
+        self.pipeline = CameraPipeline((self.info["height"], self.info["width"]),
+                                       ground=self.ground, classifier=clf, sequence=seq,
+                                       params=params)
+        self.start_time = float(start_time)
+        self.max_frames = max_frames
+        self.last: FrameResult | None = None
+        self._closed = False
+
+    def frames(self) -> Iterator[tuple[np.ndarray, FrameResult]]:
+        """(grayscale frame, result) pairs, for previews and evaluation."""
+        from .datasets import read_video
+
+        for i, gray in enumerate(read_video(self.path, max_frames=self.max_frames)):
+            if self._closed:
+                return
+            res = self.pipeline.process(gray, self.start_time + i / self.fps)
+            self.last = res
+            yield gray, res
+
+    def __iter__(self) -> Iterator[list[Observation]]:
+        for _, res in self.frames():
+            yield res.observations
+
+    def close(self) -> None:
+        """Stop reading (safe to call more than once)."""
+        self._closed = True
