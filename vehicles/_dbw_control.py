@@ -74,6 +74,10 @@ def pure_pursuit(pose: Pose, target: np.ndarray, wheelbase: float,
     if d < 1e-6:
         return 0.0, 0.0
     alpha = wrap_angle(math.atan2(dy, dx) - pose.yaw)
+    if abs(alpha) > math.pi / 2:
+        # Target behind: the arc formula would ask for a gentle turn; turn round at full lock.
+        return math.copysign(max_wheel_angle, alpha), math.copysign(
+            math.tan(max_wheel_angle) / wheelbase, alpha)
     k = 2.0 * math.sin(alpha) / d
     delta = math.atan(wheelbase * k)
     return max(-max_wheel_angle, min(max_wheel_angle, delta)), k
@@ -126,7 +130,7 @@ class SpeedController:
             return min(max(acc, 0.0), c.max_accelerator), 0.0
         self.integral = trial
         if demand < -c.coast_band:
-            brake = (-demand - c.coast_band) / veh.brake_decel
+            brake = -demand / veh.brake_decel
             return 0.0, min(brake, c.emergency_brake)
         return 0.0, 0.0
 
@@ -179,27 +183,39 @@ class TrackingController:
         ld = self.lookahead(abs(v))
         delta, k = pure_pursuit(pose, lookahead_point(path, self.progress, ld),
                                 veh.wheelbase, veh.max_wheel_angle)
-        dist = stop_s - self.progress
+        # Distance to the stop point, predicted over the loop's latency (reports are up to one
+        # report period old and the actuators lag): brake for where the vehicle will be.
+        dist = stop_s - self.progress - max(v, 0.0) * c.latency
         if dist <= c.stop_tolerance:
             # At or past the stop point: brake to a stand, then keep the hold brake on.
             self.v_ref = 0.0
             self.speed.reset()
             if abs(v) < c.stopped_speed:
                 return Command(0.0, c.hold_brake, self.wheel_angle, 0.0, self.progress, True)
-            brake = min(c.emergency_brake, max(c.hold_brake, veh.max_decel / veh.brake_decel))
+            # the deceleration that still stops within the tolerance, at least the planned one
+            need = max(veh.max_decel, v * v / (2.0 * c.stop_tolerance) if v > 0.3 else 0.0)
+            brake = min(c.emergency_brake, max(c.hold_brake, need / veh.brake_decel))
             return Command(0.0, brake, self.wheel_angle, 0.0, self.progress, False)
         # Planned braking at 80 % of max_decel leaves margin for the loop's lag.
         a_dec = 0.8 * veh.max_decel
         v_stop = math.sqrt(2.0 * a_dec * max(dist - c.stop_tolerance * 0.5, 0.0))
         v_curve = math.sqrt(c.lateral_accel / abs(k)) if abs(k) > 1e-6 else math.inf
         target = max(0.0, min(v_cmd, veh.max_speed, v_stop, v_curve))
-        # The reference ramps up at max_accel (a smooth start) and down as the profile asks.
+        # The reference ramps up at max_accel (a smooth start) and down as the profile asks;
+        # the feed-forward is the profile's own acceleration (analytic, not differenced: the
+        # pose only changes when a report arrives, which would make a differenced one pulse).
         up = self.v_ref + veh.max_accel * dt
-        v_ref = min(target, up)
-        a_ff = (v_ref - self.v_ref) / dt if dt > 0 else 0.0
+        if target >= up:
+            v_ref, a_ff = up, veh.max_accel
+        elif v_stop <= min(v_cmd, veh.max_speed, v_curve) and v_stop < self.v_ref + 1e-9:
+            # v_stop is a function of position: its rate of change is v * dv_stop/ds
+            v_ref, a_ff = target, -a_dec * min(1.0, max(v, 0.0) / max(v_stop, 1e-3))
+        else:
+            v_ref, a_ff = target, 0.0
         self.v_ref = v_ref
         # Creep the last centimetres: never ask for less than a slow crawl before the point.
-        v_ref = max(v_ref, min(0.15, v_cmd))
-        acc, brake = self.speed.step(v_ref, v, dt, a_ff=max(a_ff, -veh.max_decel))
+        if v_ref < 0.15:
+            v_ref, a_ff = min(0.15, v_cmd), 0.0
+        acc, brake = self.speed.step(v_ref, v, dt, a_ff=a_ff)
         self.wheel_angle = delta
         return Command(acc, brake, delta, v_ref, self.progress, False)

@@ -95,6 +95,7 @@ class ControlConfig:
     coast_band: float = 0.15           # [m/s^2] |demand| below which neither pedal is pressed
     lateral_accel: float = 1.5         # [m/s^2] curve speed limit
     stop_tolerance: float = 0.05       # [m] distance to a stop point counted as "there"
+    latency: float = 0.06              # [s] report age + actuator lag, predicted over
     hold_brake: float = 0.4            # [0..1] brake while standing
     emergency_brake: float = 1.0       # [0..1]
     max_accelerator: float = 0.8       # [0..1] accelerator ceiling

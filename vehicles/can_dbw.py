@@ -97,7 +97,7 @@ class CanDbwVehicle:
         ``() -> Pose | None``: an external pose (see the module docstring).
     initial_pose : Pose
         Start of dead reckoning [m, m, rad].
-    mission_timeout, report_timeout, period : float, optional
+    mission_timeout, report_timeout, connect_timeout, period : float, optional
         Override the mapping's ``watchdog``/``control`` values [s].
     bus_kwargs : dict, optional
         Extra keyword arguments for ``can.Bus`` (``bitrate``, ...).
@@ -117,14 +117,15 @@ class CanDbwVehicle:
                  pose_source: Callable[[], Pose | None] | None = None,
                  initial_pose: Pose = Pose(0.0, 0.0, 0.0),
                  mission_timeout: float | None = None, report_timeout: float | None = None,
-                 period: float | None = None, bus_kwargs: dict | None = None):
+                 connect_timeout: float | None = None, period: float | None = None,
+                 bus_kwargs: dict | None = None):
         if dbc is None:
             raise ValueError("dbc= is required: the path of the vehicle's DBC file "
                              "(e.g. as_pacmod_v2.0.1.dbc for PACMod v2)")
         m = load_mapping(mapping)
         wd, ctl = m.watchdog, m.control
         for name, val in (("mission_timeout", mission_timeout), ("report_timeout", report_timeout),
-                          ("period", period)):
+                          ("connect_timeout", connect_timeout), ("period", period)):
             if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
                                     or not math.isfinite(val) or val <= 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {val!r}")
@@ -132,6 +133,8 @@ class CanDbwVehicle:
             wd = replace(wd, mission_timeout=float(mission_timeout))
         if report_timeout is not None:
             wd = replace(wd, report_timeout=float(report_timeout))
+        if connect_timeout is not None:
+            wd = replace(wd, connect_timeout=float(connect_timeout))
         if period is not None:
             ctl = replace(ctl, period=float(period))
         if ctl.period > 1.0 / 30.0 + 1e-9:
@@ -584,6 +587,7 @@ class CanDbwVehicle:
             else:
                 stop_s = path.length if self._hold is None else min(self._hold, path.length)
                 cmd = self._tracker.step(pose, v, dt, self._v_cmd, stop_s)
+                self._last_cmd = cmd
                 out.update(accelerator=cmd.accelerator, brake=cmd.brake,
                            steering=veh.steering_sign * cmd.wheel_angle * veh.steering_ratio)
             self._out = out
