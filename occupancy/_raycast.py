@@ -51,7 +51,10 @@ class _Axis:
         starts = np.cumsum(counts) - counts
         k = np.arange(total, dtype=np.int64) - starts[ray]
         ia = self.ia0[ray] + self.step[ray] * k
-        ib = np.floor(self.b_at0[ray] + k * self.db_dk[ray]).astype(np.int64)
+        b = self.b_at0[ray] + k * self.db_dk[ray]
+        # The cell entered is the one just after the crossing: floor(b) going up, ceil(b) - 1
+        # going down (they differ only when the crossing is exactly a grid corner).
+        ib = np.where(self.db_dk[ray] >= 0, np.floor(b), np.ceil(b) - 1).astype(np.int64)
         return ray, k, ia, ib
 
 
@@ -119,15 +122,24 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
     db = dt * (b1 - b0)
     b_at0 = b0 + t0 * (b1 - b0)
     ia0 = fa0 + step
+    # The cell entered is the one just after the crossing: floor(b) where b grows, ceil(b) - 1
+    # where it falls (they differ only at an exact grid corner). ceil(b) - 1 = M - 1 - floor(M - b)
+    # keeps the argument non-negative for a big enough M, so the truncating cast still floors.
+    down = db < 0
+    big = float(np.ceil(max(b0.max(initial=0.0), b1.max(initial=0.0))) + 1.0)
+    b_sign = np.where(down, -1.0, 1.0)
+    b_base = np.where(down, big, 0.0)
     start = (np.cumsum(n) - n).astype(float)
     g = np.arange(int(n.sum()), dtype=float)
-    b = (np.repeat(b_at0 - start * db, n) + g * np.repeat(db, n)).astype(np.int32)
-    a = (np.repeat(ia0 - start * step, n) + g * np.repeat(step, n)).astype(np.int32)
-    if b_stride != 1:
-        b *= b_stride
-    if a_stride != 1:
-        a *= a_stride
-    a += b
+    bs = (np.repeat(b_base + b_sign * (b_at0 - start * db), n)
+          + g * np.repeat(b_sign * db, n)).astype(np.int32)
+    # id = (ib) * b_stride + ia, with ib = floor(bs) going up and big - 1 - floor(bs) going down;
+    # the constant part joins the affine ia term.
+    a_const = (ia0 - start * step) * a_stride + np.where(down, (big - 1.0) * b_stride, 0.0)
+    a = (np.repeat(a_const, n) + g * np.repeat(step * a_stride, n)).astype(np.int32)
+    mult = np.repeat((b_sign * b_stride).astype(np.int32), n)
+    bs *= mult
+    a += bs
     return a
 
 
@@ -153,8 +165,9 @@ def free_cell_ids(u0, v0, u1, v1, width: int) -> np.ndarray:
     u0, v0, u1, v1 = _prepare(u0, v0, u1, v1)
     # The end cell is entered at the last crossing of whichever axis crosses last: drop that one.
     tlx, tly = _t_last(u0, u1), _t_last(v0, v1)
+    # A tie is a corner, where both crossings enter the end cell: drop both.
     drop_x = (tlx >= 0) & (tlx >= tly)
-    drop_y = (tly >= 0) & ~drop_x
+    drop_y = (tly >= 0) & (tly >= tlx)
     ids_x = _axis_ids(u0, u1, v0, v1, drop_x, 1, width)
     ids_y = _axis_ids(v0, v1, u0, u1, drop_y, width, 1)
     keep = (tlx >= 0) | (tly >= 0)
