@@ -45,8 +45,8 @@ def normalise_silhouette(mask: np.ndarray, size: int = 20) -> np.ndarray:
     """Size-normalise a binary silhouette to ``(size, size)`` uint8 0/1 (largest side = size,
     zero-padded, centred).
 
-    >>> normalise_silhouette(np.ones((40, 10), bool)).sum(axis=0).tolist()[7:13]
-    [0, 20, 20, 20, 20, 20]
+    >>> normalise_silhouette(np.ones((40, 10), bool)).sum(axis=0).tolist()[6:13]
+    [0, 20, 20, 20, 20, 20, 0]
     """
     cv2 = require("cv2", "vision")
     m = np.asarray(mask)
