@@ -31,7 +31,7 @@ from cpad.types import Observation
 
 from .frames import Contact, ContactKind, Frame, PersonFrame, RobotFrame, RobotInfo, WorldStatic
 from .kinematics import BicycleModel, DiffDriveModel, FollowerParams
-from .lidar import Lidar, LidarScan, LidarSpec
+from .lidar import Lidar, LidarScan, LidarSpec, cast_rays
 from .people import AT_END, RouteWalker, Spawner, Trajectory, TrajectoryReplay
 from .vehicle import SimVehicle
 
@@ -64,6 +64,15 @@ def _point(name: str, p: Any) -> tuple[float, float]:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be an (x, y) pair, got {p!r}") from None
     return _finite(f"{name} x", x), _finite(f"{name} y", y)
+
+
+def _outline_edges(pts: Sequence[tuple[float, float]]) -> list[tuple[float, float, float, float]]:
+    """A closed outline's edges, counter-clockwise (the outside on each edge's right)."""
+    n = len(pts)
+    area2 = sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
+    if area2 < 0:  # clockwise: reverse
+        pts = pts[::-1]
+    return [(*pts[i], *pts[(i + 1) % n]) for i in range(n)]
 
 
 class _Person:
@@ -122,6 +131,7 @@ class World:
         self._t_next = 0.0
         self._vehicles: dict[Hashable, SimVehicle] = {}
         self._vlist: list[SimVehicle] = []
+        self._vindex: dict[Hashable, int] = {}
         self._infos: dict[Hashable, RobotInfo] = {}
         self._lidars: list[tuple[SimVehicle, Lidar]] = []
         self._fresh_scans: list[LidarScan] = []
@@ -138,6 +148,9 @@ class World:
         self._touching: dict[tuple, int] = {}
         self._last_sep: dict[tuple, float] = {}
         self._paths: dict[str, tuple[tuple[float, float], ...]] = {}
+        self._ray_edges: list[tuple[float, float, float, float]] = []
+        self._ray_circles: list[tuple[float, float, float]] = []
+        self._ray_cache: tuple[np.ndarray, np.ndarray] | None = None
         self.path_log: list[tuple[float, Hashable, str, Path]] = []
         for ta, tb in ((_CT_ROBOT, _CT_ROBOT), (_CT_ROBOT, _CT_OBSTACLE), (_CT_ROBOT, _CT_PERSON)):
             space.on_collision(ta, tb, begin=self._on_begin, separate=self._on_separate)
@@ -181,6 +194,8 @@ class World:
             self._static_shape(shape, name)
         self._obstacles.append(tuple(pts))
         self._obstacle_names.append(name)
+        self._ray_edges.extend(_outline_edges(pts))
+        self._ray_cache = None
         return name
 
     def add_wall(self, p0: Sequence[float], p1: Sequence[float], thickness: float = 0.2, *,
@@ -198,6 +213,14 @@ class World:
         outline = shapely.LineString([a, b]).buffer(th / 2.0, quad_segs=4)
         self._obstacles.append(tuple((float(x), float(y)) for x, y in outline.exterior.coords[:-1]))
         self._obstacle_names.append(name)
+        # the exact capsule for the lidar: two sides and two round ends
+        L = math.hypot(b[0] - a[0], b[1] - a[1])
+        nx, ny = -(b[1] - a[1]) / L * th / 2.0, (b[0] - a[0]) / L * th / 2.0
+        # (n is the left normal of a->b: the +n side runs b->a to keep the outside on its right)
+        self._ray_edges.append((b[0] + nx, b[1] + ny, a[0] + nx, a[1] + ny))
+        self._ray_edges.append((a[0] - nx, a[1] - ny, b[0] - nx, b[1] - ny))
+        self._ray_circles.extend([(a[0], a[1], th / 2.0), (b[0], b[1], th / 2.0)])
+        self._ray_cache = None
         return name
 
     def add_boundary(self, thickness: float = 0.2) -> list[str]:
@@ -282,6 +305,7 @@ class World:
                          max_accel=acc, max_decel=dec, footprint_radius=radius)
         self._owner[shape] = ("robot", veh)
         self._vehicles[robot_id] = veh
+        self._vindex[robot_id] = len(self._vlist)
         self._vlist.append(veh)
         self._infos[robot_id] = RobotInfo(radius, kind, poly)
         if lidar is not None:
@@ -439,12 +463,54 @@ class World:
                 body.position = (p.x + (vel.x - cx) * dt, p.y + (vel.y - cy) * dt)
             veh._observe(dt)
         if self._lidars:
-            k = self._step
-            space = self._space
-            tn = self.t
-            for veh, lid in self._lidars:
-                if (k - 1 + lid.phase) % lid.every == 0:
-                    self._fresh_scans.append(lid.scan(space, veh.id, tn, veh._x, veh._y, veh._yaw))
+            self._scan_due()
+
+    def _scan_due(self) -> None:
+        k = self._step
+        due = [(veh, lid) for veh, lid in self._lidars if (k - 1 + lid.phase) % lid.every == 0]
+        if not due:
+            return
+        if self._ray_cache is None:
+            e = np.array(self._ray_edges, dtype=float).reshape(-1, 4)
+            c = np.array(self._ray_circles, dtype=float).reshape(-1, 3)
+            self._ray_cache = (e, np.full(len(e), -1), c, np.full(len(c), -1))
+        s_edges, s_eown, s_circ, s_cown = self._ray_cache
+        # what moves, gathered once for every lidar of this step: robots (owner = their index;
+        # discs, or the outline of a polygon footprint) and people (owner -2)
+        vl = self._vlist
+        discs, downer, pedges, peown = [], [], [s_edges], [s_eown]
+        for i, v in enumerate(vl):
+            poly = self._infos[v.id].polygon
+            if poly:
+                c, s = math.cos(v._yaw), math.sin(v._yaw)
+                e = np.array(_outline_edges([(v._x + c * px - s * py, v._y + s * px + c * py)
+                                             for px, py in poly]))
+                pedges.append(e)
+                peown.append(np.full(len(e), i))
+            else:
+                discs.append((v._x, v._y, v.footprint_radius))
+                downer.append(i)
+        for p in self._people:
+            pos = p.body.position
+            discs.append((pos.x, pos.y, p.radius))
+            downer.append(-2)
+        edges = np.vstack(pedges) if len(pedges) > 1 else s_edges
+        eown = np.concatenate(peown) if len(peown) > 1 else s_eown
+        circles = np.vstack([s_circ, np.array(discs, dtype=float).reshape(-1, 3)])
+        cown = np.concatenate([s_cown, np.array(downer, dtype=int)])
+        tn = self.t
+        groups: dict[int, list[tuple[SimVehicle, Lidar]]] = {}
+        for veh, lid in due:
+            groups.setdefault(lid.spec.beams, []).append((veh, lid))
+        for group in groups.values():
+            origins = np.array([lid.origin(v._x, v._y, v._yaw) for v, lid in group])
+            angles = np.column_stack([lid.angles + v._yaw for v, lid in group])
+            rmax = np.array([lid.spec.max_range for _, lid in group])
+            owner = np.array([self._vindex[v.id] for v, _ in group])
+            ranges = cast_rays(origins, angles, rmax, edges, eown, circles, cown, owner)
+            for j, (v, lid) in enumerate(group):
+                self._fresh_scans.append(lid.finish(v.id, tn, origins[j, 0], origins[j, 1], v._yaw,
+                                                    ranges[:, j].copy()))
 
     def run(self, duration: float) -> None:
         """Step for ``duration`` seconds (rounded to whole steps)."""
@@ -466,7 +532,7 @@ class World:
         if kb == "robot":
             b = ob.id
             kind = ContactKind.ROBOT_ROBOT
-            ia, ib = self._vlist.index(oa), self._vlist.index(ob)
+            ia, ib = self._vindex[oa.id], self._vindex[ob.id]
             if ib < ia:
                 a, b = b, a
         else:

@@ -348,3 +348,32 @@ def test_same_seed_same_run_other_seed_other_people():
     assert f1 == f2
     assert [f.robots for f in f1] == [f.robots for f in f3]   # robots do not depend on the seed
     assert [f.people for f in f1] != [f.people for f in f3]
+
+
+def test_vectorised_lidar_matches_pymunk_segment_queries():
+    """The batched numpy ray caster agrees with one pymunk query per beam, on polygons
+    (concave too), walls (capsules), disc and polygon robots and people."""
+    w = World((0, 0, 30, 30), dt=0.05, seed=4)
+    w.add_boundary()
+    w.add_obstacle([(5, 5), (15, 5), (15, 8), (8, 8), (8, 15), (5, 15)])
+    w.add_obstacle([(20, 20), (22, 25), (24, 21)])    # clockwise on input
+    w.add_wall((18, 3), (27, 12), 0.5)
+    spec = LidarSpec(beams=360, fov=2 * math.pi, max_range=20.0, noise=0.0)
+    w.add_robot("a", (12, 12, 0.3), 0.5, lidar=spec)
+    w.add_robot("b", (20, 10, 1.0), 0.6, lidar=spec,
+                footprint_polygon=[(-0.4, -0.3), (0.45, -0.3), (0.45, 0.3), (-0.4, 0.3)])
+    w.add_robot("c", (10, 20, 2.0), 0.6, lidar=LidarSpec(beams=90, fov=math.pi, noise=0.0),
+                kind="diff")
+    w.add_person([(14, 25), (14, 2)], speed=1.0)
+    w.add_person(trajectory=Trajectory([0.0, 100.0], [(16.0, 16.0), (16.0, 17.0)]), radius=0.3)
+    lids = {v.id: lid for v, lid in w._lidars}
+    checked = 0
+    for _ in range(12):
+        w.step()
+        for sc in w.new_scans():
+            v = w.robot(sc.robot)
+            ref = lids[sc.robot].scan_pymunk(w._space, v.id, w.t, v._x, v._y, v._yaw)
+            assert np.abs(sc.ranges - ref.ranges).max() < 1e-9, sc.robot
+            assert (sc.ranges < sc.max_range).sum() > 40
+            checked += 1
+    assert checked >= 6
