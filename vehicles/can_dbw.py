@@ -184,6 +184,7 @@ class CanDbwVehicle:
         self._close_phase = "brake"
         self._close_phase_t = 0.0
         self._close_deadline = 0.0
+        self._disable_sent = 0
         self._send_lock = threading.Lock()
 
         self._own_bus = bus is None
@@ -650,9 +651,13 @@ class CanDbwVehicle:
                     self._close_phase = "disable"
                     self._close_phase_t = now
             else:
+                # "disable" goes out in this period's frames and the next two (so one lost
+                # frame does not leave the system enabled), then the loop ends.
                 self._closed_disable = True
                 self._out = {**self._out, "accelerator": 0.0, "brake": ctl.hold_brake}
-                if now - self._close_phase_t >= 3 * ctl.period:
+                self._disable_sent += 1
+                if self._disable_sent >= 3:
+                    self._send_now()
                     return True
         return False
 

@@ -1,0 +1,280 @@
+"""CAN drive-by-wire figures: command-to-report latency and path-tracking error.
+
+Runs :class:`vehicles.can_dbw.CanDbwVehicle` against the simulated PACMod v2 ECU of the tests
+(tests/dbw_ecu.py) on python-can's virtual bus, in real time.
+
+Latency (medians over ``--repeats`` trials, [ms]):
+  * ``estop_to_brake_echo``: ``emergency_stop()`` called -> the driver receives a BRAKE_RPT
+    whose COMMANDED_VALUE shows the emergency brake (bus + ECU + its 30 Hz report period);
+  * ``estop_to_brake_output_90``: -> BRAKE_RPT OUTPUT_VALUE reaches 90 % (adds the actuator);
+  * ``follow_to_accelerator_report``: ``follow()`` from standstill -> the first ACCEL_RPT
+    with the accelerator open (adds the wait for the next control period);
+  * baseline, same run: ``bus_round_trip`` — a frame out and an echo back between two
+    virtual-bus endpoints, with no driver and no ECU.
+
+Tracking: RMS and max cross-track error [m] of the ECU's *true* rear-axle trace against the
+route, driving it over CAN with dead reckoning and with the true pose as ``pose_source``;
+baseline, same run: the same control law on an ideal bicycle model stepped in process (no bus,
+no actuator lag, no report delay). Default route: 30 m east, a rounded corner (r = 5 m),
+20 m north; ``--route FILE`` takes any route (JSON ``[[x, y], ...]`` or two-column text).
+
+    /work/venv/bin/python benchmarks/bench_vehicles_can.py [--repeats 15] [--speed 3.0]
+
+Prints one JSON object on its last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import statistics
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _data import data_dir  # noqa: E402
+
+from cpad.geometry import Path  # noqa: E402
+from cpad.vehicle import Pose, VehicleState  # noqa: E402
+from vehicles._dbw_control import TrackingController, bicycle_step  # noqa: E402
+from vehicles._dbw_mapping import load_mapping  # noqa: E402
+from vehicles.can_dbw import CanDbwVehicle  # noqa: E402
+
+
+# ----------------------------------------------------------------------------------------
+# reusable pieces
+# ----------------------------------------------------------------------------------------
+def l_route(straight1: float = 30.0, straight2: float = 20.0, radius: float = 5.0) -> Path:
+    """``straight1`` m east, a quarter-circle corner of ``radius``, then ``straight2`` m north
+    (the straights' lengths include the corner's share)."""
+    a = np.linspace(-math.pi / 2, 0.0, 12)
+    arc = np.c_[straight1 - radius + radius * np.cos(a), radius + radius * np.sin(a)]
+    return Path(np.vstack([[0.0, 0.0], arc, [straight1, straight2 + radius]]))
+
+
+def cross_track_errors(path: Path, points: np.ndarray) -> np.ndarray:
+    """Distance [m] of each point (N, 2) to its closest point on ``path``."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return np.array([float(np.hypot(*(path.point_at(path.project(q)) - q))) for q in pts])
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def load_route(file: str) -> Path:
+    p = pathlib.Path(file)
+    text = p.read_text()
+    if p.suffix == ".json":
+        pts = json.loads(text)
+    else:
+        pts = [[float(v) for v in line.replace(",", " ").split()[:2]]
+               for line in text.splitlines() if line.strip() and not line.startswith("#")]
+    return Path(pts, name=str(p))
+
+
+def _poll(car, pred, timeout: float, dt: float = 0.02) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred(car.status()):
+            return True
+        time.sleep(dt)
+    return False
+
+
+def _wait_report(car, role: str, pred, after: float, timeout: float = 2.0) -> float | None:
+    """Receive time of the first report of ``role`` after ``after`` satisfying ``pred``.
+
+    Polls often so that the first matching report is seen (reports arrive at ~30 Hz, the poll
+    runs at 1 kHz); the time returned is the driver's receive timestamp, not the poll's.
+    """
+    end = time.monotonic() + timeout
+    seen = None
+    while time.monotonic() < end:
+        r = car.reports().get(role)
+        if r is not None and r.t > after and r.t != seen:
+            seen = r.t
+            if pred(r.value):
+                return r.t
+        time.sleep(0.001)
+    return None
+
+
+# ----------------------------------------------------------------------------------------
+# latency
+# ----------------------------------------------------------------------------------------
+def bus_round_trip(repeats: int) -> list[float]:
+    import can
+    ch = f"rtt-{uuid.uuid4().hex[:8]}"
+    a = can.Bus(interface="virtual", channel=ch)
+    b = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()
+
+    def echo():
+        while not stop.is_set():
+            m = b.recv(timeout=0.05)
+            if m is not None:
+                b.send(can.Message(arbitration_id=m.arbitration_id + 1, data=m.data,
+                                   is_extended_id=False))
+
+    th = threading.Thread(target=echo, daemon=True)
+    th.start()
+    out = []
+    try:
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            a.send(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False))
+            m = a.recv(timeout=1.0)
+            if m is not None:
+                out.append((time.perf_counter() - t0) * 1e3)
+            time.sleep(0.01)
+    finally:
+        stop.set()
+        th.join(timeout=1.0)
+        a.shutdown()
+        b.shutdown()
+    return out
+
+
+def latency(dbc: pathlib.Path, repeats: int) -> dict[str, list[float]]:
+    from dbw_ecu import DbwEcu
+    ch = f"lat-{uuid.uuid4().hex[:8]}"
+    res: dict[str, list[float]] = {"estop_to_brake_echo": [], "estop_to_brake_output_90": [],
+                                   "follow_to_accelerator_report": []}
+    with DbwEcu(ch, dbc) as ecu:
+        car = CanDbwVehicle(ch, dbc, interface="virtual")
+        eb = car.mapping.control.emergency_brake
+        try:
+            for i in range(repeats):
+                # standing, hold brake on; wait for a random phase against the report period
+                _poll(car, lambda s: False, 0.15 + 0.011 * (i % 3))
+                t0 = time.monotonic()
+                car.emergency_stop()
+                t1 = _wait_report(car, "brake_commanded", lambda v: v >= eb - 1e-3, t0)
+                t2 = _wait_report(car, "brake", lambda v: v >= 0.9 * eb, t0)
+                if t1 is not None:
+                    res["estop_to_brake_echo"].append((t1 - t0) * 1e3)
+                if t2 is not None:
+                    res["estop_to_brake_output_90"].append((t2 - t0) * 1e3)
+                car.resume()
+                _poll(car, lambda s: car.reports()["brake"].value < 0.5, 2.0)
+            for i in range(max(3, repeats // 3)):
+                p = car.pose()
+                h = np.array([math.cos(p.yaw), math.sin(p.yaw)])
+                _poll(car, lambda s: False, 0.1 + 0.011 * (i % 3))
+                t0 = time.monotonic()
+                car.follow(Path([p.as_array(), p.as_array() + 2.0 * h]), 1.0)
+                t1 = _wait_report(car, "accelerator", lambda v: v > 0.005, t0)
+                if t1 is not None:
+                    res["follow_to_accelerator_report"].append((t1 - t0) * 1e3)
+                car.emergency_stop()
+                _poll(car, lambda s: s.speed < 0.02, 3.0)
+                car.resume()
+                car.hold(None)
+                _poll(car, lambda s: False, 0.1)
+        finally:
+            car.close()
+    return res
+
+
+# ----------------------------------------------------------------------------------------
+# tracking
+# ----------------------------------------------------------------------------------------
+def track_over_can(dbc: pathlib.Path, route: Path, speed: float, external_pose: bool,
+                   timeout: float = 120.0) -> dict:
+    """Drive ``route`` over CAN; cross-track error of the ECU's true trace."""
+    from dbw_ecu import DbwEcu
+    ch = f"trk-{uuid.uuid4().hex[:8]}"
+    yaw0 = float(route.heading_at(0.0))
+    x0, y0 = map(float, route.start)
+    with DbwEcu(ch, dbc, x=x0, y=y0, yaw=yaw0) as ecu:
+        def truth() -> Pose:
+            s = ecu.state()
+            return Pose(s["x"], s["y"], s["yaw"])
+        car = CanDbwVehicle(ch, dbc, interface="virtual", initial_pose=Pose(x0, y0, yaw0),
+                            pose_source=truth if external_pose else None)
+        try:
+            t0 = time.monotonic()
+            car.follow(route, speed)
+            arrived = _poll(car, lambda s: s.state is VehicleState.ARRIVED, timeout)
+            t_run = time.monotonic() - t0
+            est = car.pose()
+        finally:
+            car.close()
+        with ecu.lock:
+            tr = np.array([(x, y) for t, x, y, _, _ in ecu.trace if t0 <= t <= t0 + t_run])
+        final = ecu.state()
+    xte = cross_track_errors(route, tr[::10])
+    return {"arrived": arrived, "time_s": round(t_run, 2), "rms_cross_track_m": round(rms(xte), 4),
+            "max_cross_track_m": round(float(xte.max()), 4),
+            "goal_error_m": round(float(np.hypot(final["x"] - route.goal[0],
+                                                 final["y"] - route.goal[1])), 3),
+            "pose_estimate_error_at_end_m": round(math.hypot(final["x"] - est.x,
+                                                             final["y"] - est.y), 3)}
+
+
+def track_ideal(route: Path, speed: float, dt: float = 0.02, timeout: float = 300.0) -> dict:
+    """The same control law on an ideal bicycle (pedal -> acceleration, no lag, no bus)."""
+    m = load_mapping()
+    veh = m.vehicle
+    tc = TrackingController(veh, m.control)
+    pose = Pose(float(route.start[0]), float(route.start[1]), float(route.heading_at(0.0)))
+    tc.set_path(route, pose)
+    v, pts, t = 0.0, [], 0.0
+    while t < timeout:
+        cmd = tc.step(pose, v, dt, speed, route.length)
+        a = veh.throttle_accel * (cmd.accelerator - veh.throttle_per_speed * v) \
+            - veh.brake_decel * cmd.brake * (v > 0)
+        v = max(0.0, v + a * dt)
+        pose = bicycle_step(pose, v, cmd.wheel_angle, veh.wheelbase, dt)
+        pts.append((pose.x, pose.y))
+        t += dt
+        if cmd.at_stop:
+            break
+    xte = cross_track_errors(route, np.array(pts[::5]))
+    return {"time_s": round(t, 2), "rms_cross_track_m": round(rms(xte), 4),
+            "max_cross_track_m": round(float(xte.max()), 4),
+            "goal_error_m": round(float(np.hypot(pose.x - route.goal[0], pose.y - route.goal[1])), 3)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--speed", type=float, default=3.0, help="commanded speed [m/s]")
+    ap.add_argument("--route", help="route file (JSON [[x, y], ...] or two columns)")
+    ap.add_argument("--skip-latency", action="store_true")
+    args = ap.parse_args(argv)
+    dbc = data_dir() / "dbc" / "as_pacmod_v2.0.1.dbc"
+    route = load_route(args.route) if args.route else l_route()
+    out: dict = {"route": args.route or "L 30 m + 20 m, r 5 m corner",
+                 "route_length_m": round(route.length, 2), "speed_mps": args.speed}
+    if not args.skip_latency:
+        rtt = bus_round_trip(args.repeats)
+        lat = latency(dbc, args.repeats)
+        out["latency_ms"] = {k: round(statistics.median(v), 2) if v else None
+                             for k, v in lat.items()}
+        out["latency_trials"] = {k: len(v) for k, v in lat.items()}
+        out["baseline_bus_round_trip_ms"] = round(statistics.median(rtt), 3)
+        print(f"latency medians [ms]: {out['latency_ms']} (bus round trip "
+              f"{out['baseline_bus_round_trip_ms']} ms)")
+    out["tracking_can_dead_reckoning"] = track_over_can(dbc, route, args.speed, False)
+    print("over CAN, dead reckoning:", out["tracking_can_dead_reckoning"])
+    out["tracking_can_external_pose"] = track_over_can(dbc, route, args.speed, True)
+    print("over CAN, external pose:", out["tracking_can_external_pose"])
+    out["baseline_tracking_ideal"] = track_ideal(route, args.speed)
+    print("baseline, ideal in-process:", out["baseline_tracking_ideal"])
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
