@@ -26,6 +26,7 @@ Message log times are simulated time in nanoseconds. ``mcap`` is imported on use
 from __future__ import annotations
 
 import json
+import struct
 import math
 import pathlib
 from dataclasses import dataclass, field
@@ -223,6 +224,7 @@ class Recorder:
         self._seq = 0
         self._last_t = 0.0
         self._closed = False
+        self._pending_coord: tuple[float, Mapping[str, Any]] | None = None
 
     # -- low level ----------------------------------------------------------------------
     def _channel(self, topic: str, schema: str) -> int:
@@ -256,6 +258,8 @@ class Recorder:
         for t, robot, key, path in log[self._paths_seen:]:
             self.write_path(t, robot, key, path.points)
         self._paths_seen = len(log)
+        if self._pending_coord is not None:
+            self._draw_checkpoints(*self._pending_coord)
         self.write_frame(world.snapshot())
         for scan in world.new_scans():
             self.write_scan(scan)
@@ -364,15 +368,22 @@ class Recorder:
         """The coordination as a JSON dict (regions, checkpoints, ...; see :mod:`sim2d.render`
         for the keys it draws). Checkpoints are also drawn on ``/scene/static``."""
         self.write("/cpad/coordination", "cpad.Coordination", t, dict(coordination))
-        if self._foxglove and self._static is not None:
-            from .render import checkpoint_points
+        if self._foxglove:
+            # the checkpoints' positions need the paths: draw them once those are known
+            self._pending_coord = (t, coordination)
+            if self._static is not None and self._static.paths:
+                self._draw_checkpoints(t, coordination)
 
-            pts = checkpoint_points(coordination, self._static)
-            if pts:
-                self.write("/scene/static", "foxglove.SceneUpdate", t, {"deletions": [], "entities": [
-                    _entity(t, "checkpoints", spheres=[
-                        {"pose": _pose(x, y, 0.0, 0.1), "size": {"x": 0.35, "y": 0.35, "z": 0.35},
-                         "color": _color((0.95, 0.55, 0.05))} for x, y, _ in pts])]})
+    def _draw_checkpoints(self, t: float, coordination: Mapping[str, Any]) -> None:
+        from .render import checkpoint_points
+
+        self._pending_coord = None
+        pts = checkpoint_points(coordination, self._static)
+        if pts:
+            self.write("/scene/static", "foxglove.SceneUpdate", t, {"deletions": [], "entities": [
+                _entity(t, "checkpoints", spheres=[
+                    {"pose": _pose(x, y, 0.0, 0.1), "size": {"x": 0.35, "y": 0.35, "z": 0.35},
+                     "color": _color((0.95, 0.55, 0.05))} for x, y, _ in pts])]})
 
     def write_summary(self, summary: Mapping[str, Any], *, t: float | None = None) -> None:
         self.write("/cpad/summary", "cpad.Summary", self._last_t if t is None else t, dict(summary))
@@ -461,7 +472,7 @@ def read_recording(path: str | pathlib.Path, *, scans: bool = True) -> Recording
                         "robot": d.get("robot", topic[len("/scan/"):]), "t": d.get("t", 0.0),
                         "pose": [p["position"]["x"], p["position"]["y"], yaw], "angles": ang,
                         "ranges": d["ranges"], "max_range": d.get("max_range", math.inf)}))
-    except (McapError, OSError, json.JSONDecodeError, KeyError) as e:
+    except (McapError, OSError, json.JSONDecodeError, KeyError, struct.error, ValueError) as e:
         raise ValueError(f"{path}: not a readable cpad recording: {type(e).__name__}: {e}") from None
     if static_d is None and not frames:
         raise ValueError(f"{path}: no /cpad/frame or /cpad/static channel: not a cpad recording")

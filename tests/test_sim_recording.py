@@ -1,0 +1,156 @@
+"""MCAP recording: record then replay gives the same frames, summary and the rest; Foxglove
+channels carry their schemas and well-formed messages."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymunk")
+pytest.importorskip("mcap")
+
+from mcap.reader import make_reader
+
+from cpad.types import Observation
+from sim2d.frames import Frame, WorldStatic
+from sim2d.lidar import LidarSpec
+from sim2d.recording import Recorder, read_recording
+from sim2d.world import World
+
+COORD = {"regions": [{"id": 0, "a": "A1", "b": "A2", "on_a": [6.0, 10.0], "on_b": [6.0, 10.0],
+                      "kind": "head_on", "obstacle": False}],
+         "checkpoints": [{"robot": "A1", "s": 5.0, "section": 0, "regions": [0], "kind": "soft"}]}
+
+
+def scene(seed: int = 3) -> World:
+    w = World((0, 0, 20, 12), dt=0.05, seed=seed)
+    w.add_boundary()
+    w.add_obstacle([(8, 0.5), (12, 0.5), (12, 4), (10, 5), (8, 4)], name="rock")
+    a = w.add_robot("A1", (1, 6, 0), 0.5, lidar=LidarSpec(beams=45, period=0.25))
+    b = w.add_robot("A2", (19, 6.5, math.pi), 0.5, kind="diff",
+                    footprint_polygon=[(-0.4, -0.3), (0.4, -0.3), (0.4, 0.3), (-0.4, 0.3)])
+    a.follow([(1, 6), (19, 6)], 1.5)
+    b.follow([(19, 6.5), (1, 6.5)], 1.0)
+    w.add_spawner([(2, 1), (2, 11)], rate=0.5)
+    return w
+
+
+def record_run(path, steps: int = 240):
+    w = scene()
+    frames, events, obs = [], [], []
+    with Recorder(path) as rec:
+        rec.write_coordination(COORD)
+        for i in range(steps):
+            w.step()
+            rec.record(w)
+            frames.append(w.snapshot())
+            if i == 60:
+                w.robot("A1").hold(7.0)
+                ev = {"t": w.t, "robot": "A1", "kind": "hold", "s": 7.0}
+                rec.write_event(ev)
+                events.append(ev)
+            if i == 120:   # a replan: a second path for A2
+                b = w.robot("A2")
+                b.follow([(b.pose().x, b.pose().y), (b.pose().x - 3, 9.0), (1, 9.0)], 1.0)
+                ev = {"t": w.t, "robot": "A2", "kind": "replan"}
+                rec.write_event(ev)
+                events.append(ev)
+            if i % 10 == 0:
+                batch = w.observations()
+                rec.write_observations(w.t, batch)
+                obs.append((w.t, batch))
+        summary = {"scenario": "test", "seed": 3, "sim_time": w.t, "collisions": w.collisions(),
+                   "deadlock": False, "robots": {"A1": {"arrived": False}}, "events": events}
+        rec.write_summary(summary)
+    return w, frames, events, obs, summary
+
+
+def test_record_then_replay_gives_the_same_frames_and_summary(tmp_path):
+    path = tmp_path / "run.mcap"
+    w, frames, events, obs, summary = record_run(path)
+    rec = read_recording(path)
+    assert rec.frames == frames
+    assert rec.summary == summary
+    assert rec.events == events
+    assert rec.coordination == COORD
+    assert [(t, b) for t, b in rec.observations] == obs
+    assert all(isinstance(o, Observation) for _, b in rec.observations for o in b)
+    assert rec.static == w.static()          # bounds, obstacles, footprints and both A2 paths
+    assert set(rec.static.paths) == {"A1#1", "A2#1", "A2#2"}
+    assert [f.robot("A2").path_key for f in (rec.frames[100], rec.frames[200])] == ["A2#1", "A2#2"]
+    # scans: every 0.25 s, same ranges
+    assert len(rec.scans) == len([f for f in frames if round(f.t / 0.05) % 5 == 1])
+    last = w.scans()["A1"]
+    got = [s for s in rec.scans if s.t == last.t][0]
+    assert np.array_equal(got.ranges, last.ranges)
+    assert np.allclose(got.angles, last.angles) and got.max_range == last.max_range
+    assert rec.duration == pytest.approx(frames[-1].t)
+
+
+def test_foxglove_channels_have_schemas_and_well_formed_messages(tmp_path):
+    path = tmp_path / "run.mcap"
+    record_run(path, steps=80)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        msgs = {}
+        for schema, channel, msg in reader.iter_messages():
+            json.loads(schema.data)   # every schema is valid JSON
+            msgs.setdefault(channel.topic, []).append(json.loads(msg.data))
+    assert topics["/scene"] == "foxglove.SceneUpdate"
+    assert topics["/scene/static"] == "foxglove.SceneUpdate"
+    assert topics["/tf"] == "foxglove.FrameTransforms"
+    assert topics["/scan/A1"] == "foxglove.LaserScan"
+    assert topics["/log"] == "foxglove.Log"
+    assert topics["/observations"] == "cpad.ObservationBatch"
+    assert topics["/cpad/frame"] == "cpad.Frame"
+    scene = msgs["/scene"][10]
+    ids = {e["id"] for e in scene["entities"]}
+    assert {"robot/A1", "robot/A2"} <= ids
+    ent = next(e for e in scene["entities"] if e["id"] == "robot/A1")
+    assert ent["frame_id"] == "world" and set(ent["timestamp"]) == {"sec", "nsec"}
+    q = ent["cylinders"][0]["pose"]["orientation"]
+    assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0)
+    tf = msgs["/tf"][10]["transforms"]
+    assert {t["child_frame_id"] for t in tf} == {"A1", "A2"}
+    scan = msgs["/scan/A1"][0]
+    assert len(scan["ranges"]) == 45 and scan["start_angle"] < 0 < scan["end_angle"]
+    static_ids = {e["id"] for m in msgs["/scene/static"] for e in m["entities"]}
+    assert {"path/A1", "path/A2", "checkpoints", "bounds"} <= static_ids
+    log = msgs["/log"][0]
+    assert log["level"] == 2 and log["name"] == "A1" and "hold" in log["message"]
+
+
+def test_frames_round_trip_exactly_through_json():
+    w = scene()
+    for _ in range(50):
+        w.step()
+    f = w.snapshot()
+    assert Frame.from_dict(json.loads(json.dumps(f.to_dict()))) == f
+    st = w.static()
+    assert WorldStatic.from_dict(json.loads(json.dumps(st.to_dict()))) == st
+
+
+def test_not_a_recording_is_a_clear_error(tmp_path):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("hello")
+    with pytest.raises(ValueError, match="notes.mcap"):
+        read_recording(bad)
+    with pytest.raises(ValueError, match="missing.mcap"):
+        read_recording(tmp_path / "missing.mcap")
+
+
+def test_event_without_kind_is_rejected_and_close_is_idempotent(tmp_path):
+    rec = Recorder(tmp_path / "e.mcap")
+    with pytest.raises(ValueError, match="kind"):
+        rec.write_event({"t": 1.0, "robot": "A1"})
+    rec.close()
+    rec.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        rec.write_summary({})
