@@ -42,6 +42,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _data import data_dir  # noqa: E402
+from dbw_ecu import DbwEcu, l_route  # noqa: E402
+from dbw_ecu import poll as _poll  # noqa: E402
 
 from cpad.geometry import Path  # noqa: E402
 from cpad.vehicle import Pose, VehicleState  # noqa: E402
@@ -53,14 +55,6 @@ from vehicles.can_dbw import CanDbwVehicle  # noqa: E402
 # ----------------------------------------------------------------------------------------
 # reusable pieces
 # ----------------------------------------------------------------------------------------
-def l_route(straight1: float = 30.0, straight2: float = 20.0, radius: float = 5.0) -> Path:
-    """``straight1`` m east, a quarter-circle corner of ``radius``, then ``straight2`` m north
-    (the straights' lengths include the corner's share)."""
-    a = np.linspace(-math.pi / 2, 0.0, 12)
-    arc = np.c_[straight1 - radius + radius * np.cos(a), radius + radius * np.sin(a)]
-    return Path(np.vstack([[0.0, 0.0], arc, [straight1, straight2 + radius]]))
-
-
 def cross_track_errors(path: Path, points: np.ndarray) -> np.ndarray:
     """Distance [m] of each point (N, 2) to its closest point on ``path``."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
@@ -80,15 +74,6 @@ def load_route(file: str) -> Path:
         pts = [[float(v) for v in line.replace(",", " ").split()[:2]]
                for line in text.splitlines() if line.strip() and not line.startswith("#")]
     return Path(pts, name=str(p))
-
-
-def _poll(car, pred, timeout: float, dt: float = 0.02) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred(car.status()):
-            return True
-        time.sleep(dt)
-    return False
 
 
 def _wait_report(car, role: str, pred, after: float, timeout: float = 2.0) -> float | None:
@@ -146,7 +131,6 @@ def bus_round_trip(repeats: int) -> list[float]:
 
 
 def latency(dbc: pathlib.Path, repeats: int) -> dict[str, list[float]]:
-    from dbw_ecu import DbwEcu
     ch = f"lat-{uuid.uuid4().hex[:8]}"
     res: dict[str, list[float]] = {"estop_to_brake_echo": [], "estop_to_brake_output_90": [],
                                    "follow_to_accelerator_report": []}
@@ -192,7 +176,6 @@ def latency(dbc: pathlib.Path, repeats: int) -> dict[str, list[float]]:
 def track_over_can(dbc: pathlib.Path, route: Path, speed: float, external_pose: bool,
                    timeout: float = 120.0) -> dict:
     """Drive ``route`` over CAN; cross-track error of the ECU's true trace."""
-    from dbw_ecu import DbwEcu
     ch = f"trk-{uuid.uuid4().hex[:8]}"
     yaw0 = float(route.heading_at(0.0))
     x0, y0 = map(float, route.start)

@@ -279,3 +279,24 @@ class DbwEcu:
                 self.bus.send(m)
             except can.CanError:  # pragma: no cover - virtual bus closing
                 return
+
+
+# -- helpers shared by the tests and benchmarks/bench_vehicles_can.py -----------------------
+def poll(car, pred, timeout: float, dt: float = 0.02) -> bool:
+    """Call ``car.status()`` every ``dt`` [s] (the mission-side keep-alive) until
+    ``pred(status)`` is true or ``timeout`` [s] passes; returns the last ``pred``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred(car.status()):
+            return True
+        time.sleep(dt)
+    return bool(pred(car.status()))
+
+
+def l_route(straight1: float = 30.0, straight2: float = 20.0, radius: float = 5.0):
+    """``straight1`` m east from the origin, a quarter-circle corner of ``radius`` [m], then
+    north to ``straight2 + radius`` m (a :class:`cpad.Path`)."""
+    from cpad.geometry import Path
+    a = np.linspace(-math.pi / 2, 0.0, 12)
+    arc = np.c_[straight1 - radius + radius * np.cos(a), radius + radius * np.sin(a)]
+    return Path(np.vstack([[0.0, 0.0], arc, [straight1, straight2 + radius]]))

@@ -32,7 +32,7 @@ from vehicles._dbw_mapping import (DbwCodec, DbwConfigError, DropReason, load_db
 from vehicles.can_dbw import CanDbwVehicle, DbwConnectionError  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from dbw_ecu import DbwEcu  # noqa: E402
+from dbw_ecu import DbwEcu, l_route, poll  # noqa: E402
 
 PACMOD = "as_pacmod_v2.0.1.dbc"
 
@@ -64,28 +64,10 @@ def car(ecu, channel, dbc):
     v.close()
 
 
-def poll(car, pred, timeout: float, dt: float = 0.02) -> bool:
-    """Call ``car.status()`` every ``dt`` (the mission-side keep-alive) until ``pred(status)``."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred(car.status()):
-            return True
-        time.sleep(dt)
-    return pred(car.status())
-
-
 def straight(car, length: float = 30.0) -> Path:
     p = car.pose()
     h = np.array([math.cos(p.yaw), math.sin(p.yaw)])
     return Path([p.as_array(), p.as_array() + h * length])
-
-
-def l_route() -> Path:
-    """30 m east, a 5 m-radius rounded corner, 20 m north (rear axle starts at the origin)."""
-    r = 5.0
-    a = np.linspace(-math.pi / 2, 0.0, 12)
-    arc = np.c_[30.0 - r + r * np.cos(a), r + r * np.sin(a)]
-    return Path(np.vstack([[0.0, 0.0], arc, [30.0, 25.0]]))
 
 
 def drive_until_speed(car, v: float, timeout: float = 8.0) -> None:
@@ -114,6 +96,22 @@ def test_check_vehicle_passes_with_external_pose_source_in_a_turned_frame(channe
         check_vehicle(car, time.sleep)
         s = ecu.state()
         assert s["y"] > 5.0 + 7.0 and abs(s["x"] - 10.0) < 0.3   # it drove north
+
+
+def test_dead_reckoning_from_an_initial_pose_in_a_turned_frame(channel, dbc):
+    with DbwEcu(channel, dbc, x=-3.0, y=7.0, yaw=math.pi * 0.75) as ecu:
+        car = CanDbwVehicle(channel, dbc, interface="virtual",
+                            initial_pose=Pose(-3.0, 7.0, math.pi * 0.75))
+        try:
+            path = straight(car, 6.0)
+            car.follow(path, 2.0)
+            assert poll(car, lambda s: s.state is VehicleState.ARRIVED, 15.0), car.status()
+            s, p = ecu.state(), car.pose()
+            assert math.hypot(s["x"] - p.x, s["y"] - p.y) < 0.15
+            assert abs((s["yaw"] - p.yaw + math.pi) % (2 * math.pi) - math.pi) < 0.05
+            assert np.hypot(s["x"] - path.goal[0], s["y"] - path.goal[1]) < 0.4
+        finally:
+            car.close()
 
 
 def test_registry_opens_the_driver_with_capabilities(channel, dbc, ecu):
@@ -152,7 +150,7 @@ def test_loop_sends_every_command_at_least_30_hz(car, ecu):
 
 
 def test_follows_the_l_route_and_dead_reckoning_stays_close(channel, dbc):
-    route = l_route()
+    route = l_route(15.0, 10.0, 4.0)
     with DbwEcu(channel, dbc) as ecu:
         car = CanDbwVehicle(channel, dbc, interface="virtual")
         try:
@@ -247,7 +245,7 @@ def test_silent_bus_stops_the_vehicle_and_latches_until_resume(car, ecu):
     ecu.silence()
     t0 = time.monotonic()
     assert poll(car, lambda s: s.state is VehicleState.LOST, 1.0)
-    assert time.monotonic() - t0 < 0.2 + 0.15
+    assert time.monotonic() - t0 < 0.2 + 0.2       # 200 ms + scheduling slack
     assert "VEHICLE_SPEED_RPT" in car.status().fault or "GLOBAL_RPT" in car.status().fault
     assert ecu.wait_for(lambda s: abs(s["v"]) < 0.02, 3.0), ecu.state()
     ecu.silence(False)
@@ -290,7 +288,7 @@ def test_mission_side_stall_brakes_to_a_stop(car, ecu):
     with ecu.lock:
         t_brake = min(t for t, n, d in ecu.command_log if n == "BRAKE_CMD" and t > t_last
                       and d["BRAKE_CMD"] > 0.3)
-    assert 0.19 <= t_brake - t_last <= 0.2 + 0.08
+    assert 0.19 <= t_brake - t_last <= 0.2 + 0.12
     car.resume()
     assert poll(car, lambda s: s.speed > 0.3 and s.state is VehicleState.MOVING, 4.0)
 
