@@ -3,7 +3,7 @@
 :func:`render_frame` draws one :class:`~sim2d.frames.Frame` on an axes: bounds, obstacles,
 paths, the coordination's conflict regions (shaded stretches of the paths) and checkpoints,
 robot footprints coloured by state (waiting robots in orange with a red ring and "WAIT"),
-people, contact points and a clock. :func:`render_png`, :func:`render_gif` (pillow) and
+people (pink), contact points and a clock. :func:`render_png`, :func:`render_gif` (pillow) and
 :func:`render_mp4` (imageio-ffmpeg, optional) write files.
 
 ``coordination`` is a JSON-style dict; the keys drawn are ``regions`` (each
@@ -33,6 +33,7 @@ __all__ = ["render_frame", "render_png", "render_gif", "render_mp4", "checkpoint
 _PALETTE = ["#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
             "#7f7f7f", "#393b79", "#637939", "#843c39", "#7b4173"]
 _WAIT_FILL, _WAIT_EDGE = "#ff9f1c", "#d62728"
+_PERSON_FILL, _PERSON_EDGE = "#e7298a", "#7a0b45"
 _STATE_FILL = {"stopped": "#d62728", "fault": "#6a0dad", "closed": "#444444", "lost": "#999999"}
 
 
@@ -238,8 +239,8 @@ def draw_dynamic(ax, frame: Frame, static: WorldStatic, *, colors: Mapping[Hasha
         arts.append(ax.text(r.x + radius * 1.1, r.y + radius * 1.1, text, fontsize=7, zorder=8,
                             color=_WAIT_EDGE if waiting else "k"))
     for p in frame.people:
-        arts.append(ax.add_artist(Circle((p.x, p.y), p.radius, fc="#ff7f0e", ec="#a0522d", lw=0.6,
-                                        zorder=6)))
+        arts.append(ax.add_artist(Circle((p.x, p.y), p.radius, fc=_PERSON_FILL, ec=_PERSON_EDGE,
+                                         lw=0.6, zorder=6)))
     if contacts:
         c = np.array([ct.point for ct in contacts])
         arts.append(ax.scatter(c[:, 0], c[:, 1], marker="x", s=40, color="#d62728", zorder=9))

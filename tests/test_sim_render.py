@@ -72,7 +72,7 @@ def test_picture_shows_waiting_robot_person_and_obstacle():
     assert np.abs(wait - _hex(render._WAIT_FILL)).max() < 40      # orange: waiting
     assert np.abs(moving - _hex(render._PALETTE[1])).max() < 40   # its own colour
     person = _pixel(r, 6.0, 10.0, img)
-    assert np.abs(person - _hex("#ff7f0e")).max() < 40
+    assert np.abs(person - _hex(render._PERSON_FILL)).max() < 40
     block = _pixel(r, 12.0, 1.7, img)
     assert np.abs(block - _hex("#555555")).max() < 20
     # the region is shaded on the paths, free floor stays white
