@@ -47,6 +47,8 @@ from __future__ import annotations
 import importlib
 import logging
 import math
+import select
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -328,6 +330,10 @@ class MavlinkVehicle:
         self._next_reopen = 0.0
         self._last_target: tuple[str, float, float] | None = None  # library frame
 
+        self._urgent = False
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self._mavutil = require("pymavlink.mavutil", "mavlink")
         self._conn = self._open_connection()
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{url}", daemon=True)
@@ -401,10 +407,13 @@ class MavlinkVehicle:
                 else:
                     self._receive(max(0.0, next_tick - time.monotonic()))
                 now = time.monotonic()
-                if now >= next_tick:
+                scheduled = now >= next_tick
+                if scheduled or self._urgent:
                     with self._cv:
+                        self._urgent = False
                         self._tick(now)
                         self._cv.notify_all()
+                if scheduled:
                     next_tick = max(next_tick + self._period, now - self._period)
             except Exception:  # the link thread must outlive anything a peer sends
                 self._stats["errors"] += 1
@@ -431,10 +440,31 @@ class MavlinkVehicle:
             self._stats["reconnects"] += 1
         log.info("MAVLink connection %s reopened", self._url)
 
+    def _poke(self) -> None:
+        """Wake the link thread for a tick now (a call changed what it should send)."""
+        self._urgent = True
+        try:
+            self._wake_w.send(b"\0")
+        except OSError:  # full (a wake-up is pending anyway) or closed
+            pass
+
+    def _wait_input(self, timeout: float) -> bool:
+        fd = getattr(self._conn, "fd", None)
+        if fd is None:  # a connection without a selectable descriptor
+            return self._conn.select(timeout)
+        readable, _, _ = select.select([fd, self._wake_r], [], [], timeout)
+        if self._wake_r in readable:
+            try:
+                while self._wake_r.recv(4096):
+                    pass
+            except OSError:
+                pass
+        return fd in readable
+
     def _receive(self, timeout: float) -> None:
         conn = self._conn
         try:
-            if not conn.select(timeout):
+            if not self._wait_input(timeout):
                 return
         except (OSError, ValueError):
             self._conn_broken = True
@@ -548,6 +578,7 @@ class MavlinkVehicle:
         name = RESULT_NAMES.get(result, str(result))
         if result == ACCEPTED:
             c.accepted = True
+            self._urgent = True  # the next command or the first target can go at once
             # ArduPilot changes mode / arming before it answers ACCEPTED: believe it until the
             # next heartbeat says otherwise (saves up to a heartbeat period per command).
             if command in (CMD_DO_SET_MODE, MSG_SET_MODE):
@@ -861,6 +892,7 @@ class MavlinkVehicle:
                 self._issue(CMD_DO_CHANGE_SPEED, (1.0, speed, -1.0, 0.0, 0.0, 0.0, 0.0),
                             critical=False, confirm=None)
             self._cv.notify_all()
+        self._poke()
 
     def hold(self, s: float | None = None) -> None:
         """Do not pass arc length ``s`` [m] of the current path: drive on to ``s`` and stop there;
@@ -880,6 +912,7 @@ class MavlinkVehicle:
                 self._hold_moded = True
                 self._want(HOLD, None)
             self._cv.notify_all()
+        self._poke()
 
     def resume(self) -> None:
         """Lift a hold, an emergency stop or a fault: re-engage GUIDED and go on along the path."""
@@ -894,6 +927,7 @@ class MavlinkVehicle:
                     self._phase = VehicleState.MOVING
                     self._want(GUIDED, True)
             self._cv.notify_all()
+        self._poke()
 
     def emergency_stop(self) -> None:
         """Stop now: zero-velocity target and HOLD sent from this thread, then kept up by the
@@ -962,10 +996,11 @@ class MavlinkVehicle:
         self._stop.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
-        try:
-            self._conn.close()
-        except Exception:
-            pass
+        for closeable in (self._conn, self._wake_r, self._wake_w):
+            try:
+                closeable.close()
+            except Exception:
+                pass
 
     def _check_open(self, what: str) -> None:
         if self._phase is VehicleState.CLOSED:
