@@ -6,7 +6,7 @@ All channels are JSON-encoded. Foxglove schemas where one exists:
 topic                         schema                    content
 ============================  ========================  =====================================
 ``/scene``                    foxglove.SceneUpdate      robots (footprint, heading, label) and
-                                                        people, every recorded frame
+                                                        people (entities "robots", "people")
 ``/scene/static``             foxglove.SceneUpdate      obstacles, paths, checkpoints
 ``/tf``                       foxglove.FrameTransforms  ``world`` -> each robot
 ``/scan/<robot>``             foxglove.LaserScan        lidar scans (frame ``world``)
@@ -190,12 +190,13 @@ class Recorder:
     description the first time, each new path, the frame and the scans taken since. The other
     ``write_*`` methods add what the runner knows (events, coordination, observations, the
     summary). ``foxglove=False`` skips the Foxglove visual channels (smaller, faster files);
-    ``scene_every`` writes the Foxglove scene every k-th frame only. A context manager;
+    ``scene_period`` [s] is the least sim time between two Foxglove scenes (0: every frame;
+    the JSON encoding of a 50-robot scene costs several milliseconds). A context manager;
     :meth:`close` is idempotent.
     """
 
-    def __init__(self, path: str | pathlib.Path, *, foxglove: bool = True, scene_every: int = 1,
-                 compression: str = "zstd"):
+    def __init__(self, path: str | pathlib.Path, *, foxglove: bool = True,
+                 scene_period: float = 0.1, compression: str = "zstd"):
         require("mcap", "log")
         from mcap.writer import CompressionType, Writer
 
@@ -208,8 +209,9 @@ class Recorder:
         except ImportError:
             if comp is CompressionType.ZSTD:
                 comp = CompressionType.NONE
-        if isinstance(scene_every, bool) or not isinstance(scene_every, int) or scene_every < 1:
-            raise ValueError(f"scene_every must be a positive integer, got {scene_every!r}")
+        if isinstance(scene_period, bool) or not isinstance(scene_period, (int, float)) or not (
+                math.isfinite(scene_period) and scene_period >= 0):
+            raise ValueError(f"scene_period must be a non-negative number [s], got {scene_period!r}")
         self.path = pathlib.Path(path)
         self._file = open(self.path, "wb")
         self._w = Writer(self._file, compression=comp)
@@ -217,7 +219,8 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._foxglove = foxglove
-        self._scene_every = scene_every
+        self._scene_period = float(scene_period)
+        self._next_scene = -math.inf
         self._static: WorldStatic | None = None
         self._paths_seen = 0
         self._frames = 0
@@ -295,44 +298,47 @@ class Recorder:
                                                          a=0.6)])]})
 
     def write_frame(self, frame: Frame) -> None:
+        """The frame on ``/cpad/frame`` (exact); the Foxglove scene and transforms at most
+        every ``scene_period`` seconds, positions rounded to the millimetre."""
         t = frame.t
         self.write("/cpad/frame", "cpad.Frame", t, frame.to_dict())
         self._frames += 1
-        if not self._foxglove or (self._frames - 1) % self._scene_every:
+        if not self._foxglove or t < self._next_scene - 1e-9:
             return
+        self._next_scene = t + self._scene_period
         infos = self._static.robots if self._static is not None else {}
-        ents, tfs = [], []
+        cyl, lines, arrows, texts, tfs = [], [], [], [], []
+        white, black = _color((1, 1, 1)), _color((0, 0, 0))
+        stamp = _stamp(t)
         for r in frame.robots:
             info = infos.get(r.id)
             radius = info.radius if info is not None else 0.5
             rgb = _STATE_COLORS.get(r.state, (0.5, 0.5, 0.5))
-            prims: dict[str, list] = {
-                "arrows": [{"pose": _pose(r.x, r.y, r.yaw, 0.3), "shaft_length": radius,
-                            "shaft_diameter": 0.08, "head_length": 0.25, "head_diameter": 0.2,
-                            "color": _color((1, 1, 1))}],
-                "texts": [{"pose": _pose(r.x, r.y, 0.0, 1.0), "billboard": True, "font_size": 14.0,
-                           "scale_invariant": True, "color": _color((0, 0, 0)),
-                           "text": f"{r.id} {r.state}"}]}
+            x, y, yaw = round(r.x, 3), round(r.y, 3), round(r.yaw, 4)
+            arrows.append({"pose": _pose(x, y, yaw, 0.3), "shaft_length": radius,
+                           "shaft_diameter": 0.08, "head_length": 0.25, "head_diameter": 0.2,
+                           "color": white})
+            texts.append({"pose": _pose(x, y, 0.0, 1.0), "billboard": True, "font_size": 14.0,
+                          "scale_invariant": True, "color": black, "text": f"{r.id} {r.state}"})
             if info is not None and info.polygon:
                 c, s = math.cos(r.yaw), math.sin(r.yaw)
-                pts = [(r.x + c * px - s * py, r.y + s * px + c * py) for px, py in info.polygon]
-                prims["lines"] = [_line(pts, rgb, loop=True, thickness=0.06)]
+                pts = [(round(r.x + c * px - s * py, 3), round(r.y + s * px + c * py, 3))
+                       for px, py in info.polygon]
+                lines.append(_line(pts, rgb, loop=True, thickness=0.06))
             else:
-                prims["cylinders"] = [{"pose": _pose(r.x, r.y, r.yaw, 0.15),
-                                       "size": {"x": 2 * radius, "y": 2 * radius, "z": 0.3},
-                                       "bottom_scale": 1.0, "top_scale": 1.0, "color": _color(rgb, 0.8)}]
-            ents.append(_entity(t, f"robot/{r.id}", **prims))
-            tfs.append({"timestamp": _stamp(t), "parent_frame_id": "world",
-                        "child_frame_id": str(r.id),
-                        "translation": {"x": r.x, "y": r.y, "z": 0.0}, "rotation": _quat(r.yaw)})
-        for p in frame.people:
-            ents.append(_entity(t, f"person/{p.id}", cylinders=[
-                {"pose": _pose(p.x, p.y, 0.0, 0.9), "size": {"x": 2 * p.radius, "y": 2 * p.radius,
-                                                             "z": 1.8},
-                 "bottom_scale": 1.0, "top_scale": 1.0, "color": _color((0.9, 0.45, 0.1), 0.9)}]))
-        # people come and go: clear the topic's previous entities first
-        self.write("/scene", "foxglove.SceneUpdate", t, {
-            "deletions": [{"timestamp": _stamp(t), "type": 1, "id": ""}], "entities": ents})
+                cyl.append({"pose": _pose(x, y, yaw, 0.15),
+                            "size": {"x": 2 * radius, "y": 2 * radius, "z": 0.3},
+                            "bottom_scale": 1.0, "top_scale": 1.0, "color": _color(rgb, 0.8)})
+            tfs.append({"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": str(r.id),
+                        "translation": {"x": x, "y": y, "z": 0.0}, "rotation": _quat(yaw)})
+        orange = _color((0.9, 0.16, 0.54), 0.9)
+        people = [{"pose": _pose(round(p.x, 3), round(p.y, 3), 0.0, 0.9),
+                   "size": {"x": 2 * p.radius, "y": 2 * p.radius, "z": 1.8},
+                   "bottom_scale": 1.0, "top_scale": 1.0, "color": orange} for p in frame.people]
+        # one entity for all robots and one for all people: each message replaces the last
+        self.write("/scene", "foxglove.SceneUpdate", t, {"deletions": [], "entities": [
+            _entity(t, "robots", cylinders=cyl, lines=lines, arrows=arrows, texts=texts),
+            _entity(t, "people", cylinders=people)]})
         if tfs:
             self.write("/tf", "foxglove.FrameTransforms", t, {"transforms": tfs})
 

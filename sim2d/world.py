@@ -357,6 +357,23 @@ class World:
             start = 0.0 if start_time is None else _finite("person start_time", start_time)
         return self._schedule(motion, r, start, None, kind)
 
+    def add_replay(self, trajectories: Iterable[Trajectory], *, offset: Sequence[float] = (0.0, 0.0),
+                   rotation: float = 0.0, time_offset: float | None = None, radius: float = 0.25,
+                   repeat: bool = False) -> list[int]:
+        """Replay recorded walks (e.g. :func:`sim2d.people.load_ucy`), rotated by ``rotation``
+        [rad], shifted by ``offset`` [m] and in time by ``time_offset`` [s] (default: the
+        earliest walk starts at t = 0). Returns the people's ids, in the trajectories' order."""
+        trajs = list(trajectories)
+        if not trajs:
+            return []
+        dt0 = -min(tr.start for tr in trajs) if time_offset is None else _finite(
+            "replay time_offset", time_offset)
+        off = _point("replay offset", offset)
+        rot = _finite("replay rotation", rotation)
+        return [self.add_person(trajectory=tr.transformed(offset=off, rotation=rot, time_offset=dt0),
+                                radius=radius, repeat=repeat)
+                for tr in trajs]
+
     def add_spawner(self, route: Path | Sequence[Sequence[float]], rate: float, *,
                     speed: float = 1.3, noise: float = 0.15, speed_sd: float = 0.1,
                     radius: float = 0.25, start_time: float = 0.0, stop_time: float = math.inf,

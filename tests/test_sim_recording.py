@@ -110,13 +110,22 @@ def test_foxglove_channels_have_schemas_and_well_formed_messages(tmp_path):
     assert topics["/log"] == "foxglove.Log"
     assert topics["/observations"] == "cpad.ObservationBatch"
     assert topics["/cpad/frame"] == "cpad.Frame"
+    # scenes at 10 Hz of sim time (every other 0.05 s frame)
+    assert len(msgs["/scene"]) == len(msgs["/cpad/frame"]) // 2
     scene = msgs["/scene"][10]
-    ids = {e["id"] for e in scene["entities"]}
-    assert {"robot/A1", "robot/A2"} <= ids
-    ent = next(e for e in scene["entities"] if e["id"] == "robot/A1")
-    assert ent["frame_id"] == "world" and set(ent["timestamp"]) == {"sec", "nsec"}
-    q = ent["cylinders"][0]["pose"]["orientation"]
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert set(ents) == {"robots", "people"}
+    rob = ents["robots"]
+    assert rob["frame_id"] == "world" and set(rob["timestamp"]) == {"sec", "nsec"}
+    assert [t["text"].split()[0] for t in rob["texts"]] == ["A1", "A2"]
+    assert len(rob["cylinders"]) == 1 and len(rob["lines"]) == 1   # a disc and a polygon
+    assert len(rob["lines"][0]["points"]) == 4
+    q = rob["cylinders"][0]["pose"]["orientation"]
     assert q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 == pytest.approx(1.0)
+    frame = msgs["/cpad/frame"][20]
+    assert rob["cylinders"][0]["pose"]["position"]["x"] == pytest.approx(frame["robots"][0]["x"],
+                                                                          abs=1e-3)
+    assert len(ents["people"]["cylinders"]) == len(frame["people"])
     tf = msgs["/tf"][10]["transforms"]
     assert {t["child_frame_id"] for t in tf} == {"A1", "A2"}
     scan = msgs["/scan/A1"][0]

@@ -244,12 +244,16 @@ def test_load_ucy_real_data(shared_data):
     assert 0.8 < med < 1.4   # README: zara ~1.0-1.15 m/s
     steps_ = np.concatenate([np.diff(tr.times) for tr in trajs])
     assert np.median(steps_) == pytest.approx(0.4)
-    # replay a few in the world
-    w = World((-5, -5, 25, 20), dt=0.05)
-    for tr in trajs[:10]:
-        w.add_person(trajectory=tr.transformed(time_offset=-trajs[0].start))
-    steps(w, 5.0)
-    assert len(w.people_states()) >= 1
+    # replay the first ten, shifted so that the earliest starts at t = 0 and moved by (100, 0)
+    w = World((-5, -5, 125, 20), dt=0.05)
+    ids = w.add_replay(trajs[:10], offset=(100.0, 0.0))
+    assert ids == list(range(1, 11))
+    first = min(trajs[:10], key=lambda tr: tr.start)
+    w.step()
+    st = {p.id: p for p in w.people_states()}
+    k = trajs[:10].index(first) + 1
+    assert st[k].x == pytest.approx(first.points[0, 0] + 100.0, abs=0.2)
+    assert st[k].y == pytest.approx(first.points[0, 1], abs=0.2)
 
 
 def test_load_ucy_malformed_names_file_and_line(tmp_path):
