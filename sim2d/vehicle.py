@@ -6,9 +6,9 @@ world calls :meth:`SimVehicle._control` (pure pursuit and speed control set the 
 velocity from the bicycle or diff-drive model), steps the physics, then
 :meth:`SimVehicle._observe` (reads the body's pose, updates progress and state).
 
-States: IDLE (no path), MOVING, HOLDING (a hold is active and the vehicle is braking for it or
-stopped at it; latched until :meth:`resume`), STOPPED (emergency stop), ARRIVED, FAULT,
-CLOSED. ``progress`` is the projection of the pose onto the path within a window just ahead of
+States: IDLE (no path), MOVING, HOLDING (a hold is active and its point is within braking
+reach: the vehicle brakes for it or stands at it; a far hold point reads MOVING), STOPPED
+(emergency stop), ARRIVED, FAULT, CLOSED. ``progress`` is the projection of the pose onto the path within a window just ahead of
 the last progress, so it never decreases and follows self-crossing paths branch by branch.
 """
 
@@ -113,7 +113,7 @@ class SimVehicle:
                                  f"got {s!r}")
             s = float(s)
         self._hold, self._hold_s = True, s
-        if self._state is _S.MOVING:
+        if self._state is _S.MOVING or self._state is _S.HOLDING:
             self._update_hold_state()
 
     def resume(self) -> None:
@@ -196,13 +196,16 @@ class SimVehicle:
         return f is not None and f.remaining() <= self.params.arrive_tolerance and self._v == 0.0
 
     def _update_hold_state(self) -> None:
+        # HOLDING while the hold point is within braking reach (so the vehicle is braking for
+        # it or stopped at it); a hold moved further ahead makes it MOVING again. On the stop
+        # profile braking distance + one step stays above the distance left, so no flicker.
         f = self._follower
-        if f is None:
+        if f is None or not self._hold:
             return
         s = self._hold_s
         brake = self._v * self._v / (2.0 * self.capabilities.max_decel)
-        if s is None or s <= f.progress + brake + self._v * self._world.dt + 0.05:
-            self._state = _S.HOLDING
+        near = s is None or s <= f.progress + brake + self._v * self._world.dt + 0.05
+        self._state = _S.HOLDING if near else _S.MOVING
 
     def _control(self, dt: float) -> None:
         st = self._state
@@ -235,14 +238,13 @@ class SimVehicle:
             return
         f.update_progress(self._x, self._y, self._v * dt)
         st = self._state
-        if st is _S.MOVING:
+        if st is _S.MOVING or st is _S.HOLDING:
             if self._hold:
                 self._update_hold_state()
-            if self._arrived():
+            if self._arrived() and (not self._hold or (
+                    self._hold_s is not None
+                    and self._hold_s >= f.track.length - self.params.arrive_tolerance)):
                 self._state = _S.ARRIVED
-        elif st is _S.HOLDING and self._arrived() and (
-                self._hold_s is None or self._hold_s >= f.track.length - self.params.arrive_tolerance):
-            self._state = _S.ARRIVED
 
     def _frame_state(self) -> str:
         return self._state.value

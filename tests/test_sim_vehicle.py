@@ -50,7 +50,11 @@ def test_hold_stops_at_the_point_within_a_centimetre(kind, speed, decel, s_hold)
     w, r = make(kind, max_decel=decel, max_accel=1.5)
     r.follow([(0, 0), (20, 0)], speed)
     r.hold(s_hold)
-    speeds = run(w, 30.0, record=r.speed)
+    log = run(w, 30.0, record=lambda: (r.speed(), r.status().state))
+    speeds = [v for v, _ in log]
+    states = [s for _, s in log]
+    first = states.index(VehicleState.HOLDING)
+    assert set(states[first:]) == {VehicleState.HOLDING}   # no flicker back to MOVING
     st = r.status()
     assert st.state is VehicleState.HOLDING
     assert st.speed == 0.0
@@ -99,6 +103,25 @@ def test_far_hold_keeps_moving_state_until_braking():
     assert r.hold_point == 20.0
     run(w, 25.0)
     assert r.status().state is VehicleState.HOLDING
+
+
+def test_hold_moved_further_ahead_reads_moving_again():
+    """A robot whose limit is raised drives on: it must not keep reporting HOLDING (the
+    arbiter treats a holding robot as not approaching)."""
+    w, r = make("diff")
+    r.follow([(0, 0), (30, 0)], 1.0)
+    r.hold(3.0)
+    run(w, 8.0)
+    assert r.status().state is VehicleState.HOLDING and r.speed() == 0.0
+    r.hold(20.0)
+    assert r.status().state is VehicleState.MOVING
+    states = run(w, 6.0, record=lambda: r.status().state)
+    assert set(states) == {VehicleState.MOVING} and r.speed() > 0.9
+    states = run(w, 20.0, record=lambda: r.status().state)
+    # MOVING, then HOLDING once braking for 20 m, and it stays HOLDING (no flicker)
+    first = states.index(VehicleState.HOLDING)
+    assert set(states[first:]) == {VehicleState.HOLDING}
+    assert r.progress == pytest.approx(20.0, abs=0.01)
 
 
 def test_hold_beyond_the_end_arrives():
