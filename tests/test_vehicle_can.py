@@ -236,6 +236,37 @@ def test_close_while_driving_brakes_then_disables_and_stops_threads(channel, dbc
     car.emergency_stop()    # harmless after close
 
 
+def test_close_on_a_silent_bus_brakes_fully_before_disabling(channel, dbc, ecu):
+    car = CanDbwVehicle(channel, dbc, interface="virtual")
+    car.follow(straight(car), 2.5)
+    drive_until_speed(car, 2.0)
+    ecu.silence()
+    t0 = time.monotonic()
+    car.close()
+    assert time.monotonic() - t0 < 1.0 + 2.5 / 2.5 + 1.0     # bounded by the close deadline
+    with ecu.lock:
+        log = [(t, n, d) for t, n, d in ecu.command_log if t >= t0]
+    i_off = next(i for i, (t, n, d) in enumerate(log)
+                 if n == "GLOBAL_CMD" and d["PACMOD_ENABLE"] == 0)
+    brakes = [d["BRAKE_CMD"] for t, n, d in log[:i_off] if n == "BRAKE_CMD"]
+    # planned braking while the last reports are fresh, full braking once they are stale,
+    # and no "disable" before the deadline (nothing says the vehicle has stopped)
+    assert min(brakes[1:]) >= 0.49 and brakes[-1] >= 0.99
+    assert log[i_off][0] - t0 >= 1.0 + 2.0 / 2.5 - 0.05
+    assert abs(ecu.state()["v"]) < 0.05
+
+
+def test_park_on_close_shifts_to_park_before_disabling(channel, dbc, ecu, tmp_path):
+    src = pathlib.Path(load_mapping().source).read_text()
+    p = tmp_path / "park.toml"
+    p.write_text(src.replace("park_on_close = false", "park_on_close = true"))
+    car = CanDbwVehicle(channel, dbc, interface="virtual", mapping=p)
+    assert ecu.wait_for(lambda s: s["gear"] == 3, 1.0)       # FORWARD while open
+    car.close()
+    s = ecu.state()
+    assert s["gear"] == 0 and not s["enabled"]                  # PARK, then disabled
+
+
 # ----------------------------------------------------------------------------------------
 # watchdogs and faults
 # ----------------------------------------------------------------------------------------

@@ -506,10 +506,10 @@ class CanDbwVehicle:
             now = time.monotonic()
             dt = now - prev
             prev = now
+            done = False
             try:
                 if self._closing:
-                    if self._close_step(now):
-                        return
+                    done = self._close_step(now)
                 else:
                     self._tick(now, dt)
             except Exception:  # never leave the vehicle uncommanded because of a bug
@@ -517,7 +517,9 @@ class CanDbwVehicle:
                 with self._lock:
                     self._estop = True
                     self._out = {**self._out, "accelerator": 0.0, "brake": ctl.emergency_brake}
-            self._send_now()
+            self._send_now()       # outside the lock: emergency_stop() sends from its thread
+            if done:
+                return
             nxt += ctl.period
             delay = nxt - time.monotonic()
             if delay < -ctl.period:      # fell behind (a slow machine): do not burst
@@ -634,16 +636,22 @@ class CanDbwVehicle:
         ctl, veh = self.mapping.control, self.mapping.vehicle
         with self._lock:
             v = abs(self._speed_v)
-            fresh = all(now - r.t <= self.mapping.watchdog.report_timeout
-                        for k, r in self._reports.items() if k == "speed")
+            r = self._reports.get("speed")
+            fresh = r is not None and now - r.t <= self.mapping.watchdog.report_timeout
             if self._close_phase == "brake":
+                # Brake at the planned deceleration until the reports say "stopped"; without
+                # fresh reports brake fully until the deadline (v / max_decel + 1 s from the
+                # last known speed), since nothing says the vehicle has stopped.
                 stopped = fresh and v < ctl.stopped_speed
-                if stopped or now > self._close_deadline or not fresh:
+                if stopped or now > self._close_deadline:
                     self._close_phase = "park" if veh.park_on_close and \
                         "park" in self.codec.gear_values else "disable"
                     self._close_phase_t = now
+                planned = min(ctl.emergency_brake, max(ctl.hold_brake,
+                                                       veh.max_decel / veh.brake_decel))
                 self._out = {**self._out, "accelerator": 0.0,
-                             "brake": ctl.hold_brake if stopped else ctl.emergency_brake}
+                             "brake": ctl.hold_brake if stopped else
+                             planned if fresh else ctl.emergency_brake}
             elif self._close_phase == "park":
                 self._gear_cmd = self.codec.gear_values["park"]
                 self._out = {**self._out, "accelerator": 0.0, "brake": ctl.hold_brake}
@@ -656,9 +664,7 @@ class CanDbwVehicle:
                 self._closed_disable = True
                 self._out = {**self._out, "accelerator": 0.0, "brake": ctl.hold_brake}
                 self._disable_sent += 1
-                if self._disable_sent >= 3:
-                    self._send_now()
-                    return True
+                return self._disable_sent >= 3
         return False
 
     def close(self) -> None:
