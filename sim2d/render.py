@@ -99,7 +99,7 @@ def _region_polygons(coord: Mapping[str, Any] | None, static: WorldStatic
             info = static.robots.get(r) or static.robots.get(str(r))
             rad = info.radius if info is not None else 0.5
             pts = path.slice(lo, hi).points if hi > lo else path.point_at(lo)[None, :]
-            geom = shapely.LineString(pts).buffer(rad) if len(pts) > 1 else shapely.Point(pts[0]).buffer(rad)
+            geom = (shapely.LineString(pts) if len(pts) > 1 else shapely.Point(pts[0])).buffer(rad)
             for g in getattr(geom, "geoms", [geom]):
                 out.append((np.asarray(g.exterior.coords), bool(reg.get("obstacle"))))
     for op in coord.get("obstacle_paths", ()):
@@ -200,7 +200,8 @@ def draw_static(ax, static: WorldStatic, coord: Mapping[str, Any] | None = None,
                    linewidths=0.5, zorder=4)
 
 
-def draw_dynamic(ax, frame: Frame, static: WorldStatic, *, colors: Mapping[Hashable, str] | None = None,
+def draw_dynamic(ax, frame: Frame, static: WorldStatic, *,
+                 colors: Mapping[Hashable, str] | None = None,
                  contacts: Sequence[Contact] = (), scans: Sequence[LidarScan] = (),
                  title: str | None = None) -> list[Any]:
     """Robots, people, contacts, lidar hits and the clock; returns the artists added."""

@@ -8,8 +8,9 @@ velocity from the bicycle or diff-drive model), steps the physics, then
 
 States: IDLE (no path), MOVING, HOLDING (a hold is active and its point is within braking
 reach: the vehicle brakes for it or stands at it; a far hold point reads MOVING), STOPPED
-(emergency stop), ARRIVED, FAULT, CLOSED. ``progress`` is the projection of the pose onto the path within a window just ahead of
-the last progress, so it never decreases and follows self-crossing paths branch by branch.
+(emergency stop), ARRIVED, FAULT, CLOSED. ``progress`` is the projection of the pose onto the
+path within a window just ahead of the last progress, so it never decreases and follows
+self-crossing paths branch by branch.
 """
 
 from __future__ import annotations

@@ -244,14 +244,17 @@ class World:
                   wheelbase: float = 1.5, min_turning_radius: float = 3.0,
                   max_steer_rate: float = math.inf, max_yaw_rate: float = 1.5,
                   max_speed: float = 2.0, max_accel: float = 1.0, max_decel: float = 2.0,
-                  max_lat_accel: float = 1.0, footprint_polygon: Sequence[Sequence[float]] | None = None,
+                  max_lat_accel: float = 1.0,
+                  footprint_polygon: Sequence[Sequence[float]] | None = None,
                   lidar: LidarSpec | None = None, mass: float = 300.0,
                   follower: FollowerParams | None = None) -> SimVehicle:
         """Add a robot at ``pose = (x, y, yaw)`` [m, rad] and return its :class:`SimVehicle`.
 
         ``kind`` "bicycle" uses ``wheelbase``, ``min_turning_radius`` and ``max_steer_rate``;
         "diff" uses ``max_yaw_rate`` and turns on the spot. ``footprint_radius`` may be a
-        :class:`cpad.Footprint` (its polygon, if any, becomes the body's shape).
+        :class:`cpad.Footprint` (its polygon, if any, becomes the body's shape; pymunk takes
+        its convex hull). ``follower`` overrides the pure-pursuit knobs
+        (:class:`sim2d.kinematics.FollowerParams`); ``mass`` [kg] only matters in contacts.
         """
         pm = self._pm
         if robot_id in self._vehicles:
@@ -260,7 +263,8 @@ class World:
             x, y, yaw = pose
         except (TypeError, ValueError):
             raise ValueError(f"robot {robot_id!r}: pose must be (x, y, yaw), got {pose!r}") from None
-        x, y, yaw = (_finite(f"robot {robot_id!r} pose {n}", v) for n, v in zip("x y yaw".split(), (x, y, yaw)))
+        x, y, yaw = (_finite(f"robot {robot_id!r} pose {n}", v)
+                     for n, v in zip(("x", "y", "yaw"), (x, y, yaw)))
         if isinstance(footprint_radius, Footprint):
             fp = footprint_radius
             radius = fp.radius
@@ -280,7 +284,8 @@ class World:
         vmax = _positive(f"{name} max_speed", max_speed)
         acc = _positive(f"{name} max_accel", max_accel)
         dec = _positive(f"{name} max_decel", max_decel)
-        params = follower or FollowerParams(max_lat_accel=_positive(f"{name} max_lat_accel", max_lat_accel))
+        params = follower or FollowerParams(
+            max_lat_accel=_positive(f"{name} max_lat_accel", max_lat_accel))
         body = pm.Body(_positive(f"{name} mass", mass), math.inf)
         body.position = (x, y)
         body.angle = yaw
