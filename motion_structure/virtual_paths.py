@@ -1,0 +1,804 @@
+"""Virtual paths: where moving obstacles travel, learned online as a mixture of oriented Cauchy
+kernels (the CyberScout paper's "beat a virtual path").
+
+Learning, per pair of consecutive observation batches (times t0 < t1):
+
+1. **Matching.** Objects of the two batches are matched by the Hungarian method
+   (:func:`scipy.optimize.linear_sum_assignment`) on Euclidean distance; a pair farther apart
+   than ``max_speed * (t1 - t0)`` is no match. Tracker ids are deliberately not used: the
+   paper's obstacles carry too little information for identity.
+2. **A kernel per matched pair.** Centre at the midpoint, major axis along the displacement,
+   semi-axes ``a = scale * (|d| / 2 + size / 2)`` and ``b = scale * max(size / 2, min_width)``
+   [m]; weight ``dt`` (person-seconds of presence it stands for) and velocity ``d / dt``.
+3. **Merging.** Two kernels *overlap* by ``exp(-D^2 / 2)``, where ``D^2`` is the squared
+   distance between their centres in the metric of the sum of their shape matrices — the
+   overlap integral of the two Gaussians with the same shape matrices, normalised to 1 when
+   the centres coincide (so a small kernel inside a large one overlaps it fully). Kernels
+   overlapping more than ``merge_threshold`` are merged when their motions agree (both slower
+   than ``static_speed``, or both moving with headings within ``direction_gate``) and the
+   merged kernel stays within ``max_extent``. The merge rule treats each kernel's receptive
+   field (its ellipse ``d^2 <= 1``) as a uniform region and matches the weighted first and
+   second moments of the union, then lengthens the merged semi-axes where needed so that, along
+   each of its principal axes, the merged field reaches as far as each parent's field does:
+   the merged receptive field covers both parents. Weights add; velocities average by weight.
+   Each batch's new kernels merge into the best overlapping existing kernel; a consolidation
+   pass merges existing kernels among themselves every ``consolidate_every`` batches and on
+   :meth:`VirtualPathModel.finalize`.
+4. **Forgetting** (optional, ``forget_time`` [s]): all weights and the observed time decay by
+   ``exp(-elapsed / forget_time)``; kernels whose weight falls below ``min_weight`` go.
+
+What it gives, vectorised over points:
+
+- :meth:`~VirtualPathModel.uncertainty`: the time-averaged number of moving objects per square
+  metre, ``sum_k (w_k / T) p_k(x)`` with ``p_k`` the kernel's Cauchy density and ``T`` the
+  observed time [1/m^2].
+- :meth:`~VirtualPathModel.density`: the mixture normalised over the map ``bounds``
+  (each kernel truncated to the map, exactly) [1/m^2], for likelihoods.
+- :meth:`~VirtualPathModel.flow`: mean velocity of the objects near a point [m/s].
+- :meth:`~VirtualPathModel.crossing_rate`: expected number of objects crossing a segment per
+  second, ``integral of sum_k (w_k / T) p_k(x) |v_k . n| dl`` [1/s].
+
+The model is deterministic: the same batches in the same order give the same kernels.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import pathlib
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from cpad.types import Observation, ObstaclePath
+
+from . import _cauchy
+from ._io import read_json, write_json
+
+__all__ = ["VirtualPathModel", "KernelSet", "VirtualPath"]
+
+log = logging.getLogger(__name__)
+
+FORMAT = "cpad.motion_structure.virtual_paths/1"
+
+
+@dataclass(frozen=True)
+class KernelSet:
+    """A read-only snapshot of the mixture's kernels.
+
+    Attributes
+    ----------
+    centre : (K, 2) [m]
+    shape : (K, 3) shape matrices ``(sxx, sxy, syy)`` [m^2]
+    angle : (K,) major-axis direction [rad]
+    a, b : (K,) semi-axes of the receptive fields [m], ``a >= b``
+    weight : (K,) evidence, person-seconds [s]
+    velocity : (K, 2) mean velocity [m/s]
+    """
+
+    centre: np.ndarray
+    shape: np.ndarray
+    angle: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    weight: np.ndarray
+    velocity: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class VirtualPath:
+    """A learned lane: a chain of kernels whose flows follow on from one another.
+
+    Attributes
+    ----------
+    points : (N, 2) polyline in the direction of travel [m]
+    radius : half-width of the band the objects use [m] (largest kernel half-width)
+    speed : mean speed along it [m/s]
+    rate : objects per second passing along it (evidence over the observed time) [1/s]
+    kernels : indices of its kernels in :attr:`VirtualPathModel.kernels` at the time
+    """
+
+    points: np.ndarray
+    radius: float
+    speed: float
+    rate: float
+    kernels: tuple[int, ...]
+
+    @property
+    def length(self) -> float:
+        return float(np.hypot(*np.diff(self.points, axis=0).T).sum())
+
+    def to_obstacle_path(self) -> ObstaclePath:
+        """The :class:`cpad.ObstaclePath` the builder turns into top-priority regions."""
+        return ObstaclePath(self.points, radius=max(self.radius, 1e-3),
+                            speed=max(self.speed, 1e-3))
+
+
+def _densify(points: np.ndarray, step: float) -> np.ndarray:
+    out = [points[:1]]
+    for p, q in zip(points[:-1], points[1:]):
+        n = max(1, int(math.ceil(float(np.hypot(*(q - p))) / step)))
+        out.append(p + np.outer(np.arange(1, n + 1) / n, q - p))
+    return np.vstack(out)
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point to a polyline, and the polyline's overall direction."""
+    a, b = line[:-1], line[1:]
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    t = np.clip(np.einsum("pij,ij->pi", points[:, None, :] - a[None], d) / L2, 0.0, 1.0)
+    foot = a[None] + t[..., None] * d[None]
+    dist = np.hypot(*(points[:, None, :] - foot).transpose(2, 0, 1)).min(axis=1)
+    return dist, line[-1] - line[0]
+
+
+class VirtualPathModel:
+    """Online mixture of oriented Cauchy kernels over where moving objects travel.
+
+    Parameters
+    ----------
+    bounds : (xmin, ymin, xmax, ymax) [m], optional
+        The map; needed for :meth:`density` (the density is truncated to it).
+    max_speed : float
+        Matching gate: objects cannot move faster than this [m/s].
+    max_dt : float
+        Batches more than this apart are not matched (a gap in the data) [s].
+    scale : float
+        Multiplier on every new kernel's semi-axes.
+    min_width : float
+        Smallest half-width of a new kernel [m].
+    merge_threshold : float
+        Overlap in (0, 1) above which kernels merge (see the module docstring).
+    max_extent : float
+        Largest semi-axis a merge may produce [m].
+    direction_gate : float
+        Largest heading difference of two moving kernels that may merge [rad].
+    static_speed : float
+        Kernels slower than this are "static" (people standing) [m/s].
+    forget_time : float or None
+        Time constant of forgetting [s]; None keeps all evidence.
+    min_weight : float
+        With forgetting, kernels lighter than this are dropped [s].
+    consolidate_every : int
+        Batches between consolidation passes.
+    kinds : sequence of str, optional
+        Only observations of these kinds are learned from (default: all).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cpad import Observation
+    >>> m = VirtualPathModel(bounds=(0, -5, 20, 5))
+    >>> for i in range(40):  # one person walking along y = 0 at 1 m/s
+    ...     _ = m.update([Observation(0.5 * i, (0.5 * i, 0.0))])
+    >>> m.finalize()
+    >>> bool(m.uncertainty([(10.0, 0.0)])[0] > 10 * m.uncertainty([(10.0, 3.0)])[0])
+    True
+    >>> m.flow([(10.0, 0.0)]).round(2).tolist()
+    [[1.0, 0.0]]
+    """
+
+    def __init__(self, bounds: Sequence[float] | None = None, *, max_speed: float = 2.5,
+                 max_dt: float = 2.0, scale: float = 1.0, min_width: float = 0.2,
+                 merge_threshold: float = 0.6, max_extent: float = 2.0,
+                 direction_gate: float = math.radians(45.0), static_speed: float = 0.2,
+                 forget_time: float | None = None, min_weight: float = 1e-2,
+                 consolidate_every: int = 10, kinds: Sequence[str] | None = None):
+        self.bounds = self._check_bounds(bounds)
+        for name, v in (("max_speed", max_speed), ("max_dt", max_dt), ("scale", scale),
+                        ("min_width", min_width), ("max_extent", max_extent),
+                        ("direction_gate", direction_gate), ("min_weight", min_weight)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if not (0.0 < merge_threshold < 1.0):
+            raise ValueError(f"merge_threshold must lie in (0, 1), got {merge_threshold!r}")
+        if forget_time is not None and not (math.isfinite(forget_time) and forget_time > 0):
+            raise ValueError(f"forget_time must be positive and finite or None, got {forget_time!r}")
+        if not (isinstance(consolidate_every, int) and consolidate_every >= 1):
+            raise ValueError(f"consolidate_every must be a positive int, got {consolidate_every!r}")
+        if not (math.isfinite(static_speed) and static_speed >= 0):
+            raise ValueError(f"static_speed must be non-negative, got {static_speed!r}")
+        self.max_speed, self.max_dt, self.scale = float(max_speed), float(max_dt), float(scale)
+        self.min_width, self.merge_threshold = float(min_width), float(merge_threshold)
+        self.max_extent, self.direction_gate = float(max_extent), float(direction_gate)
+        self.static_speed, self.forget_time = float(static_speed), forget_time
+        self.min_weight, self.consolidate_every = float(min_weight), consolidate_every
+        self.kinds = None if kinds is None else frozenset(kinds)
+        self._mu = np.zeros((0, 2))
+        self._S = np.zeros((0, 3))
+        self._w = np.zeros(0)
+        self._v = np.zeros((0, 2))
+        self.observed_time = 0.0   # [s] total (decayed) time spanned by matched batch pairs
+        self.t_last: float | None = None
+        self.n_pairs = 0
+        self._prev: np.ndarray | None = None   # (N, 3): x, y, size of the last batch
+        self._since_consolidation = 0
+        self._cache: dict[str, Any] = {}
+
+    # -- parameters -----------------------------------------------------------------------
+    @staticmethod
+    def _check_bounds(bounds: Sequence[float] | None) -> tuple[float, float, float, float] | None:
+        if bounds is None:
+            return None
+        try:
+            b = tuple(float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax), got {bounds!r}") from None
+        if len(b) != 4 or not all(math.isfinite(v) for v in b) or b[2] <= b[0] or b[3] <= b[1]:
+            raise ValueError(f"bounds must be finite (xmin, ymin, xmax, ymax) with max > min, got {bounds!r}")
+        return b  # type: ignore[return-value]
+
+    def params(self) -> dict[str, Any]:
+        return {"bounds": list(self.bounds) if self.bounds else None, "max_speed": self.max_speed,
+                "max_dt": self.max_dt, "scale": self.scale, "min_width": self.min_width,
+                "merge_threshold": self.merge_threshold, "max_extent": self.max_extent,
+                "direction_gate": self.direction_gate, "static_speed": self.static_speed,
+                "forget_time": self.forget_time, "min_weight": self.min_weight,
+                "consolidate_every": self.consolidate_every,
+                "kinds": sorted(self.kinds) if self.kinds is not None else None}
+
+    def __len__(self) -> int:
+        return len(self._w)
+
+    def __repr__(self) -> str:
+        return (f"VirtualPathModel({len(self)} kernels, {self.n_pairs} pairs, "
+                f"observed {self.observed_time:.1f} s)")
+
+    @property
+    def kernels(self) -> KernelSet:
+        ang, a, b = _cauchy.axes_from_shape(self._S)
+        return KernelSet(_ro(self._mu), _ro(self._S), _ro(ang), _ro(a), _ro(b), _ro(self._w),
+                         _ro(self._v))
+
+    # -- learning -------------------------------------------------------------------------
+    def update(self, batch: Sequence[Observation], *, t: float | None = None) -> int:
+        """Learn from one batch (everything seen at one time); returns the number of new
+        matched pairs.
+
+        Batches must arrive in time order. An empty batch is evidence too (nobody was seen):
+        pass its time as ``t`` so the observed time advances; without ``t`` it only breaks
+        the chain of matches. The time between two batches counts as observed when it is at
+        most ``max_dt``.
+        """
+        if batch:
+            ts = {float(o.t) for o in batch}
+            if len(ts) != 1:
+                raise ValueError(f"a batch holds observations of one time, got times {sorted(ts)[:5]}")
+            tb = ts.pop()
+            if t is not None and float(t) != tb:
+                raise ValueError(f"t={t} differs from the batch's time {tb}")
+            t = tb
+        elif t is None:
+            self._prev = None
+            return 0
+        obs = [o for o in batch if self.kinds is None or o.kind in self.kinds]
+        cur = np.array([(o.position[0], o.position[1], o.size) for o in obs], dtype=float)
+        return self._step(float(t), cur.reshape(-1, 3))
+
+    def _step(self, t: float, cur: np.ndarray) -> int:
+        if not math.isfinite(t):
+            raise ValueError(f"batch time must be finite, got {t!r}")
+        if self.t_last is not None and t <= self.t_last:
+            raise ValueError(f"batches must arrive in time order: t={t} after t={self.t_last}")
+        prev, t0 = self._prev, self.t_last
+        self._prev, self.t_last = cur, t
+        if t0 is None:
+            return 0
+        dt = t - t0
+        if dt > self.max_dt:
+            return 0
+        self._decay(dt)
+        self.observed_time += dt
+        self._cache.clear()
+        if prev is None or len(prev) == 0 or len(cur) == 0:
+            return 0
+        i, j = self._match(prev[:, :2], cur[:, :2], self.max_speed * dt)
+        if len(i) == 0:
+            return 0
+        self.add_pairs(prev[i, :2], cur[j, :2], dt, 0.5 * (prev[i, 2] + cur[j, 2]))
+        return len(i)
+
+    def fit(self, batches: Iterable[Sequence[Observation]]) -> "VirtualPathModel":
+        """Learn from a time-ordered sequence of batches, then :meth:`finalize`; returns self.
+        (Empty batches carry no time; use :meth:`update` with ``t=`` or :meth:`fit_arrays`
+        with ``frame_times`` when frames without anybody must count as observed.)"""
+        for b in batches:
+            self.update(b)
+        self.finalize()
+        return self
+
+    def fit_arrays(self, t: Any, xy: Any, size: Any = 0.5, *,
+                   frame_times: Any = None) -> "VirtualPathModel":
+        """Learn from flat arrays, one row per observation (``t`` [s], ``xy`` [m], ``size``
+        [m]), grouped into batches by equal ``t``; ``frame_times`` lists every frame's time,
+        including frames where nobody was seen (default: the distinct ``t``). The same result
+        as :meth:`update` on the equivalent batches, then :meth:`finalize`; returns self."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        sz = np.broadcast_to(np.asarray(size, dtype=float), t.shape)
+        if len(t) != len(xy):
+            raise ValueError(f"t has {len(t)} rows but xy has {len(xy)}")
+        if not (np.isfinite(t).all() and np.isfinite(xy).all() and np.isfinite(sz).all()):
+            raise ValueError("t, xy and size must be finite")
+        order = np.argsort(t, kind="stable")
+        t, xy, sz = t[order], xy[order], sz[order]
+        frames = np.unique(t) if frame_times is None else np.union1d(np.asarray(frame_times, float), t)
+        lo = np.searchsorted(t, frames, side="left")
+        hi = np.searchsorted(t, frames, side="right")
+        for tt, a, b in zip(frames.tolist(), lo.tolist(), hi.tolist()):
+            self._step(tt, np.column_stack([xy[a:b], sz[a:b]]))
+        self.finalize()
+        return self
+
+    @staticmethod
+    def _match(p0: np.ndarray, p1: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+        from scipy.optimize import linear_sum_assignment
+        from scipy.spatial.distance import cdist
+
+        d = cdist(p0, p1)
+        ok = d <= gate
+        if not ok.any():
+            return np.zeros(0, int), np.zeros(0, int)
+        # Gated entries cost more than any feasible assignment, so they are only used when
+        # nothing else is left, and are dropped afterwards.
+        cost = np.where(ok, d, gate * (len(p0) + len(p1) + 1) + 1.0)
+        i, j = linear_sum_assignment(cost)
+        keep = ok[i, j]
+        return i[keep], j[keep]
+
+    def _decay(self, dt: float) -> None:
+        if self.forget_time is None:
+            return
+        f = math.exp(-dt / self.forget_time)
+        self._w *= f
+        self.observed_time *= f
+        keep = self._w >= self.min_weight
+        if not keep.all():
+            self._mu, self._S, self._w, self._v = (self._mu[keep], self._S[keep], self._w[keep],
+                                                   self._v[keep])
+        self._cache.clear()
+
+    def add_pairs(self, p0: np.ndarray, p1: np.ndarray, dt: float | np.ndarray,
+                  size: float | np.ndarray = 0.5) -> None:
+        """Add one kernel per matched pair ``p0[i] -> p1[i]`` (seen ``dt`` [s] apart, objects
+        of diameter ``size`` [m]) and merge them into the mixture. Low-level: :meth:`update`
+        calls it; it does not advance :attr:`observed_time`."""
+        p0 = np.asarray(p0, dtype=float).reshape(-1, 2)
+        p1 = np.asarray(p1, dtype=float).reshape(-1, 2)
+        n = len(p0)
+        dt = np.broadcast_to(np.asarray(dt, dtype=float), (n,))
+        size = np.broadcast_to(np.asarray(size, dtype=float), (n,))
+        if not (np.isfinite(p0).all() and np.isfinite(p1).all() and (dt > 0).all()):
+            raise ValueError("pairs need finite positions and positive dt")
+        d = p1 - p0
+        L = np.hypot(d[:, 0], d[:, 1])
+        ang = np.arctan2(d[:, 1], d[:, 0])
+        half = np.maximum(size / 2.0, self.min_width)
+        a = self.scale * (L / 2.0 + half)
+        b = self.scale * half
+        mu = 0.5 * (p0 + p1)
+        S = _cauchy.shape_from_axes(ang, a, b)
+        self.n_pairs += n
+        self._merge_new(mu, S, dt.copy(), d / dt[:, None])
+        self._since_consolidation += 1
+        if self._since_consolidation >= self.consolidate_every:
+            self.consolidate()
+        self._cache.clear()
+
+    # -- merging --------------------------------------------------------------------------
+    def _compatible(self, v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
+        s1, s2 = np.hypot(v1[..., 0], v1[..., 1]), np.hypot(v2[..., 0], v2[..., 1])
+        st1, st2 = s1 < self.static_speed, s2 < self.static_speed
+        cos = (v1[..., 0] * v2[..., 0] + v1[..., 1] * v2[..., 1]) / np.maximum(s1 * s2, 1e-12)
+        return (st1 & st2) | (~st1 & ~st2 & (cos >= math.cos(self.direction_gate)))
+
+    @staticmethod
+    def _overlap(mu1, S1, mu2, S2) -> np.ndarray:
+        sxx, sxy, syy = S1[..., 0] + S2[..., 0], S1[..., 1] + S2[..., 1], S1[..., 2] + S2[..., 2]
+        dx, dy = mu1[..., 0] - mu2[..., 0], mu1[..., 1] - mu2[..., 1]
+        det = sxx * syy - sxy * sxy
+        d2 = (syy * dx * dx - 2.0 * sxy * dx * dy + sxx * dy * dy) / det
+        return np.exp(-0.5 * d2)
+
+    @staticmethod
+    def _merge_groups(mu, S, w, v, group, n_groups):
+        """Receptive-field moment matching of kernels grouped by ``group`` (see module doc)."""
+        W = np.bincount(group, weights=w, minlength=n_groups)
+        m = np.stack([np.bincount(group, weights=w * mu[:, c], minlength=n_groups)
+                      for c in range(2)], axis=1) / W[:, None]
+        vel = np.stack([np.bincount(group, weights=w * v[:, c], minlength=n_groups)
+                        for c in range(2)], axis=1) / W[:, None]
+        off = mu - m[group]
+        # Uniform ellipse {d2 <= 1} with shape S has covariance S / 4.
+        second = np.stack([S[:, 0] / 4 + off[:, 0] ** 2, S[:, 1] / 4 + off[:, 0] * off[:, 1],
+                           S[:, 2] / 4 + off[:, 1] ** 2], axis=1)
+        C = np.stack([np.bincount(group, weights=w * second[:, c], minlength=n_groups)
+                      for c in range(3)], axis=1) / W[:, None]
+        ang, a, b = _cauchy.axes_from_shape(4.0 * C)
+        # Coverage: along each merged axis e, reach >= |e . off_i| + sqrt(e^T S_i e).
+        e1 = np.stack([np.cos(ang), np.sin(ang)], axis=1)[group]
+        e2 = np.stack([-np.sin(ang), np.cos(ang)], axis=1)[group]
+        reach = []
+        for e in (e1, e2):
+            sup = np.sqrt(np.maximum(S[:, 0] * e[:, 0] ** 2 + 2 * S[:, 1] * e[:, 0] * e[:, 1]
+                                     + S[:, 2] * e[:, 1] ** 2, 0.0))
+            r = np.abs(off[:, 0] * e[:, 0] + off[:, 1] * e[:, 1]) + sup
+            out = np.zeros(n_groups)
+            np.maximum.at(out, group, r)
+            reach.append(out)
+        a = np.maximum(a, reach[0])
+        b = np.maximum(b, reach[1])
+        return m, _cauchy.shape_from_axes(ang, a, b), W, vel, np.maximum(a, b)
+
+    def _merge_new(self, mu, S, w, v) -> None:
+        K, n = len(self._w), len(w)
+        target = np.full(n, -1)
+        if K:
+            ov = self._overlap(mu[:, None, :], S[:, None, :], self._mu[None, :, :],
+                               self._S[None, :, :])
+            ov = np.where(self._compatible(v[:, None, :], self._v[None, :, :]), ov, 0.0)
+            best = np.argmax(ov, axis=1)
+            hit = ov[np.arange(n), best] > self.merge_threshold
+            target[hit] = best[hit]
+        merged = target >= 0
+        if merged.any():
+            tg = np.unique(target[merged])
+            gid = np.full(K, -1)
+            gid[tg] = np.arange(len(tg))
+            members_new = np.flatnonzero(merged)
+            all_mu = np.vstack([self._mu[tg], mu[members_new]])
+            all_S = np.vstack([self._S[tg], S[members_new]])
+            all_w = np.concatenate([self._w[tg], w[members_new]])
+            all_v = np.vstack([self._v[tg], v[members_new]])
+            group = np.concatenate([np.arange(len(tg)), gid[target[members_new]]])
+            m, SS, W, vel, ext = self._merge_groups(all_mu, all_S, all_w, all_v, group, len(tg))
+            ok = ext <= self.max_extent
+            self._mu[tg[ok]], self._S[tg[ok]] = m[ok], SS[ok]
+            self._w[tg[ok]], self._v[tg[ok]] = W[ok], vel[ok]
+            # A group that would grow past max_extent keeps the existing kernel's field: new
+            # kernels centred inside it add their weight and motion to it (it already stands
+            # for that place); the others start kernels of their own.
+            refused = members_new[~ok[gid[target[members_new]]]]
+            if len(refused):
+                tr_ = target[refused]
+                inv, _ = _cauchy.inverse_shape(self._S[tr_])
+                dx, dy = (mu[refused] - self._mu[tr_]).T
+                inside = inv[:, 0] * dx * dx + 2 * inv[:, 1] * dx * dy + inv[:, 2] * dy * dy <= 1.0
+                ab, kt = refused[inside], tr_[inside]
+                wv = np.zeros((len(self._w), 3))
+                np.add.at(wv, kt, np.column_stack([w[ab], w[ab, None] * v[ab]]))
+                Wn = self._w + wv[:, 0]
+                hit_k = wv[:, 0] > 0
+                self._v[hit_k] = ((self._w[hit_k, None] * self._v[hit_k] + wv[hit_k, 1:])
+                                  / Wn[hit_k, None])
+                self._w = Wn
+                merged[refused[~inside]] = False
+        add = ~merged
+        if add.any():
+            self._mu = np.vstack([self._mu, mu[add]])
+            self._S = np.vstack([self._S, S[add]])
+            self._w = np.concatenate([self._w, w[add]])
+            self._v = np.vstack([self._v, v[add]])
+
+    def consolidate(self, max_rounds: int = 50) -> None:
+        """Merge existing kernels that overlap more than the threshold (rounds of disjoint
+        pairs, strongest overlap first, until none is left)."""
+        from scipy.spatial import cKDTree
+
+        self._since_consolidation = 0
+        for _ in range(max_rounds):
+            K = len(self._w)
+            if K < 2:
+                return
+            ang, a, b = _cauchy.axes_from_shape(self._S)
+            # Overlap > thr needs D^2 < -2 ln thr under the summed shape, whose largest axis is
+            # at most sqrt(a_i^2 + a_j^2) <= sqrt(2) * a_max: a safe neighbour radius.
+            r = math.sqrt(-2.0 * math.log(self.merge_threshold)) * math.sqrt(2.0) * float(a.max())
+            pairs = cKDTree(self._mu).query_pairs(r, output_type="ndarray")
+            if len(pairs) == 0:
+                return
+            i, j = pairs[:, 0], pairs[:, 1]
+            ov = self._overlap(self._mu[i], self._S[i], self._mu[j], self._S[j])
+            ok = (ov > self.merge_threshold) & self._compatible(self._v[i], self._v[j])
+            if not ok.any():
+                return
+            i, j, ov = i[ok], j[ok], ov[ok]
+            order = np.lexsort((j, i, -ov))
+            used = np.zeros(K, bool)
+            sel_i, sel_j = [], []
+            for a_, b_ in zip(i[order].tolist(), j[order].tolist()):
+                if not used[a_] and not used[b_]:
+                    used[a_] = used[b_] = True
+                    sel_i.append(a_)
+                    sel_j.append(b_)
+            si, sj = np.array(sel_i), np.array(sel_j)
+            g = np.arange(len(si))
+            m, SS, W, vel, ext = self._merge_groups(
+                np.vstack([self._mu[si], self._mu[sj]]), np.vstack([self._S[si], self._S[sj]]),
+                np.concatenate([self._w[si], self._w[sj]]), np.vstack([self._v[si], self._v[sj]]),
+                np.concatenate([g, g]), len(si))
+            ok = ext <= self.max_extent
+            # A refused pair whose lighter kernel is centred well inside the heavier one's
+            # field (d2 <= 1/4) is a duplicate: the heavier absorbs its weight and motion.
+            hv = np.where(self._w[si] >= self._w[sj], si, sj)
+            lt = np.where(self._w[si] >= self._w[sj], sj, si)
+            inv, _ = _cauchy.inverse_shape(self._S[hv])
+            dx, dy = (self._mu[lt] - self._mu[hv]).T
+            dup = ~ok & (inv[:, 0] * dx * dx + 2 * inv[:, 1] * dx * dy + inv[:, 2] * dy * dy <= 0.25)
+            if not (ok.any() or dup.any()):
+                return
+            hv, lt = hv[dup], lt[dup]
+            wsum = self._w[hv] + self._w[lt]
+            self._v[hv] = (self._w[hv, None] * self._v[hv] + self._w[lt, None] * self._v[lt]) / wsum[:, None]
+            self._w[hv] = wsum
+            si, sj = si[ok], sj[ok]
+            self._mu[si], self._S[si], self._w[si], self._v[si] = m[ok], SS[ok], W[ok], vel[ok]
+            keep = np.ones(K, bool)
+            keep[sj] = False
+            keep[lt] = False
+            self._mu, self._S, self._w, self._v = (self._mu[keep], self._S[keep], self._w[keep],
+                                                   self._v[keep])
+            self._cache.clear()
+
+    def finalize(self) -> None:
+        """Run a last consolidation pass (call after learning, before evaluating)."""
+        self.consolidate()
+        self._cache.clear()
+
+    # -- evaluation -----------------------------------------------------------------------
+    def _coef(self) -> np.ndarray:
+        if "coef" not in self._cache:
+            _, a, b = _cauchy.axes_from_shape(self._S)
+            T = max(self.observed_time, 1e-12)
+            self._cache["coef"] = self._w / (T * 2.0 * math.pi * a * b)
+        return self._cache["coef"]
+
+    @staticmethod
+    def _points(points: Any) -> np.ndarray:
+        try:
+            p = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError("points must be an (N, 2) array of numbers") from None
+        if p.ndim == 1 and p.shape == (2,):
+            p = p[None, :]
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise ValueError(f"points must have shape (N, 2), got {p.shape}")
+        if not np.isfinite(p).all():
+            raise ValueError("points must be finite")
+        return p
+
+    def uncertainty(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
+        """Time-averaged number of moving objects per square metre at each point, (N,) [1/m^2].
+
+        This is the mixture of Cauchy kernels the checkpoint network reads. ``exact=True``
+        forces the brute-force sum (see :func:`motion_structure._cauchy.profile_sum`).
+        """
+        p = self._points(points)
+        if len(self._w) == 0:
+            return np.zeros(len(p))
+        return _cauchy.profile_sum(p, self._mu, self._S, self._coef(), exact=exact)
+
+    def _map_mass(self) -> float:
+        if "mass" not in self._cache:
+            if self.bounds is None:
+                raise ValueError("density needs the map: construct the model with bounds=")
+            m = _cauchy.polygon_mass(self._mu, self._S, _cauchy.rect_polygon(self.bounds))
+            self._cache["mass"] = float(np.sum(self._w * m))
+        return self._cache["mass"]
+
+    def density(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
+        """Normalised probability density of an observation's position, truncated to
+        ``bounds``: ``sum_k w_k p_k(x) / sum_k w_k M_k`` inside the map (``M_k`` the exact
+        mass of kernel k inside it), 0 outside, (N,) [1/m^2]."""
+        p = self._points(points)
+        if len(self._w) == 0:
+            raise ValueError("the model has no kernels yet")
+        mass = self._map_mass()
+        _, a, b = _cauchy.axes_from_shape(self._S)
+        coef = self._w / (2.0 * math.pi * a * b * mass)
+        out = _cauchy.profile_sum(p, self._mu, self._S, coef, exact=exact)
+        x0, y0, x1, y1 = self.bounds  # type: ignore[misc]
+        inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+        return np.where(inside, out, 0.0)
+
+    def flow(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
+        """Mean velocity of the objects expected near each point, (N, 2) [m/s]
+        (kernel velocities averaged with the kernels' contributions at the point)."""
+        p = self._points(points)
+        if len(self._w) == 0:
+            return np.zeros((len(p), 2))
+        c = self._coef()
+        out = _cauchy.profile_sum(p, self._mu, self._S,
+                                  np.column_stack([c, c * self._v[:, 0], c * self._v[:, 1]]),
+                                  exact=exact)
+        return out[:, 1:] / np.maximum(out[:, :1], 1e-300)
+
+    def contributions(self, points: Any) -> np.ndarray:
+        """Each kernel's part of :meth:`uncertainty` at each point, (N, K) [1/m^2] (exact)."""
+        p = self._points(points)
+        inv, _ = _cauchy.inverse_shape(self._S)
+        dx = p[:, 0, None] - self._mu[None, :, 0]
+        dy = p[:, 1, None] - self._mu[None, :, 1]
+        return _cauchy._profile(dx, dy, inv[None]) * self._coef()[None, :]
+
+    def crossing_density(self, points: Any, normals: Any) -> np.ndarray:
+        """``sum_k (w_k / T) p_k(x) |v_k . n(x)|`` at each point for the unit normal ``n`` of
+        a line through it: objects crossing the line per metre of it per second, (N,)
+        [1/(m s)]."""
+        p, n = self._points(points), self._points(normals)
+        if p.shape != n.shape:
+            raise ValueError(f"points and normals differ in shape: {p.shape} vs {n.shape}")
+        K = len(self._w)
+        out = np.zeros(len(p))
+        if K == 0:
+            return out
+        rows = max(1, 1_000_000 // K)
+        for i in range(0, len(p), rows):
+            c = self.contributions(p[i:i + rows])
+            out[i:i + rows] = np.einsum("nk,nk->n", c, np.abs(n[i:i + rows] @ self._v.T))
+        return out
+
+    def crossing_rate(self, p0: Any, p1: Any, *, samples: int = 9) -> np.ndarray:
+        """Expected number of objects crossing each segment ``p0[i] -> p1[i]`` per second,
+        ``integral over the segment of sum_k (w_k / T) p_k(x) |v_k . n| dl``, (M,) [1/s]
+        (trapezoid rule on ``samples`` points)."""
+        rate, _ = self._segment_flux(p0, p1, samples)
+        return rate
+
+    def _segment_flux(self, p0: Any, p1: Any, samples: int) -> tuple[np.ndarray, np.ndarray]:
+        a_, b_ = self._points(p0), self._points(p1)
+        if a_.shape != b_.shape:
+            raise ValueError(f"p0 and p1 must have the same shape, got {a_.shape} and {b_.shape}")
+        m = len(a_)
+        d = b_ - a_
+        L = np.hypot(d[:, 0], d[:, 1])
+        n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(L, 1e-12)[:, None]
+        u = np.linspace(0.0, 1.0, samples)
+        pts = (a_[:, None, :] + u[None, :, None] * d[:, None, :]).reshape(-1, 2)
+        if len(self._w) == 0:
+            return np.zeros(m), np.zeros((m, samples))
+        vn = np.abs(n @ self._v.T)                               # (M, K) [m/s]
+        per_point = np.empty((m, samples))
+        rows = max(1, 2_000_000 // max(1, samples * len(self._w)))
+        for i in range(0, m, rows):
+            c = self.contributions(pts[i * samples:(i + rows) * samples])
+            c = c.reshape(-1, samples, len(self._w))
+            per_point[i:i + rows] = np.einsum("msk,mk->ms", c, vn[i:i + rows])
+        wts = np.full(samples, 1.0 / (samples - 1))
+        wts[[0, -1]] *= 0.5
+        return per_point @ wts * L, per_point
+
+    def virtual_paths(self, *, min_rate: float = 0.0, min_share: float = 0.01,
+                      reach: float = 1.0, link_gap: float | None = None) -> list[VirtualPath]:
+        """Chain moving kernels into lanes.
+
+        A kernel is a segment from ``centre - reach * a * u`` to ``centre + reach * a * u``
+        along its major axis ``u`` oriented with its flow. Kernel j follows kernel i when
+        their motions are compatible (the merge gate), j's start lies within ``link_gap``
+        (default: the larger half-width of the two plus 0.5 m) of i's end, and it is the
+        nearest such start; each kernel has at most one predecessor. Kernels lighter than
+        ``min_share`` of the heaviest, or below ``min_rate`` objects per second, and static
+        kernels are left out. Lanes are returned heaviest first.
+        """
+        K = len(self._w)
+        if K == 0:
+            return []
+        ang, a, b = _cauchy.axes_from_shape(self._S)
+        speed = np.hypot(self._v[:, 0], self._v[:, 1])
+        T = max(self.observed_time, 1e-12)
+        flux = self._w * speed / np.maximum(2.0 * a, 1e-9) / T   # objects per second through it
+        use = ((speed >= self.static_speed) & (self._w >= min_share * self._w.max())
+               & (flux >= min_rate))
+        idx = np.flatnonzero(use)
+        if len(idx) == 0:
+            return []
+        u = np.column_stack([np.cos(ang[idx]), np.sin(ang[idx])])
+        u *= np.sign(np.einsum("ij,ij->i", u, self._v[idx]))[:, None] + (np.einsum("ij,ij->i", u, self._v[idx]) == 0)[:, None]
+        start = self._mu[idx] - reach * a[idx, None] * u
+        end = self._mu[idx] + reach * a[idx, None] * u
+        gap = np.full((len(idx), len(idx)), np.inf)
+        dist = np.hypot(*(start[None, :, :] - end[:, None, :]).transpose(2, 0, 1))
+        tol = (np.maximum(b[idx][:, None], b[idx][None, :]) + 0.5) if link_gap is None else link_gap
+        ok = (dist <= tol) & self._compatible(self._v[idx][:, None, :], self._v[idx][None, :, :])
+        # j must lie ahead of i.
+        ahead = np.einsum("ijk,ik->ij", self._mu[idx][None, :, :] - self._mu[idx][:, None, :], u) > 0
+        ok &= ahead
+        np.fill_diagonal(ok, False)
+        gap[ok] = dist[ok]
+        succ = np.full(len(idx), -1)
+        pred = np.full(len(idx), -1)
+        for flat in np.argsort(gap, axis=None, kind="stable"):
+            i, j = divmod(int(flat), len(idx))
+            if not np.isfinite(gap[i, j]):
+                break
+            if succ[i] < 0 and pred[j] < 0:
+                succ[i], pred[j] = j, i
+        lanes: list[VirtualPath] = []
+        seen = np.zeros(len(idx), bool)
+        heads = [i for i in range(len(idx)) if pred[i] < 0] + list(range(len(idx)))
+        for h in heads:
+            if seen[h]:
+                continue
+            chain = []
+            i = h
+            while i >= 0 and not seen[i]:
+                seen[i] = True
+                chain.append(i)
+                i = succ[i]
+            pts = np.vstack([start[chain[0]], self._mu[idx[chain]], end[chain[-1]]])
+            ks = idx[chain]
+            w = self._w[ks]
+            lanes.append(VirtualPath(pts, float(b[ks].max()), float(w @ speed[ks] / w.sum()),
+                                     float(np.median(flux[ks])), tuple(int(k) for k in ks)))
+        lanes.sort(key=lambda L: -float(self._w[list(L.kernels)].sum()))
+        # A lane running inside a heavier one (every point within its band, same direction)
+        # is the same lane seen twice.
+        kept: list[VirtualPath] = []
+        for L in lanes:
+            dense = _densify(L.points, 0.25)
+            dup = False
+            for H in kept:
+                d, along = _polyline_distance(dense, H.points)
+                head = L.points[-1] - L.points[0]
+                if (d <= H.radius + L.radius).all() and along @ head > 0:
+                    dup = True
+                    break
+            if not dup:
+                kept.append(L)
+        return kept
+
+    # -- persistence ----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": FORMAT, "params": self.params(), "observed_time": self.observed_time,
+                "t_last": self.t_last, "n_pairs": self.n_pairs,
+                "centre": self._mu.tolist(), "shape": self._S.tolist(),
+                "weight": self._w.tolist(), "velocity": self._v.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, source: str = "model") -> "VirtualPathModel":
+        if d.get("format") != FORMAT:
+            raise ValueError(f"{source}: not a virtual-path model (format {d.get('format')!r}, "
+                             f"expected {FORMAT!r})")
+        try:
+            p = dict(d["params"])
+            m = cls(**p)
+            k = len(d["weight"])
+            m._mu = np.array(d["centre"], dtype=float).reshape(k, 2)
+            m._S = np.array(d["shape"], dtype=float).reshape(k, 3)
+            m._w = np.array(d["weight"], dtype=float).reshape(k)
+            m._v = np.array(d["velocity"], dtype=float).reshape(k, 2)
+            m.observed_time = float(d["observed_time"])
+            m.t_last = None if d.get("t_last") is None else float(d["t_last"])
+            m.n_pairs = int(d.get("n_pairs", 0))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{source}: malformed virtual-path model: {e}") from None
+        return m
+
+    def save(self, path: str | pathlib.Path) -> None:
+        """Write the model as JSON (parameters and kernels; not the pending last batch)."""
+        write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path) -> "VirtualPathModel":
+        return cls.from_dict(read_json(path), source=str(path))
+
+    # -- picture --------------------------------------------------------------------------
+    def plot(self, ax: Any = None, *, bounds: Sequence[float] | None = None,
+             resolution: float = 0.1, arrows: int = 20, log_scale: bool = True) -> Any:
+        """Heat map of :meth:`uncertainty` with flow arrows; returns the matplotlib Axes.
+        Needs matplotlib (``pip install 'cpad[viz]'``)."""
+        from .plot import plot_model
+
+        return plot_model(self, ax, bounds=bounds, resolution=resolution, arrows=arrows,
+                          log_scale=log_scale)
