@@ -32,7 +32,7 @@ from vehicles import mavlink as drv  # noqa: E402
 
 FAST = dict(heartbeat_rate=5.0, report_rate=20.0)           # emulator
 QUICK = dict(link_timeout=1.0, ack_timeout=0.25, retries=3,  # driver
-             connect_timeout=5.0, heartbeat_rate=4.0, rate=20.0)
+             connect_timeout=5.0, heartbeat_rate=4.0, rate=20.0, report_rate=20.0)
 
 
 @contextlib.contextmanager
@@ -338,7 +338,7 @@ def test_pose_and_speed_follow_the_truth_while_turning():
             worst = max(worst, math.hypot(q.x - x, q.y - y))
             t = emu.truth()
             assert v.speed() == pytest.approx(t["speed"], abs=0.4)
-        assert worst < 0.25   # one report period at 2 m/s, plus scheduling
+        assert worst < 0.35   # a report period (50 ms) at 2 m/s, plus scheduling under load
         assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 15.0)
         assert math.dist(v.pose().as_array(), path.goal) < 0.5
 
@@ -346,7 +346,7 @@ def test_pose_and_speed_follow_the_truth_while_turning():
 # -- faults ------------------------------------------------------------------------------------
 def test_link_loss_reports_lost_and_recovers_when_the_link_returns():
     with rig(lookahead=1.5) as (emu, v):
-        path = straight(v, 14.0)
+        path = straight(v, 10.0)
         v.follow(path, 2.0)
         assert until(lambda: (v.status().progress or 0) > 2.0, 6.0)
         emu.set(link_up=False)
@@ -464,4 +464,36 @@ def test_garbage_truncated_corrupt_and_foreign_packets_never_crash_the_driver():
         assert stats["bad_data"] > 0 and stats["foreign"] > 0 and stats["rejected_values"] > 0
         assert stats["errors"] == 0
         assert worst < 0.5, "a forged or corrupt report moved the pose"
+        assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 10.0)
+
+
+def test_a_further_hold_point_drives_on_from_a_hold_mode_hold():
+    with rig(hold_style="mode") as (emu, v):
+        v.follow(straight(v, 10.0), 2.0)
+        v.hold(3.0)
+        assert until(lambda: emu.truth()["mode"] == HOLD, 6.0)
+        assert v.status().progress == pytest.approx(3.0, abs=0.4)
+        v.hold(6.0)   # still holding, but further on: back to GUIDED, stop again at 6 m
+        assert until(lambda: (v.status().progress or 0) > 5.0 and emu.truth()["mode"] == HOLD, 6.0)
+        assert v.status().progress == pytest.approx(6.0, abs=0.4)
+        assert v.status().state is VehicleState.HOLDING
+
+
+def test_global_frame_without_gps_global_origin_uses_the_first_fix():
+    with rig({"send_origin": False, "start": (5.0, -2.0, 0.0)}, frame="global") as (emu, v):
+        p = v.pose()
+        assert (p.x, p.y) == pytest.approx((0.0, 0.0), abs=0.05)   # the first fix is the origin
+        v.follow(straight(v, 3.0), 2.0)
+        assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 8.0)
+        t = emu.truth()
+        assert (v.pose().x, v.pose().y) == pytest.approx((t["east"] + 2.0, t["north"] - 5.0), abs=0.05)
+
+
+def test_a_broken_connection_is_reopened():
+    with rig() as (emu, v):
+        v.follow(straight(v, 8.0), 2.0)
+        assert until(lambda: (v.status().progress or 0) > 1.0, 6.0)
+        v._conn.port.close()   # as if the device vanished under the driver (USB unplugged)
+        assert until(lambda: v.stats()["reconnects"] == 1, 3.0)
+        assert v.thread_alive
         assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 10.0)

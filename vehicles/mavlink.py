@@ -908,9 +908,13 @@ class MavlinkVehicle:
             self._hold_moded = False
             if self._phase in (VehicleState.MOVING, VehicleState.ARRIVED, VehicleState.IDLE):
                 self._phase = VehicleState.HOLDING
-            if self._hold_style == "mode" and self._hold_now and self._phase is VehicleState.HOLDING:
-                self._hold_moded = True
-                self._want(HOLD, None)
+            if self._phase is VehicleState.HOLDING:
+                if self._hold_style == "mode" and self._hold_now:
+                    self._hold_moded = True
+                    self._want(HOLD, None)
+                elif not self._hold_now and (self._want_mode == HOLD or (
+                        self._want_mode is None and self._engaged != (GUIDED, True))):
+                    self._want(GUIDED, True)   # a hold point further on, from a HOLD-mode hold
             self._cv.notify_all()
         self._poke()
 
