@@ -15,6 +15,11 @@ import numpy as np
 
 __all__ = ["traverse", "free_cell_ids"]
 
+# [cells] A crossing this close to a grid corner is taken as exactly through it, so that rounding
+# in the crossing's other coordinate cannot step into a cell the ray only grazes and miss the
+# diagonal cell it really enters (a 45-degree ray from a lattice point).
+_SNAP = 1e-9
+
 
 class _Axis:
     """Per-ray description of the crossings of the integer lines of one axis ``a``.
@@ -23,7 +28,7 @@ class _Axis:
     other coordinate is ``b = b_at0 + k * db_dk`` and the segment parameter ``t = t0 + k * dt``.
     """
 
-    __slots__ = ("n", "ia0", "step", "b_at0", "db_dk", "t0", "dt")
+    __slots__ = ("n", "ia0", "step", "b_at0", "db_dk", "t0", "dt", "b_lo", "b_hi")
 
     def __init__(self, a0, a1, b0, b1):
         fa0 = np.floor(a0)
@@ -37,6 +42,8 @@ class _Axis:
             self.t0 = np.where(self.n > 0, (first_boundary - a0) / da, 0.0)
             self.dt = np.where(self.n > 0, self.step / da, 0.0)
         db = b1 - b0
+        self.b_lo = np.floor(np.minimum(b0, b1))
+        self.b_hi = np.floor(np.maximum(b0, b1))
         self.b_at0 = b0 + self.t0 * db
         self.db_dk = self.dt * db
 
@@ -53,8 +60,14 @@ class _Axis:
         ia = self.ia0[ray] + self.step[ray] * k
         b = self.b_at0[ray] + k * self.db_dk[ray]
         # The cell entered is the one just after the crossing: floor(b) going up, ceil(b) - 1
-        # going down (they differ only when the crossing is exactly a grid corner).
-        ib = np.where(self.db_dk[ray] >= 0, np.floor(b), np.ceil(b) - 1).astype(np.int64)
+        # going down (they differ only when the crossing is exactly a grid corner); a crossing
+        # at the very end (t = 1) enters the end cell, floor of the end point by definition.
+        t = self.t0[ray] + k * self.dt[ray]
+        up = self.db_dk[ray] >= 0
+        after = np.where(up, np.floor(b + _SNAP), np.ceil(b - _SNAP) - 1)
+        ib = np.where(t >= 1.0, np.floor(b), after)
+        # Never outside the cells the segment spans along b (the snap must not push it there).
+        ib = np.clip(ib, self.b_lo[ray], self.b_hi[ray]).astype(np.int64)
         return ray, k, ia, ib
 
 
@@ -106,8 +119,10 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
     Along one ray both the ``a`` index and the ``b`` coordinate of the k-th crossing are affine in
     k, hence affine in the flat position ``g`` of that crossing in the output: the whole axis is a
     few ``np.repeat`` of per-ray coefficients and one multiply-add on a shared ``arange``.
-    Coordinates are non-negative here (the caller shifts them into its window), so the cast to
-    int truncates as ``floor`` does.
+    The cell entered is the one just after the crossing: ``floor(b)`` where ``b`` grows and
+    ``ceil(b) - 1`` where it falls (they differ only at an exact grid corner, see ``_SNAP``), so
+    rays are done in two groups. Coordinates are non-negative here (the caller shifts them into its window), so
+    the truncating cast to int is ``floor``.
     """
     fa0 = np.floor(a0)
     da = a1 - a0
@@ -122,25 +137,36 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
     db = dt * (b1 - b0)
     b_at0 = b0 + t0 * (b1 - b0)
     ia0 = fa0 + step
-    # The cell entered is the one just after the crossing: floor(b) where b grows, ceil(b) - 1
-    # where it falls (they differ only at an exact grid corner). ceil(b) - 1 = M - 1 - floor(M - b)
-    # keeps the argument non-negative for a big enough M, so the truncating cast still floors.
     down = db < 0
-    big = float(np.ceil(max(b0.max(initial=0.0), b1.max(initial=0.0))) + 1.0)
-    b_sign = np.where(down, -1.0, 1.0)
-    b_base = np.where(down, big, 0.0)
-    start = (np.cumsum(n) - n).astype(float)
-    g = np.arange(int(n.sum()), dtype=float)
-    bs = (np.repeat(b_base + b_sign * (b_at0 - start * db), n)
-          + g * np.repeat(b_sign * db, n)).astype(np.int32)
-    # id = (ib) * b_stride + ia, with ib = floor(bs) going up and big - 1 - floor(bs) going down;
-    # the constant part joins the affine ia term.
-    a_const = (ia0 - start * step) * a_stride + np.where(down, (big - 1.0) * b_stride, 0.0)
-    a = (np.repeat(a_const, n) + g * np.repeat(step * a_stride, n)).astype(np.int32)
-    mult = np.repeat((b_sign * b_stride).astype(np.int32), n)
-    bs *= mult
-    a += bs
-    return a
+    b_max_cell = float(np.floor(max(b0.max(initial=0.0), b1.max(initial=0.0))))
+    parts = []
+    for grp, falling in ((~down, False), (down, True)):
+        if not grp.any():
+            continue
+        ng = n[grp]
+        start = (np.cumsum(ng) - ng).astype(float)
+        g = np.arange(int(ng.sum()), dtype=float)
+        dbg, stg = db[grp], step[grp]
+        snap = -_SNAP if falling else _SNAP
+        b = np.repeat(b_at0[grp] + snap - start * dbg, ng) + g * np.repeat(dbg, ng)
+        const = (ia0[grp] - start * stg) * a_stride
+        # Clamp to the coordinate range so the snap can never step outside the window (an id
+        # off the window's edge would wrap into the next row).
+        if falling:
+            np.ceil(b, out=b)
+            np.maximum(b, 1.0, out=b)
+            const = const - b_stride
+        else:
+            np.minimum(b, b_max_cell, out=b)
+        ib = b.astype(np.int32)
+        if b_stride != 1:
+            ib *= b_stride
+        ia = (np.repeat(const, ng) + g * np.repeat(stg * a_stride, ng)).astype(np.int32)
+        ia += ib
+        parts.append(ia)
+    if not parts:
+        return np.zeros(0, dtype=np.int32)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _t_last(a0, a1) -> np.ndarray:

@@ -8,9 +8,9 @@ mapping in dynamic environments"):
 * the **dynamic layer** ``L_d``: log-odds that a *moving* object occupies the cell now.
 
 A hit is evidence of motion rather than of an obstacle when it falls where the static layer is
-confidently free (``P_s <= free_confidence``, observed, and no static-occupied cell within
-``static_margin`` cells: the blur of walls under noise and grazing rays must not read as motion),
-or where the dynamic layer already says "moving" and the static layer does not say "occupied".
+confidently free (``P_s <= free_confidence``, observed, no static-occupied or unknown cell within
+``static_margin`` cells — the blur of walls under noise and grazing rays must not read as motion —
+and confidently free cells just beyond the beam's end: the space was seen through before), or where the dynamic layer already says "moving" and the static layer does not say "occupied".
 Such a hit raises ``L_d`` and leaves the static layer almost untouched (``absorb`` of a hit, so an
 object that parks for long enough does join the static map); any other hit is a static hit and
 lowers ``L_d``; a miss lowers both. Cells that are moving in the current scan are grouped into
@@ -117,7 +117,12 @@ class DynamicModel:
         A hit is a candidate for motion where the static P(occupied) is at most this (and the cell
         was observed). The default needs three misses from "unknown" with ``p_miss = 0.4``.
     static_margin : int
-        Cells around a candidate that must not be static-occupied [cells].
+        Cells around a candidate that must all be observed and none static-occupied [cells].
+    behind : int
+        Cells beyond a beam's end (1 .. ``behind`` along the beam) that must be confidently free
+        for its return to count as motion: something appeared in front of space seen through
+        before. A surface newly revealed (a box face first seen at a grazing angle) has unknown
+        or occupied cells behind it. 0 turns the check off.
     p_moving_hit, p_static_hit, p_miss : float
         Inverse model of the dynamic layer: P(moving) after a motion hit, after a static hit and
         after a pass-through.
@@ -136,6 +141,7 @@ class DynamicModel:
 
     free_confidence: float = 0.25
     static_margin: int = 1
+    behind: int = 2
     p_moving_hit: float = 0.9
     p_static_hit: float = 0.3
     p_miss: float = 0.1
@@ -154,6 +160,8 @@ class DynamicModel:
             raise ValueError(f"p_moving_hit must be above 0.5, got {self.p_moving_hit}")
         if int(self.static_margin) != self.static_margin or self.static_margin < 0:
             raise ValueError(f"static_margin must be a non-negative integer, got {self.static_margin!r}")
+        if int(self.behind) != self.behind or self.behind < 0:
+            raise ValueError(f"behind must be a non-negative integer, got {self.behind!r}")
         if int(self.min_cells) != self.min_cells or self.min_cells < 1:
             raise ValueError(f"min_cells must be a positive integer, got {self.min_cells!r}")
         if not (0.0 <= self.absorb <= 1.0):
@@ -459,10 +467,26 @@ class OccupancyGrid:
         hit_l = np.flatnonzero(hit_mask)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
-        moving_hit = self._classify_hits(hit_g)
+        # "Seen through before": where the cells just beyond a beam's end are not confidently
+        # free (unknown, or a solid's inside), the return is a surface newly seen, not motion.
+        # A cell with any such beam is no motion candidate.
+        not_through = np.zeros(0, dtype=np.int64)
+        if self.dynamic.behind > 0 and is_hit.any():
+            ch, sh = np.cos(theta[is_hit]), np.sin(theta[is_hit])
+            bad = np.zeros(int(is_hit.sum()), dtype=bool)
+            ls, obs = self._ls, self._observed
+            l_free = logit(self.dynamic.free_confidence)
+            for k in range(1, self.dynamic.behind + 1):
+                bu = np.clip((eu[is_hit] + k * ch).astype(np.int64), 0, spec.width - 1)
+                bv = np.clip((ev[is_hit] + k * sh).astype(np.int64), 0, spec.height - 1)
+                bad |= ~obs[bv, bu] | (ls[bv, bu] > l_free)
+            not_through_mask = np.zeros(ww * wh, dtype=bool)
+            not_through_mask[hit_local[bad]] = True
+            not_through = not_through_mask[hit_l]
+        moving_hit = self._classify_hits(hit_g, not_through)
         window = (slice(v_lo, v_lo + wh), slice(u_lo, u_lo + ww))
         self._apply(window, free_mask.reshape(wh, ww), hit_mask.reshape(wh, ww),
-                    hit_l[~moving_hit], hit_l[moving_hit])
+                    hit_l[~moving_hit], hit_l[moving_hit], hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
         observations, reported = self._group(moving_g, t)
         self.n_scans += 1
@@ -476,7 +500,7 @@ class OccupancyGrid:
         self.last_update = up
         return up
 
-    def _classify_hits(self, hit_g: np.ndarray) -> np.ndarray:
+    def _classify_hits(self, hit_g: np.ndarray, not_through: np.ndarray) -> np.ndarray:
         """Which hit cells are evidence of motion (see the module docstring)."""
         if hit_g.size == 0:
             return np.zeros(0, dtype=bool)
@@ -486,23 +510,33 @@ class OccupancyGrid:
         obs = self._observed.ravel()
         l_s = ls[hit_g]
         confident_free = obs[hit_g] & (l_s <= logit(dm.free_confidence))
+        if not_through.size:
+            confident_free &= ~not_through
         m = dm.static_margin
         if m > 0:
             W, H = self.spec.width, self.spec.height
             iy, ix = hit_g // W, hit_g % W
             neigh = np.full(hit_g.size, -np.inf, dtype=np.float32)
+            seen = np.ones(hit_g.size, dtype=bool)
             for dy in range(-m, m + 1):
                 yy = np.clip(iy + dy, 0, H - 1) * W
                 for dx in range(-m, m + 1):
-                    neigh = np.maximum(neigh, ls[yy + np.clip(ix + dx, 0, W - 1)])
-            confident_free &= neigh <= logit(sm.occupied_threshold)
+                    nb = yy + np.clip(ix + dx, 0, W - 1)
+                    neigh = np.maximum(neigh, ls[nb])
+                    seen &= obs[nb]
+            # No static obstacle next to it, and no unknown cell either: a surface at the edge of
+            # the known region (first seen after grazing rays cleared its cells) is not motion.
+            confident_free &= (neigh <= logit(sm.occupied_threshold)) & seen
         still_moving = (ld[hit_g] > 0.0) & (l_s <= logit(sm.occupied_threshold))
         return confident_free | still_moving
 
     def _apply(self, window, free_w: np.ndarray, hit_w: np.ndarray, static_l: np.ndarray,
-               moving_l: np.ndarray) -> None:
+               moving_l: np.ndarray, moving_g: np.ndarray) -> None:
         """Update both layers inside the scan's window: dense arithmetic on the window (cheaper
-        than scattering ~1e5 free cells), the values stay within their clamping bounds."""
+        than scattering ~1e5 free cells), the values stay within their clamping bounds.
+
+        A motion hit says nothing about what is static there: it does not make a cell observed,
+        and its ``absorb`` share reaches the static layer only where the cell was observed."""
         sm, dm = self.sensor, self.dynamic
         f32 = np.float32
         ls = self._ls[window]
@@ -512,7 +546,7 @@ class OccupancyGrid:
         ds, dd = delta_s.ravel(), delta_d.ravel()
         ds[static_l] = sm.l_hit
         dd[static_l] = logit(dm.p_static_hit)
-        ds[moving_l] = dm.absorb * sm.l_hit
+        ds[moving_l] = dm.absorb * sm.l_hit * self._observed.ravel()[moving_g]
         dd[moving_l] = logit(dm.p_moving_hit)
         ls += delta_s
         np.clip(ls, f32(sm.l_min), f32(sm.l_max), out=ls)
@@ -520,6 +554,9 @@ class OccupancyGrid:
         np.clip(ld, f32(logit(dm.p_min)), f32(logit(dm.p_max)), out=ld)
         obs = self._observed[window]
         obs |= free_w
+        if moving_l.size:
+            hit_w = hit_w.copy()
+            hit_w.ravel()[moving_l] = False
         obs |= hit_w
 
     def _group(self, moving_g: np.ndarray, t: float) -> tuple[list[Observation], np.ndarray]:
@@ -531,8 +568,6 @@ class OccupancyGrid:
         """
         if moving_g.size == 0:
             return [], moving_g
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
         from scipy.spatial import cKDTree
 
         spec, dm = self.spec, self.dynamic
@@ -540,10 +575,8 @@ class OccupancyGrid:
         cells = np.column_stack([moving_g % W, moving_g // W])
         reach = dm.cluster_gap / spec.resolution + math.sqrt(2.0) + 1e-6  # [cells]
         pairs = cKDTree(cells).query_pairs(reach, output_type="ndarray")
-        n = len(cells)
-        adj = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])),
-                         shape=(n, n))
-        n_comp, lab = connected_components(adj, directed=False)
+        lab = _components(len(cells), pairs)
+        n_comp = int(lab.max()) + 1
         counts = np.bincount(lab, minlength=n_comp)
         good = counts[lab] >= dm.min_cells
         if not good.any():
@@ -593,6 +626,30 @@ class OccupancyGrid:
         ld[ids] = np.clip(ld[ids] + l_add, logit(dm.p_min), logit(dm.p_max))
         self._version += 1
         return ids
+
+
+def _components(n: int, pairs: np.ndarray) -> np.ndarray:
+    """Connected-component labels 0..k-1 of ``n`` nodes joined by ``pairs`` (M, 2): min-label
+    propagation with pointer jumping (a few vectorised passes; far cheaper than building a
+    sparse graph for the ~100 cells of a scan)."""
+    lab = np.arange(n)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        while True:
+            m = np.minimum(lab[i], lab[j])
+            new = lab.copy()
+            np.minimum.at(new, i, m)
+            np.minimum.at(new, j, m)
+            while True:  # pointer jumping: every node to its root
+                nxt = new[new]
+                if np.array_equal(nxt, new):
+                    break
+                new = nxt
+            if np.array_equal(new, lab):
+                break
+            lab = new
+    _, dense = np.unique(lab, return_inverse=True)
+    return dense.ravel()
 
 
 def _check_pose(pose) -> tuple[float, float, float]:

@@ -158,29 +158,45 @@ def test_from_tuple_rejects_garbage():
 
 
 # --- DDA exactness ------------------------------------------------------------------------------
-def _brute_cells(u0, v0, u1, v1, n=40001):
-    s = np.linspace(0.0, 1.0, n)
-    uu = np.floor(u0 + s * (u1 - u0)).astype(int)
-    vv = np.floor(v0 + s * (v1 - v0)).astype(int)
-    return set(zip(uu.tolist(), vv.tolist()))
+def _cells_touched(u0, v0, u1, v1, grow: float) -> set:
+    """Cells whose square, grown by ``grow`` (negative: shrunk) on every side, the segment meets
+    (Liang-Barsky clipping, vectorised over the candidate cells)."""
+    iu, iv = np.meshgrid(np.arange(math.floor(min(u0, u1)) - 1, math.floor(max(u0, u1)) + 2),
+                         np.arange(math.floor(min(v0, v1)) - 1, math.floor(max(v0, v1)) + 2))
+    iu, iv = iu.ravel(), iv.ravel()
+    lo, hi = np.zeros(iu.size), np.ones(iu.size)
+    for a0, d, c in ((u0, u1 - u0, iu), (v0, v1 - v0, iv)):
+        if d == 0:
+            inside = (a0 > c - grow) & (a0 < c + 1 + grow)
+            lo[~inside], hi[~inside] = 1.0, 0.0
+            continue
+        with np.errstate(over="ignore"):  # subnormal d: the crossings are far outside (0, 1)
+            ta, tb = (c - grow - a0) / d, (c + 1 + grow - a0) / d
+        lo = np.maximum(lo, np.minimum(ta, tb))
+        hi = np.minimum(hi, np.maximum(ta, tb))
+    ok = lo < hi if grow < 0 else lo <= hi
+    return set(zip(iu[ok].tolist(), iv[ok].tolist()))
 
 
-coord = st.floats(0.0, 60.0, allow_nan=False)
+coord = st.floats(0.0, 40.0, allow_nan=False)
+EPS = 1e-7  # [cells] what floating rounding may decide either way
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(coord, coord, coord, coord)
 def test_traversal_visits_exactly_the_cells_the_segment_crosses(u0, v0, u1, v1):
-    ref = _brute_cells(u0, v0, u1, v1)
-    # Dense sampling can miss a corner clip shorter than its step: compare away from such cases.
+    must = _cells_touched(u0, v0, u1, v1, -EPS)  # crossed by more than rounding
+    may = _cells_touched(u0, v0, u1, v1, +EPS)  # within rounding of the segment
+    start, end = (math.floor(u0), math.floor(v0)), (math.floor(u1), math.floor(v1))
     _, iu, iv, t = traverse(u0, v0, np.array([u1]), np.array([v1]))
     got = set(zip(iu.tolist(), iv.tolist()))
-    assert ref <= got
-    assert len(got - ref) <= 2  # only cells clipped within a sampling step
+    assert must <= got <= may | {start, end}
+    assert start in got and end in got
     assert t.min() == 0.0 and t.max() <= 1.0 + 1e-12
-    end = (math.floor(u1), math.floor(v1))
-    free = set(free_cell_ids(u0, v0, np.array([u1]), np.array([v1]), 1000).tolist())
-    assert free == {v * 1000 + u for u, v in got if (u, v) != end}
+    # The grid-update path: the same cells less the end cell (where a hit would go).
+    free = {(i % 1000, i // 1000)
+            for i in free_cell_ids(u0, v0, np.array([u1]), np.array([v1]), 1000).tolist()}
+    assert must - {end} <= free <= may | {start}
 
 
 def test_traversal_order_by_t_walks_neighbouring_cells():

@@ -1,0 +1,146 @@
+"""occupancy: static versus moving — people walking through a room (analytic lidar), stopped
+objects, perception marks, observation batches."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cpad import Observation
+from occupancy import DynamicModel, GridSpec, OccupancyGrid
+from occupancy.evaluate import (evaluate_scans, moving_cell_scores, static_false_cells,
+                                true_moving_cells)
+from occupancy.testing import WalkingRoom, cast_scan, ray_circle_ranges, ray_segment_ranges
+
+
+def _room_grid(room: WalkingRoom) -> OccupancyGrid:
+    return OccupancyGrid(GridSpec.from_bounds(-1.0, -1.0, room.width + 1.0, room.height + 1.0, 0.05))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_people_walking_through_a_room(seed):
+    room = WalkingRoom(seed=seed, n_people=8, duration=15.0)
+    grid = _room_grid(room)
+    preds, truths = [], []
+    leaked_max = 0
+    seen_people = 0
+    for k, (scan, moving_beam) in enumerate(room.scans()):
+        up = grid.insert_scan(scan)
+        preds.append(up.moving_cells)
+        truths.append(true_moving_cells(grid.spec, scan, moving_beam))
+        # Never in the static map: no static-occupied cell away from walls and boxes, ever.
+        if k % 5 == 0:
+            leaked_max = max(leaked_max, static_false_cells(grid, room.segments, 0.1).size)
+        centres, radii = room.people_at(scan.t)
+        # Each observation is a person seen now: its disc touches a person's (two people side by
+        # side may come out as one observation).
+        for o in up.observations:
+            assert isinstance(o, Observation) and o.kind == "unknown" and o.t == scan.t
+            d = np.hypot(*(centres - o.position).T)
+            assert d.size and (d - radii - o.size / 2).min() < 0.05, (scan.t, o)
+            assert 0.05 <= o.size <= 1.5  # two people side by side may merge
+        seen_people += len(up.observations)
+    scores = moving_cell_scores(preds, truths)
+    assert scores.precision >= 0.9 and scores.recall >= 0.9, scores.to_dict()
+    assert scores.tp > 3000
+    assert leaked_max == 0
+    assert seen_people > 100
+    # The static map has the room: the walls' cells are occupied.
+    sm = grid.static_map()
+    c = grid.world_to_cell([(3.0, 0.0), (0.0, 2.0), (room.width, 7.0)])
+    assert sm.occupied[c[:, 1], c[:, 0]].all()
+
+
+def test_evaluate_scans_is_deterministic_and_matches_manual_loop():
+    room = WalkingRoom(seed=3, n_people=4, duration=4.0)
+    s1, obs1 = evaluate_scans(_room_grid(room), room.scans(), warmup=5)
+    s2, obs2 = evaluate_scans(_room_grid(WalkingRoom(seed=3, n_people=4, duration=4.0)),
+                              WalkingRoom(seed=3, n_people=4, duration=4.0).scans(), warmup=5)
+    assert s1 == s2 and s1.n_scans == 35
+    assert [[o.position for o in b] for b in obs1] == [[o.position for o in b] for b in obs2]
+    with pytest.raises(ValueError, match="warmup"):
+        evaluate_scans(_room_grid(room), room.scans(), warmup=-1)
+
+
+def test_scores_count_hand_made_sets():
+    s = moving_cell_scores([[1, 2, 3], [], [7]], [[2, 3, 4], [5], [7]])
+    assert (s.tp, s.fp, s.fn) == (3, 1, 2)
+    assert s.precision == pytest.approx(0.75) and s.recall == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="differ"):
+        moving_cell_scores([[1]], [])
+
+
+def _static_room_grid(**dyn):
+    """A 6 m square room scanned empty from its centre until its free space is confident."""
+    grid = OccupancyGrid(GridSpec.from_bounds(-0.5, -0.5, 6.5, 6.5, 0.05),
+                         dynamic=DynamicModel(**dyn))
+    walls = np.array([[0, 0, 6, 0], [6, 0, 6, 6], [6, 6, 0, 6], [0, 6, 0, 0]], dtype=float)
+    ang = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+    for k in range(5):
+        r, _ = cast_scan((3.0, 3.0, 0.0), ang, 10.0, walls)
+        grid.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=float(k))
+    return grid, walls, ang
+
+
+def test_object_appearing_in_free_space_is_moving_not_static():
+    grid, walls, ang = _static_room_grid()
+    r, disc = cast_scan((3.0, 3.0, 0.0), ang, 10.0, walls, [(4.5, 3.0)], [0.25])
+    up = grid.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=5.0)
+    assert len(up.observations) == 1
+    o = up.observations[0]
+    assert o.position[0] == pytest.approx(4.3, abs=0.1) and o.position[1] == pytest.approx(3.0, abs=0.05)
+    assert 0.25 <= o.size <= 0.6
+    assert not grid.static_map().occupied[grid.world_to_cell([(4.26, 3.0)])[0][::-1][0],
+                                         grid.world_to_cell([(4.26, 3.0)])[0][0]]
+    # The same object in a map that never saw that place free is taken as static.
+    fresh = OccupancyGrid(grid.spec)
+    up2 = fresh.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=0.0)
+    assert up2.observations == [] and fresh.static_map().occupied.sum() > 0
+
+
+def test_object_that_stops_joins_the_static_map_after_a_while():
+    grid, walls, ang = _static_room_grid(absorb=0.2)
+    cell = grid.world_to_cell([(4.26, 3.0)])[0]
+    n_moving = 0
+    for k in range(40):
+        r, _ = cast_scan((3.0, 3.0, 0.0), ang, 10.0, walls, [(4.5, 3.0)], [0.25])
+        up = grid.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=5.0 + k)
+        n_moving += bool(up.observations)
+        if not up.observations:
+            break
+    assert 3 <= n_moving < 40  # moving at first, then mapped
+    assert grid.static_map().occupied[cell[1], cell[0]]
+    # With absorb = 0 it stays dynamic for as long as it stays.
+    g0, walls, ang = _static_room_grid(absorb=0.0)
+    for k in range(40):
+        r, _ = cast_scan((3.0, 3.0, 0.0), ang, 10.0, walls, [(4.5, 3.0)], [0.25])
+        up = g0.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=5.0 + k)
+    assert len(up.observations) == 1 and not g0.static_map().occupied[cell[1], cell[0]]
+
+
+def test_perception_marks_make_hits_in_unknown_space_moving():
+    ang = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+    walls = np.array([[0, 0, 6, 0], [6, 0, 6, 6], [6, 6, 0, 6], [0, 6, 0, 0]], dtype=float)
+    grid = OccupancyGrid(GridSpec.from_bounds(-0.5, -0.5, 6.5, 6.5, 0.05))
+    ids = grid.mark_observations([Observation(0.0, (4.5, 3.0), 0.6)])
+    assert ids.size > 50 and (grid.dynamic_logodds.ravel()[ids] > 0).all()
+    r, _ = cast_scan((3.0, 3.0, 0.0), ang, 10.0, walls, [(4.5, 3.0)], [0.25])
+    up = grid.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=0.0)
+    assert len(up.observations) == 1
+    assert not grid.static_map().occupied[grid.world_to_cell([(4.26, 3.0)])[0][1],
+                                         grid.world_to_cell([(4.26, 3.0)])[0][0]]
+    with pytest.raises(TypeError, match="Observation"):
+        grid.mark_observations([(1.0, 2.0)])
+
+
+def test_analytic_caster_closed_forms():
+    d = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    rs = ray_segment_ranges((0.0, 0.0), d, np.array([[2.0, -1.0, 2.0, 1.0]]))
+    assert rs[:, 0].tolist() == [2.0, np.inf, np.inf]
+    rc = ray_circle_ranges((0.0, 0.0), d, np.array([[3.0, 0.0], [0.0, 0.0]]), np.array([0.5, 0.1]))
+    assert rc[0, 0] == pytest.approx(2.5) and rc[1, 0] == np.inf and rc[2, 1] == 0.0
+    r, disc = cast_scan((0.0, 0.0, 0.0), [0.0, math.pi], 5.0, np.array([[2.0, -1, 2.0, 1]]),
+                        [(1.0, 0.0)], [0.2])
+    assert r.tolist() == pytest.approx([0.8, 5.0]) and disc.tolist() == [0, -1]
