@@ -26,8 +26,10 @@ has no fresh fix — to replace it; it is called every control period from the l
 
 Watchdogs
 ---------
-* **Mission side**: every public call (``status()``, ``pose()``, ``speed()``, ``follow()``,
-  ``hold()``, ``resume()``, ``heartbeat()``, ...) is a keep-alive. While the vehicle is
+* **Mission side**: every call of the Vehicle protocol (``status()``, ``pose()``, ``speed()``,
+  ``follow()``, ``hold()``, ``resume()``, ``emergency_stop()``), ``heartbeat()``,
+  ``set_pose()`` and ``clear_faults()`` is a keep-alive (the diagnostics ``reports()`` and
+  ``bus_stats()`` are not). While the vehicle is
   commanded to move, a gap longer than ``watchdog.mission_timeout`` (200 ms) brakes it to a
   stop; the state becomes STOPPED (with the reason in ``fault``) until ``resume()``.
   Poll ``status()`` (or call ``heartbeat()``) at least every 200 ms while driving.
@@ -41,8 +43,15 @@ Watchdogs
   rather than fight the person. :meth:`CanDbwVehicle.clear_faults` clears them (PACMod's
   ``CLEAR_OVERRIDE``), after which the vehicle is STOPPED until ``resume()``.
 
-``close()`` brakes to a stop (bounded in time), shifts to park when ``vehicle.park_on_close``,
-then commands "disable", stops both threads and shuts the bus down if the driver opened it.
+Opening waits for the required reports (``watchdog.connect_timeout``), then commands
+"enable" with the hold brake on and waits for the ECU to report enabled; the vehicle is IDLE
+until :meth:`CanDbwVehicle.follow`.
+
+``close()`` brakes to a stop (bounded in time; full braking until the deadline when reports
+are stale), shifts to park when ``vehicle.park_on_close``, then commands "disable", stops
+both threads and shuts the bus down if the driver opened it. Disabling hands the vehicle back
+to its manual controls — PACMod releases its brake actuator — so on a slope enable
+``park_on_close`` (vehicles with PARK) or set the parking brake.
 """
 
 from __future__ import annotations
@@ -257,7 +266,7 @@ class CanDbwVehicle:
             raise RuntimeError("the vehicle is closed")
 
     def heartbeat(self) -> None:
-        """Tell the driver the mission side is alive (any public call does the same)."""
+        """Tell the driver the mission side is alive (every protocol call does the same)."""
         self._touch()
 
     def pose(self) -> Pose:
@@ -369,7 +378,12 @@ class CanDbwVehicle:
         return False
 
     def status(self) -> VehicleStatus:
-        """State, pose, speed, progress along the path [m], report time, fault text."""
+        """State, pose, speed [m/s], progress along the path [m], fault text.
+
+        ``t`` is the ``time.monotonic()`` at which the latest speed report arrived (so a stale
+        ``t`` shows how old the picture is); ``fault`` joins latched faults, the missing-report
+        reason (LOST) and the watchdog reason (STOPPED by a watchdog).
+        """
         self._touch()
         with self._lock:
             st = self._state()
@@ -400,8 +414,8 @@ class CanDbwVehicle:
         return VehicleState.MOVING
 
     def reports(self) -> dict[str, Report]:
-        """The latest value of every report role, with its receive time."""
-        self._touch()
+        """The latest value of every report role, with its receive time (diagnostics: not a
+        mission-side keep-alive)."""
         with self._lock:
             return dict(self._reports)
 
