@@ -114,6 +114,26 @@ def test_dead_reckoning_from_an_initial_pose_in_a_turned_frame(channel, dbc):
             car.close()
 
 
+def test_a_failing_pose_source_falls_back_to_dead_reckoning(channel, dbc, ecu):
+    calls = []
+
+    def broken():
+        calls.append(1)
+        if len(calls) % 2:
+            raise OSError("GNSS receiver unplugged")
+        return Pose(float("nan"), 0.0, 0.0)        # not a usable fix either
+
+    car = CanDbwVehicle(channel, dbc, interface="virtual", pose_source=broken)
+    try:
+        car.follow(straight(car, 4.0), 1.5)
+        assert poll(car, lambda s: s.state is VehicleState.ARRIVED, 10.0), car.status()
+        s, p = ecu.state(), car.pose()
+        assert math.isfinite(p.x) and math.hypot(s["x"] - p.x, s["y"] - p.y) < 0.15
+        assert car.bus_stats()["pose_source errors"] >= len(calls) - 1 > 10
+    finally:
+        car.close()
+
+
 def test_registry_opens_the_driver_with_capabilities(channel, dbc, ecu):
     car = vehicles.open("can-dbw", channel=channel, dbc=dbc, interface="virtual")
     try:
@@ -546,12 +566,8 @@ def test_another_dbc_is_configuration_not_code(tmp_path):
 # drop rules (codec level, no bus)
 # ----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def pacmod_codec(request):
-    from conftest import _data_dir
-    path = _data_dir() / "dbc" / PACMOD
-    if not path.is_file():
-        pytest.skip(f"{path} not found")
-    return DbwCodec(load_dbc(path), load_mapping(), PACMOD)
+def pacmod_codec(shared_data):
+    return DbwCodec(load_dbc(shared_data / "dbc" / PACMOD), load_mapping(), PACMOD)
 
 
 def test_drop_rules(pacmod_codec):

@@ -499,9 +499,9 @@ class CanDbwVehicle:
         try:
             p = self._pose_source()
         except Exception as e:
-            if "pose_source" not in self._stats:
-                log.warning("pose_source raised %s: %s (dead reckoning continues)",
-                            type(e).__name__, e)
+            if "pose_source errors" not in self._stats:
+                log.warning("pose_source raised %s: %s (dead reckoning continues; further "
+                            "errors are counted in bus_stats())", type(e).__name__, e)
             self._stats["pose_source errors"] = self._stats.get("pose_source errors", 0) + 1
             return None
         if p is None:
