@@ -19,11 +19,11 @@ from .static_map import StaticMap
 
 __all__ = ["GridSpec", "OccupancyGrid", "SensorModel", "DynamicModel", "Scan", "ScanUpdate",
            "StaticMap", "read_map", "write_map", "to_occupancy_grid", "from_occupancy_grid",
-           "OccupancyGridMsg", "moving_cell_scores", "plot_map"]
+           "OccupancyGridMsg", "moving_cell_scores", "plot_map", "Mapper"]
 
 _LAZY = {"read_map": "io", "write_map": "io", "to_occupancy_grid": "io",
          "from_occupancy_grid": "io", "OccupancyGridMsg": "io",
-         "moving_cell_scores": "evaluate", "plot_map": "plot"}
+         "moving_cell_scores": "evaluate", "plot_map": "plot", "Mapper": "mapper"}
 
 
 def __getattr__(name: str) -> Any:

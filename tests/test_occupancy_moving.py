@@ -144,3 +144,31 @@ def test_analytic_caster_closed_forms():
     r, disc = cast_scan((0.0, 0.0, 0.0), [0.0, math.pi], 5.0, np.array([[2.0, -1, 2.0, 1]]),
                         [(1.0, 0.0)], [0.2])
     assert r.tolist() == pytest.approx([0.8, 5.0]) and disc.tolist() == [0, -1]
+
+
+def test_mapper_shared_and_per_robot_and_teammates_left_out():
+    from occupancy import Mapper
+
+    grid0, walls, ang = _static_room_grid()
+    spec = grid0.spec
+    shared = Mapper(spec)
+    per = Mapper(spec, shared=False)
+    assert shared.grid("a") is shared.grid("b")
+    assert per.grid("a") is not per.grid("b")
+    with pytest.raises(ValueError, match="name the robot"):
+        per.grid()
+    a_pose, b_pose = (2.0, 3.0, 0.0), (4.5, 3.0, math.pi)
+    for k in range(5):  # both robots scan the empty room, without each other in view yet
+        for m in (shared, per):
+            for rid, pose in (("a", a_pose), ("b", b_pose)):
+                r, _ = cast_scan(pose, ang, 10.0, walls)
+                m.insert(rid, (float(k), pose, ang, r, 10.0))
+    # Now robot b (a 0.3 m disc) is seen by a: a moving object unless named as a teammate.
+    r, _ = cast_scan(a_pose, ang, 10.0, walls, [b_pose[:2]], [0.3])
+    scan = (5.0, a_pose, ang, r, 10.0)
+    got = per.insert("a", scan)
+    assert len(got) == 1 and np.hypot(got[0].position[0] - 4.5, got[0].position[1] - 3.0) < 0.5
+    left = shared.insert("a", scan, teammates=[(4.5, 3.0, 0.3), (2.0, 3.0, 0.3)])
+    assert left == []
+    assert shared.last_updates["a"].moving_cells.size > 0  # still kept out of the static map
+    assert set(shared.robots) == {"a", "b"}
