@@ -117,7 +117,7 @@ def _exact(points: np.ndarray, mu: np.ndarray, inv: np.ndarray, coef: np.ndarray
 
 def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndarray, *,
                 cutoff: float = 1.0, exact: bool | None = None,
-                max_grid_nodes: int = 250_000, _h: float = 0.5, _cell: float | None = None) -> np.ndarray:
+                max_grid_nodes: int = 250_000, _h: float = 0.35, _cell: float | None = None) -> np.ndarray:
     """``sum_k coef[k] * g_k(x)`` at every point, (N,) or (N, C) for (K,) or (K, C) ``coef``.
 
     For large inputs the profile of each kernel is split at Mahalanobis radius ``cutoff``
@@ -127,7 +127,7 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
     vanishes outside the cutoff ellipse and is evaluated exactly: points are sorted into
     cells, and each cell's points are evaluated as one dense block against the kernels whose
     cutoff ellipse's bounding box meets the cell. The result agrees with the brute-force sum to
-    about 1e-4 of its largest value; ``exact=True`` forces the brute-force sum, ``None``
+    about 1e-3 of its largest value (measured on real models); ``exact=True`` forces the brute-force sum, ``None``
     picks it when N * K is small.
 
     Parameters
@@ -149,24 +149,55 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
     from scipy import ndimage
 
     r2c = cutoff * cutoff
-    # Far field: a grid covering the points, cubic-spline interpolation.
+    # Far field: kernels grouped by half-width into octaves, each tabulated on a grid of its
+    # own spacing (half its smallest half-width), resampled onto the finest grid by cubic
+    # splines and summed there; one more cubic-spline pass reads the points.
     _, _, b = axes_from_shape(S)
-    lo, hi = points.min(axis=0), points.max(axis=0)
+    lo = np.array([points[:, 0].min(), points[:, 1].min()])
+    hi = np.array([points[:, 0].max(), points[:, 1].max()])
     span = np.maximum(hi - lo, 1e-9)
-    h = max(_h * float(b.min()), 1e-3, math.sqrt(float(span[0] * span[1]) / max_grid_nodes))
-    pad = 2
-    nx, ny = int(math.ceil(span[0] / h)) + 1 + 2 * pad, int(math.ceil(span[1] / h)) + 1 + 2 * pad
-    g0 = lo - pad * h
-    gx, gy = g0[0] + h * np.arange(nx), g0[1] + h * np.arange(ny)
-    nodes = np.stack(np.meshgrid(gx, gy, indexing="xy"), axis=-1).reshape(-1, 2)
-    far_nodes = _exact(nodes, mu, inv, coef, far_r2=r2c)
-    fc = np.stack([(points[:, 1] - g0[1]) / h, (points[:, 0] - g0[0]) / h])
-    chans = [far_nodes] if coef.ndim == 1 else [far_nodes[:, c] for c in range(coef.shape[1])]
-    far = [ndimage.map_coordinates(f.reshape(ny, nx), fc, order=3, mode="nearest") for f in chans]
+    floor_h = max(1e-3, math.sqrt(float(span[0] * span[1]) / max_grid_nodes))
+    b0 = float(b.min())
+    level = np.minimum(np.floor(np.log2(b / b0)).astype(int), 3)
+    nch = 1 if coef.ndim == 1 else coef.shape[1]
+    pad = 3
+
+    def grid(h: float):
+        nx = int(math.ceil(span[0] / h)) + 1 + 2 * pad
+        ny = int(math.ceil(span[1] / h)) + 1 + 2 * pad
+        g0 = lo - pad * h
+        return g0, nx, ny
+
+    h_f = max(_h * b0, floor_h)
+    g0f, nxf, nyf = grid(h_f)
+    fine_nodes = None
+    total = np.zeros((nch, nyf, nxf))
+    for lev in np.unique(level):
+        ks = level == lev
+        h = max(_h * b0 * 2.0 ** lev, floor_h)
+        g0, nx, ny = grid(h)
+        nodes = np.stack(np.meshgrid(g0[0] + h * np.arange(nx), g0[1] + h * np.arange(ny),
+                                     indexing="xy"), axis=-1).reshape(-1, 2)
+        vals = _exact(nodes, mu[ks], inv[ks], coef[ks], far_r2=r2c).reshape(ny, nx, nch)
+        if h == h_f:
+            total += np.moveaxis(vals, -1, 0)
+            continue
+        if fine_nodes is None:
+            fine_nodes = np.stack(np.meshgrid(g0f[0] + h_f * np.arange(nxf),
+                                              g0f[1] + h_f * np.arange(nyf), indexing="xy"),
+                                  axis=-1).reshape(-1, 2)
+        fc = np.stack([(fine_nodes[:, 1] - g0[1]) / h, (fine_nodes[:, 0] - g0[0]) / h])
+        for c in range(nch):
+            total[c] += ndimage.map_coordinates(vals[..., c], fc, order=3,
+                                                mode="nearest").reshape(nyf, nxf)
+    fc = np.stack([(points[:, 1] - g0f[1]) / h_f, (points[:, 0] - g0f[0]) / h_f])
+    far = [ndimage.map_coordinates(total[c], fc, order=3, mode="nearest") for c in range(nch)]
     out = far[0] if coef.ndim == 1 else np.stack(far, axis=1)
     # Near field: dense blocks of (points in a cell) x (kernels whose cutoff box meets it).
     hx, hy = cutoff * np.sqrt(S[:, 0]), cutoff * np.sqrt(S[:, 2])
-    cell = _cell or max(float(np.median(np.maximum(hx, hy))), math.sqrt(float(span[0] * span[1]) * 2000 / n), 1e-3)
+    # Cells about a third of a typical cutoff box: fewer wasted pairs, few enough blocks.
+    cell = _cell or max(0.35 * float(np.median(np.maximum(hx, hy))),
+                        math.sqrt(float(span[0] * span[1]) * 1000 / n), 1e-3)
     ncx, ncy = int(span[0] // cell) + 1, int(span[1] // cell) + 1
     cx = np.minimum(((points[:, 0] - lo[0]) / cell).astype(np.int64), ncx - 1)
     cy = np.minimum(((points[:, 1] - lo[1]) / cell).astype(np.int64), ncy - 1)
@@ -195,14 +226,18 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
             continue
         kk = kid[lo_i:hi_i]
         origin = lo + cell * np.array([c % ncx + 0.5, c // ncx + 0.5])
-        W = _monomial_weights(mu[kk], inv[kk], origin)
-        P = _monomials(points[pid] - origin)
-        q = np.maximum(P @ W, 0.0)
-        e = np.minimum(q - r2c, 0.0)
-        q += 1.0
-        near = 1.0 / (q * np.sqrt(q)) - (c0 + e * (c1 + c2 * e))
+        # Single precision is enough here (relative error ~1e-6 of the near part) and
+        # halves the memory traffic of the dense block.
+        W = _monomial_weights(mu[kk], inv[kk], origin).astype(np.float32)
+        P = _monomials(points[pid] - origin).astype(np.float32)
+        q = P @ W
+        np.maximum(q, 0.0, out=q)
+        e = np.minimum(q - np.float32(r2c), np.float32(0.0))
+        q += np.float32(1.0)
+        near = np.float32(1.0) / (q * np.sqrt(q))
+        near -= np.float32(c0) + e * (np.float32(c1) + np.float32(c2) * e)
         near[e == 0.0] = 0.0
-        out[pid] += near @ coef[kk]
+        out[pid] += near @ coef[kk].astype(np.float32)
     return out
 
 

@@ -21,9 +21,9 @@ Learning, per pair of consecutive observation batches (times t0 < t1):
    second moments of the union, then lengthens the merged semi-axes where needed so that, along
    each of its principal axes, the merged field reaches as far as each parent's field does:
    the merged receptive field covers both parents. Weights add; velocities average by weight.
-   Each batch's new kernels merge into the best overlapping existing kernel; a consolidation
-   pass merges existing kernels among themselves every ``consolidate_every`` batches and on
-   :meth:`VirtualPathModel.finalize`.
+   New kernels are buffered (``merge_chunk`` pairs) and each merges into the best
+   overlapping existing kernel; a consolidation pass merges existing kernels among themselves
+   every ``consolidate_every`` merge steps and on :meth:`VirtualPathModel.finalize`.
 4. **Forgetting** (optional, ``forget_time`` [s]): all weights and the observed time decay by
    ``exp(-elapsed / forget_time)``; kernels whose weight falls below ``min_weight`` go.
 
@@ -171,7 +171,10 @@ class VirtualPathModel:
     min_weight : float
         With forgetting, kernels lighter than this are dropped [s].
     consolidate_every : int
-        Batches between consolidation passes.
+        Merge steps between consolidation passes.
+    merge_chunk : int
+        New kernels are buffered and merged this many pairs at a time (fewer, larger
+        vectorised steps when batches are small); reading the model merges the rest first.
     kinds : sequence of str, optional
         Only observations of these kinds are learned from (default: all).
 
@@ -194,7 +197,8 @@ class VirtualPathModel:
                  merge_threshold: float = 0.6, max_extent: float = 2.0,
                  direction_gate: float = math.radians(45.0), static_speed: float = 0.2,
                  forget_time: float | None = None, min_weight: float = 1e-2,
-                 consolidate_every: int = 10, kinds: Sequence[str] | None = None):
+                 consolidate_every: int = 10, merge_chunk: int = 64,
+                 kinds: Sequence[str] | None = None):
         self.bounds = self._check_bounds(bounds)
         for name, v in (("max_speed", max_speed), ("max_dt", max_dt), ("scale", scale),
                         ("min_width", min_width), ("max_extent", max_extent),
@@ -205,6 +209,9 @@ class VirtualPathModel:
             raise ValueError(f"merge_threshold must lie in (0, 1), got {merge_threshold!r}")
         if forget_time is not None and not (math.isfinite(forget_time) and forget_time > 0):
             raise ValueError(f"forget_time must be positive and finite or None, got {forget_time!r}")
+        if not (isinstance(merge_chunk, int) and merge_chunk >= 1):
+            raise ValueError(f"merge_chunk must be a positive int, got {merge_chunk!r}")
+        self.merge_chunk = merge_chunk
         if not (isinstance(consolidate_every, int) and consolidate_every >= 1):
             raise ValueError(f"consolidate_every must be a positive int, got {consolidate_every!r}")
         if not (math.isfinite(static_speed) and static_speed >= 0):
@@ -224,6 +231,8 @@ class VirtualPathModel:
         self.n_pairs = 0
         self._prev: np.ndarray | None = None   # (N, 3): x, y, size of the last batch
         self._since_consolidation = 0
+        self._buf: list[tuple[np.ndarray, ...]] = []   # new kernels not merged yet
+        self._nbuf = 0
         self._cache: dict[str, Any] = {}
 
     # -- parameters -----------------------------------------------------------------------
@@ -245,10 +254,11 @@ class VirtualPathModel:
                 "merge_threshold": self.merge_threshold, "max_extent": self.max_extent,
                 "direction_gate": self.direction_gate, "static_speed": self.static_speed,
                 "forget_time": self.forget_time, "min_weight": self.min_weight,
-                "consolidate_every": self.consolidate_every,
+                "consolidate_every": self.consolidate_every, "merge_chunk": self.merge_chunk,
                 "kinds": sorted(self.kinds) if self.kinds is not None else None}
 
     def __len__(self) -> int:
+        self._sync()
         return len(self._w)
 
     def __repr__(self) -> str:
@@ -257,6 +267,7 @@ class VirtualPathModel:
 
     @property
     def kernels(self) -> KernelSet:
+        self._sync()
         ang, a, b = _cauchy.axes_from_shape(self._S)
         return KernelSet(_ro(self._mu), _ro(self._S), _ro(ang), _ro(a), _ro(b), _ro(self._w),
                          _ro(self._v))
@@ -344,10 +355,11 @@ class VirtualPathModel:
     @staticmethod
     def _match(p0: np.ndarray, p1: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
         from scipy.optimize import linear_sum_assignment
-        from scipy.spatial.distance import cdist
 
-        d = cdist(p0, p1)
+        d = np.hypot(p0[:, None, 0] - p1[None, :, 0], p0[:, None, 1] - p1[None, :, 1])
         ok = d <= gate
+        if d.size == 1:
+            return (np.zeros(1, int), np.zeros(1, int)) if ok[0, 0] else (np.zeros(0, int),) * 2
         if not ok.any():
             return np.zeros(0, int), np.zeros(0, int)
         # Gated entries cost more than any feasible assignment, so they are only used when
@@ -363,6 +375,8 @@ class VirtualPathModel:
         f = math.exp(-dt / self.forget_time)
         self._w *= f
         self.observed_time *= f
+        for b in self._buf:
+            b[2][:] *= f
         keep = self._w >= self.min_weight
         if not keep.all():
             self._mu, self._S, self._w, self._v = (self._mu[keep], self._S[keep], self._w[keep],
@@ -381,20 +395,35 @@ class VirtualPathModel:
         size = np.broadcast_to(np.asarray(size, dtype=float), (n,))
         if not (np.isfinite(p0).all() and np.isfinite(p1).all() and (dt > 0).all()):
             raise ValueError("pairs need finite positions and positive dt")
+        self.n_pairs += n
+        self._buf.append((p0, p1, dt.copy(), size))
+        self._nbuf += n
+        if self._nbuf >= self.merge_chunk:
+            self._flush_pairs()
+        self._cache.clear()
+
+    def _flush_pairs(self) -> None:
+        """Turn the buffered pairs into kernels and merge them (one vectorised step)."""
+        if not self._buf:
+            return
+        p0, p1, dt, size = (np.concatenate([b[i] for b in self._buf]) for i in range(4))
+        self._buf, self._nbuf = [], 0
         d = p1 - p0
         L = np.hypot(d[:, 0], d[:, 1])
         ang = np.arctan2(d[:, 1], d[:, 0])
         half = np.maximum(size / 2.0, self.min_width)
         a = self.scale * (L / 2.0 + half)
         b = self.scale * half
-        mu = 0.5 * (p0 + p1)
         S = _cauchy.shape_from_axes(ang, a, b)
-        self.n_pairs += n
-        self._merge_new(mu, S, dt.copy(), d / dt[:, None])
+        self._merge_new(0.5 * (p0 + p1), S, dt, d / dt[:, None])
         self._since_consolidation += 1
         if self._since_consolidation >= self.consolidate_every:
             self.consolidate()
-        self._cache.clear()
+
+    def _sync(self) -> None:
+        if self._buf:
+            self._flush_pairs()
+            self._cache.clear()
 
     # -- merging --------------------------------------------------------------------------
     def _compatible(self, v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
@@ -494,6 +523,7 @@ class VirtualPathModel:
     def consolidate(self, max_rounds: int = 50) -> None:
         """Merge existing kernels that overlap more than the threshold (rounds of disjoint
         pairs, strongest overlap first, until none is left)."""
+        self._sync()
         from scipy.spatial import cKDTree
 
         self._since_consolidation = 0
@@ -553,11 +583,13 @@ class VirtualPathModel:
 
     def finalize(self) -> None:
         """Run a last consolidation pass (call after learning, before evaluating)."""
+        self._sync()
         self.consolidate()
         self._cache.clear()
 
     # -- evaluation -----------------------------------------------------------------------
     def _coef(self) -> np.ndarray:
+        self._sync()
         if "coef" not in self._cache:
             _, a, b = _cauchy.axes_from_shape(self._S)
             T = max(self.observed_time, 1e-12)
@@ -584,12 +616,14 @@ class VirtualPathModel:
         This is the mixture of Cauchy kernels the checkpoint network reads. ``exact=True``
         forces the brute-force sum (see :func:`motion_structure._cauchy.profile_sum`).
         """
+        self._sync()
         p = self._points(points)
         if len(self._w) == 0:
             return np.zeros(len(p))
         return _cauchy.profile_sum(p, self._mu, self._S, self._coef(), exact=exact)
 
     def _map_mass(self) -> float:
+        self._sync()
         if "mass" not in self._cache:
             if self.bounds is None:
                 raise ValueError("density needs the map: construct the model with bounds=")
@@ -601,6 +635,7 @@ class VirtualPathModel:
         """Normalised probability density of an observation's position, truncated to
         ``bounds``: ``sum_k w_k p_k(x) / sum_k w_k M_k`` inside the map (``M_k`` the exact
         mass of kernel k inside it), 0 outside, (N,) [1/m^2]."""
+        self._sync()
         p = self._points(points)
         if len(self._w) == 0:
             raise ValueError("the model has no kernels yet")
@@ -615,6 +650,7 @@ class VirtualPathModel:
     def flow(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
         """Mean velocity of the objects expected near each point, (N, 2) [m/s]
         (kernel velocities averaged with the kernels' contributions at the point)."""
+        self._sync()
         p = self._points(points)
         if len(self._w) == 0:
             return np.zeros((len(p), 2))
@@ -626,6 +662,7 @@ class VirtualPathModel:
 
     def contributions(self, points: Any) -> np.ndarray:
         """Each kernel's part of :meth:`uncertainty` at each point, (N, K) [1/m^2] (exact)."""
+        self._sync()
         p = self._points(points)
         inv, _ = _cauchy.inverse_shape(self._S)
         dx = p[:, 0, None] - self._mu[None, :, 0]
@@ -636,6 +673,7 @@ class VirtualPathModel:
         """``sum_k (w_k / T) p_k(x) |v_k . n(x)|`` at each point for the unit normal ``n`` of
         a line through it: objects crossing the line per metre of it per second, (N,)
         [1/(m s)]."""
+        self._sync()
         p, n = self._points(points), self._points(normals)
         if p.shape != n.shape:
             raise ValueError(f"points and normals differ in shape: {p.shape} vs {n.shape}")
@@ -657,6 +695,7 @@ class VirtualPathModel:
         return rate
 
     def _segment_flux(self, p0: Any, p1: Any, samples: int) -> tuple[np.ndarray, np.ndarray]:
+        self._sync()
         a_, b_ = self._points(p0), self._points(p1)
         if a_.shape != b_.shape:
             raise ValueError(f"p0 and p1 must have the same shape, got {a_.shape} and {b_.shape}")
@@ -689,8 +728,10 @@ class VirtualPathModel:
         (default: the larger half-width of the two plus 0.5 m) of i's end, and it is the
         nearest such start; each kernel has at most one predecessor. Kernels lighter than
         ``min_share`` of the heaviest, or below ``min_rate`` objects per second, and static
-        kernels are left out. Lanes are returned heaviest first.
+        kernels are left out. A lane lying mostly (70 %) inside a heavier lane's band, the same
+        way, is folded into it. Lanes are returned heaviest first.
         """
+        self._sync()
         K = len(self._w)
         if K == 0:
             return []
@@ -742,24 +783,26 @@ class VirtualPathModel:
             lanes.append(VirtualPath(pts, float(b[ks].max()), float(w @ speed[ks] / w.sum()),
                                      float(np.median(flux[ks])), tuple(int(k) for k in ks)))
         lanes.sort(key=lambda L: -float(self._w[list(L.kernels)].sum()))
-        # A lane running inside a heavier one (every point within its band, same direction)
-        # is the same lane seen twice.
+        # A lane running mostly (70 %) inside a heavier one's band, the same way, is the same
+        # lane seen twice (kernels side by side that could not merge): the heavier one
+        # takes over its kernels.
         kept: list[VirtualPath] = []
         for L in lanes:
             dense = _densify(L.points, 0.25)
-            dup = False
-            for H in kept:
+            head = L.points[-1] - L.points[0]
+            for n, H in enumerate(kept):
                 d, along = _polyline_distance(dense, H.points)
-                head = L.points[-1] - L.points[0]
-                if (d <= H.radius + L.radius).all() and along @ head > 0:
-                    dup = True
+                if (d <= H.radius + L.radius).mean() >= 0.7 and along @ head > 0:
+                    kept[n] = VirtualPath(H.points, H.radius, H.speed, H.rate,
+                                          H.kernels + L.kernels)
                     break
-            if not dup:
+            else:
                 kept.append(L)
         return kept
 
     # -- persistence ----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
+        self._sync()
         return {"format": FORMAT, "params": self.params(), "observed_time": self.observed_time,
                 "t_last": self.t_last, "n_pairs": self.n_pairs,
                 "centre": self._mu.tolist(), "shape": self._S.tolist(),
