@@ -168,7 +168,7 @@ def main(argv=None) -> int:
     Xva = np.concatenate([chips[~train_v], syn_c[~train_s]])
     yva = np.concatenate([labels[~train_v], syn_l[~train_s]])
     sva = np.concatenate([vseq[~train_v], syn_s[~train_s]])
-    clf = SilhouetteClassifier.fit(Xtr, ytr, Xva, yva, detection_rate=0.95)
+    clf = SilhouetteClassifier.fit(Xtr, ytr, Xva, yva, detection_rate=0.95, max_shift=2)
 
     def seq_rows(X, y, s):
         pred = clf.predict_chips(X)

@@ -122,15 +122,23 @@ class MultimodalBackground:
             self.mu[0] = v
             self.rho[0] = 1.0
             self.rho[1:] = 0.0
-        diff = np.abs(self.mu - v)                      # (K, H, W)
-        inside = (diff <= self.width) & (self.rho > 0)
-        # among the modes that explain the value, the nearest one claims it
-        score = np.where(inside, diff, np.inf)
-        best = np.argmin(score, axis=0)                 # (H, W)
-        matched = np.take_along_axis(inside, best[None], 0)[0]
-        best_rho = np.take_along_axis(self.rho, best[None], 0)[0]
+        # a loop over the (at most three) modes, each step vectorised over the image
+        best = np.zeros(self.shape, np.int8)
+        best_d = np.full(self.shape, np.inf, np.float32)
+        best_rho = np.zeros(self.shape, np.float32)
+        diffs = []
+        for k in range(self.params.modes):
+            d = v - self.mu[k]
+            diffs.append(d)
+            ad = np.abs(d)
+            # among the modes that explain the value, the nearest one claims it
+            better = (ad <= self.width[k]) & (self.rho[k] > 0) & (ad < best_d)
+            np.copyto(best_d, ad, where=better)
+            np.copyto(best_rho, self.rho[k], where=better)
+            best[better] = k
+        matched = np.isfinite(best_d)
         fg = ~(matched & (best_rho > self.params.background_threshold))
-        self._pending = (v, best, matched)
+        self._pending = (v, best, matched, diffs)
         return fg
 
     def learning_rates(self, blobs: Iterable["Blob"], verdicts: Sequence[int]) -> np.ndarray:
@@ -158,7 +166,7 @@ class MultimodalBackground:
         """
         if self._pending is None:
             raise RuntimeError("adapt() needs a frame: call segment(frame) first")
-        v, best, matched = self._pending
+        v, best, matched, diffs = self._pending
         self._pending = None
         p = self.params
         if rates is None:
@@ -174,23 +182,30 @@ class MultimodalBackground:
             # tracks each mode's frequency so far and objects present in the first frame
             # do not linger as ghosts
             lam = np.maximum(lam, np.float32(1.0 / (self.frames + 1)))
-        k = self.params.modes
-        owner = (np.arange(k)[:, None, None] == best[None]) & matched[None]   # (K, H, W)
-        # probabilities: the mode that explained v rises, the others decay (same rule)
-        self.rho += lam * (owner.astype(np.float32) - self.rho)
-        # centre and width of the owning mode follow the value
-        d = v - self.mu
-        self.mu += np.where(owner, lam * d, 0.0)
-        target_w = np.clip(p.width_gain * np.abs(d), p.min_width, p.max_width)
-        self.width += np.where(owner, lam * (target_w - self.width), 0.0)
+        lam = np.broadcast_to(lam, self.shape)
+        weakest = np.zeros(self.shape, np.int8)
+        weakest_rho = np.full(self.shape, np.inf, np.float32)
+        for k in range(p.modes):
+            owner = matched & (best == k)
+            # probabilities: the mode that explained v rises, the others decay (same rule)
+            self.rho[k] += lam * (owner - self.rho[k])
+            # centre and width of the owning mode follow the value
+            d = diffs[k]
+            np.add(self.mu[k], lam * d, out=self.mu[k], where=owner)
+            target_w = np.clip(p.width_gain * np.abs(d), p.min_width, p.max_width)
+            np.add(self.width[k], lam * (target_w - self.width[k]), out=self.width[k],
+                   where=owner)
+            lower = self.rho[k] < weakest_rho
+            weakest[lower] = k
+            np.copyto(weakest_rho, self.rho[k], where=lower)
         # a value that no mode explains replaces the least probable mode
         new = ~matched
         if new.any():
-            weakest = np.argmin(self.rho, axis=0)
-            repl = (np.arange(k)[:, None, None] == weakest[None]) & new[None]
-            self.mu[repl] = np.broadcast_to(v, self.mu.shape)[repl]
-            self.width[repl] = p.initial_width
-            self.rho[repl] = p.initial_probability
+            for k in range(p.modes):
+                repl = new & (weakest == k)
+                np.copyto(self.mu[k], v, where=repl)
+                self.width[k][repl] = p.initial_width
+                self.rho[k][repl] = p.initial_probability
         self.frames += 1
 
     def apply(self, frame: np.ndarray, rates: np.ndarray | float | None = None) -> np.ndarray:
@@ -281,3 +296,39 @@ def find_blobs(fg: np.ndarray, params: BlobParams | None = None) -> list[Blob]:
         if area >= p.min_area:
             blobs.append(Blob((x, y, w, h), area, mask))
     return blobs
+
+
+def split_group(blob: Blob, *, valley: float = 0.45, min_width: float = 0.2,
+                max_parts: int = 4) -> list[Blob]:
+    """Split a blob of people walking side by side at the valleys of its column profile.
+
+    The silhouette's per-column pixel count is smoothed; the deepest column whose count is at
+    most ``valley`` times the smaller of the two peaks either side splits the blob, when both
+    parts are at least ``min_width`` times the blob's height wide; parts are split again (at
+    most ``max_parts`` in all) and each is cropped to its own pixels. A blob with no such
+    valley comes back unchanged, as ``[blob]``.
+    """
+    x, y, w, h = blob.bbox
+    cols = np.convolve(blob.mask.sum(axis=0).astype(float), np.ones(3) / 3.0, mode="same")
+    mw = max(2, int(round(min_width * h)))
+    best, best_depth = None, 1.0
+    for c in range(mw, w - mw):
+        left, right = cols[:c].max(), cols[c:].max()
+        depth = cols[c] / max(min(left, right), 1e-9)
+        if depth <= valley and depth < best_depth:
+            best, best_depth = c, depth
+    if best is None or max_parts < 2:
+        return [blob]
+    parts = []
+    for a, b in ((0, best), (best, w)):
+        sub = blob.mask[:, a:b]
+        rows = np.nonzero(sub.any(axis=1))[0]
+        cs = np.nonzero(sub.any(axis=0))[0]
+        if len(rows) == 0:
+            continue
+        m = sub[rows[0]:rows[-1] + 1, cs[0]:cs[-1] + 1]
+        part = Blob((x + a + int(cs[0]), y + int(rows[0]), m.shape[1], m.shape[0]),
+                    int(m.sum()), m)
+        parts.extend(split_group(part, valley=valley, min_width=min_width,
+                                 max_parts=max_parts - 1))
+    return parts[:max_parts] if parts else [blob]

@@ -19,7 +19,8 @@ import numpy as np
 from cpad import Observation
 
 from .classifier import CLASSES, SequenceClassifier, SilhouetteClassifier
-from .detector import Blob, BlobParams, DetectorParams, MultimodalBackground, Verdict, find_blobs
+from .detector import (Blob, BlobParams, DetectorParams, MultimodalBackground, Verdict, find_blobs,
+                       split_group)
 from .ground import GroundProjection
 from .tracker import Tracker, TrackerParams, appearance
 
@@ -52,6 +53,7 @@ class PipelineParams:
     feedback: bool = True            # classifier verdicts steer the detector's learning rates
     drop_rejected: bool = True       # rejected blobs are not reported as objects
     confident_gap: float = 0.3       # an accepted chip with top-two gap >= this is confident
+    split_groups: bool = True        # split "people" blobs into their members
     moving_speed: float = 0.3        # [px/frame] a track this fast counts as moving
     warmup: int = 10                 # frames before anything is reported (model settling)
 
@@ -138,6 +140,19 @@ class CameraPipeline:
         blobs = find_blobs(fg, p.blobs)
         labels_full = [self.classifier.classify(b.mask) for b in blobs] if self.classifier else \
             [None] * len(blobs)
+        if p.split_groups and self.classifier is not None:
+            # a blob the classifier calls "people" is split at the gaps between its members
+            # (domain knowledge from the class, as the paper's correspondence uses it)
+            nb, nl = [], []
+            for b, lab in zip(blobs, labels_full):
+                parts = split_group(b) if lab.label == "people" else [b]
+                if len(parts) > 1:
+                    nb += parts
+                    nl += [self.classifier.classify(q.mask) for q in parts]
+                else:
+                    nb.append(b)
+                    nl.append(lab)
+            blobs, labels_full = nb, nl
         feats = [appearance(gray, b.bbox, b.mask, p.tracker.patch) for b in blobs]
         ids = self.tracker.update([b.bbox for b in blobs], feats)
         n_cls = len(self.classifier.classes) if self.classifier else 0
