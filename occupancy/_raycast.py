@@ -121,8 +121,8 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
     few ``np.repeat`` of per-ray coefficients and one multiply-add on a shared ``arange``.
     The cell entered is the one just after the crossing: ``floor(b)`` where ``b`` grows and
     ``ceil(b) - 1`` where it falls (they differ only at an exact grid corner, see ``_SNAP``), so
-    rays are done in two groups. Coordinates are non-negative here (the caller shifts them into its window), so
-    the truncating cast to int is ``floor``.
+    rays are done in two groups. Coordinates are non-negative here (the caller shifts them into
+    its window), so the truncating cast to int is ``floor``.
     """
     fa0 = np.floor(a0)
     da = a1 - a0

@@ -10,11 +10,15 @@ mapping in dynamic environments"):
 A hit is evidence of motion rather than of an obstacle when it falls where the static layer is
 confidently free (``P_s <= free_confidence``, observed, no static-occupied or unknown cell within
 ``static_margin`` cells — the blur of walls under noise and grazing rays must not read as motion —
-and confidently free cells just beyond the beam's end: the space was seen through before), or where the dynamic layer already says "moving" and the static layer does not say "occupied".
+and confidently free cells just beyond the beam's end: the space was seen through before), or
+where the dynamic layer already says "moving" and the static layer does not say "occupied".
 Such a hit raises ``L_d`` and leaves the static layer almost untouched (``absorb`` of a hit, so an
 object that parks for long enough does join the static map); any other hit is a static hit and
-lowers ``L_d``; a miss lowers both. Cells that are moving in the current scan are grouped into
-connected components, each one becoming a :class:`cpad.Observation`.
+lowers ``L_d``; a miss lowers both. A motion hit does not make its cell "observed" (it says
+nothing about what is static there). Cells that are moving in the current scan are grouped into
+connected components, each one becoming a :class:`cpad.Observation` whose ``position`` is the
+centroid of the cells seen (the visible side of the object, so biased towards the sensor by up
+to its radius) and ``size`` the diameter of the disc through those cells plus one cell.
 
 Each scan updates a cell at most once: the cells crossed by beams are misses, the cells of beam
 endpoints are hits, and a cell that is both is a hit (occupied wins). Readings at or beyond
