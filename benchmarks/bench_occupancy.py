@@ -7,6 +7,9 @@
   including the static/moving classification and the grouping of moving cells;
 * ``open``: every beam at max range (the longest rays: the worst case for ray casting).
 
+The room run also reports precision and recall of the moving cells against the caster's ground
+truth (``room_moving_cells``).
+
 The same rays are inserted into an OctoMap ``OcTree`` (resolution 5 cm, OctoMap's own sensor
 model defaults, ``insertPointCloud`` with ``max_range``) in the same run when ``pyoctomap``
 imports. Timings are medians over repeated runs. Prints one JSON object on the last line.
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import time
@@ -33,12 +37,17 @@ MAX_RANGE = 10.0  # [m]
 N_BEAMS = 1080
 
 
-def _room_scans(n: int, seed: int):
+def _room(n: int, seed: int):
     room = WalkingRoom(seed=seed, width=20.0, height=15.0, n_people=10, duration=n / 10.0,
                        rate=10.0, n_beams=N_BEAMS, max_range=MAX_RANGE)
-    scans = [s for s, _ in room.scans()]
+    pairs = list(room.scans())
     spec = GridSpec.from_bounds(-1.0, -1.0, room.width + 1.0, room.height + 1.0, RES)
-    return scans, spec
+    return pairs, spec
+
+
+def _room_scans(n: int, seed: int):
+    pairs, spec = _room(n, seed)
+    return [s for s, _ in pairs], spec
 
 
 def _open_scans(n: int, seed: int):
@@ -52,15 +61,24 @@ def _open_scans(n: int, seed: int):
     return scans, spec
 
 
-def _time_grid(scans, spec, repeats: int) -> list[float]:
-    rates = []
+def _timed(run, n: int, repeats: int) -> tuple[list[float], list[float]]:
+    """Scans per wall-clock second and per CPU second of this process, one figure per run (the
+    machine is shared: CPU time is the steadier figure when others load it)."""
+    wall, cpu = [], []
     for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        run()
+        wall.append(n / (time.perf_counter() - t0))
+        cpu.append(n / max(time.process_time() - c0, 1e-9))
+    return wall, cpu
+
+
+def _time_grid(scans, spec, repeats: int):
+    def run():
         grid = OccupancyGrid(spec)
-        t0 = time.perf_counter()
         for s in scans:
             grid.insert_scan(s)
-        rates.append(len(scans) / (time.perf_counter() - t0))
-    return rates
+    return _timed(run, len(scans), repeats)
 
 
 def _octomap_clouds(scans):
@@ -78,16 +96,14 @@ def _octomap_clouds(scans):
     return out
 
 
-def _time_octomap(pyoctomap, scans, repeats: int) -> list[float]:
+def _time_octomap(pyoctomap, scans, repeats: int):
     clouds = _octomap_clouds(scans)
-    rates = []
-    for _ in range(repeats):
+
+    def run():
         tree = pyoctomap.OcTree(RES)
-        t0 = time.perf_counter()
         for pts, origin, mr in clouds:
             tree.insertPointCloud(pts, origin, max_range=mr)
-        rates.append(len(clouds) / (time.perf_counter() - t0))
-    return rates
+    return _timed(run, len(clouds), repeats)
 
 
 def main(argv=None) -> int:
@@ -102,7 +118,15 @@ def main(argv=None) -> int:
                     "max_range_m": MAX_RANGE, "scans": args.scans, "repeats": args.repeats,
                     "python": platform.python_version(), "numpy": np.__version__,
                     "target_scans_per_s": 200}
-    workloads = {"room": _room_scans(args.scans, args.seed), "open": _open_scans(args.scans, args.seed)}
+    room_pairs, room_spec = _room(args.scans, args.seed)
+    workloads = {"room": ([sc for sc, _ in room_pairs], room_spec),
+                 "open": _open_scans(args.scans, args.seed)}
+    # Quality on the same room scans: moving cells against the caster's ground truth.
+    from occupancy.evaluate import evaluate_scans
+
+    scores, _ = evaluate_scans(OccupancyGrid(room_spec), room_pairs)
+    result["room_moving_cells"] = {k: (round(v, 4) if isinstance(v, float) else v)
+                                   for k, v in scores.to_dict().items()}
     try:
         import pyoctomap
         result["baseline"] = f"pyoctomap {getattr(pyoctomap, '__version__', '?')} OcTree.insertPointCloud"
@@ -111,18 +135,22 @@ def main(argv=None) -> int:
         result["baseline"] = f"pyoctomap not installed ({e}); no baseline measured"
     for name, (scans, spec) in workloads.items():
         _time_grid(scans[:10], spec, 1)  # warm-up (imports, caches)
-        rates = _time_grid(scans, spec, args.repeats)
-        med = statistics.median(rates)
-        print(f"{name}: grid {med:.1f} scans/s (runs: {', '.join(f'{r:.0f}' for r in rates)})")
+        wall, cpu = _time_grid(scans, spec, args.repeats)
+        med, cmed = statistics.median(wall), statistics.median(cpu)
+        print(f"{name}: grid {med:.1f} scans/s wall, {cmed:.1f} per CPU s "
+              f"(runs: {', '.join(f'{r:.0f}' for r in wall)})")
         result[f"{name}_scans_per_s"] = round(med, 1)
+        result[f"{name}_scans_per_cpu_s"] = round(cmed, 1)
         result[f"{name}_ms_per_scan"] = round(1000.0 / med, 3)
         if pyoctomap is not None:
-            orates = _time_octomap(pyoctomap, scans, args.octomap_repeats)
-            omed = statistics.median(orates)
-            print(f"{name}: octomap {omed:.1f} scans/s (runs: {', '.join(f'{r:.0f}' for r in orates)})")
+            owall, ocpu = _time_octomap(pyoctomap, scans, args.octomap_repeats)
+            omed, ocmed = statistics.median(owall), statistics.median(ocpu)
+            print(f"{name}: octomap {omed:.1f} scans/s wall, {ocmed:.1f} per CPU s")
             result[f"{name}_octomap_scans_per_s"] = round(omed, 1)
+            result[f"{name}_octomap_scans_per_cpu_s"] = round(ocmed, 1)
             result[f"{name}_speedup_vs_octomap"] = round(med / omed, 2)
-    result["meets_target"] = all(result[f"{n}_scans_per_s"] >= 200 for n in ("room",))
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)
+    result["meets_target"] = {n: result[f"{n}_scans_per_s"] >= 200 for n in workloads}
     print(json.dumps(result))
     return 0
 

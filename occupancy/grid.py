@@ -308,23 +308,17 @@ class OccupancyGrid:
     @property
     def logodds(self) -> np.ndarray:
         """(H, W) float32 static log-odds (read-only view)."""
-        v = self._ls.view()
-        v.setflags(write=False)
-        return v
+        return _view(self._ls)
 
     @property
     def dynamic_logodds(self) -> np.ndarray:
         """(H, W) float32 log-odds that a moving object is in the cell (read-only view)."""
-        v = self._ld.view()
-        v.setflags(write=False)
-        return v
+        return _view(self._ld)
 
     @property
     def observed(self) -> np.ndarray:
         """(H, W) bool: cells with at least one measurement (read-only view)."""
-        v = self._observed.view()
-        v.setflags(write=False)
-        return v
+        return _view(self._observed)
 
     def probability(self) -> np.ndarray:
         """(H, W) float32 static P(occupied)."""
@@ -630,6 +624,13 @@ class OccupancyGrid:
         ld[ids] = np.clip(ld[ids] + l_add, logit(dm.p_min), logit(dm.p_max))
         self._version += 1
         return ids
+
+
+def _view(a: np.ndarray) -> np.ndarray:
+    """A read-only view (the grid keeps writing to ``a``; callers only read)."""
+    v = a.view()
+    v.setflags(write=False)
+    return v
 
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
