@@ -281,6 +281,7 @@ class OccupancyGrid:
         self._version = 0
         self._snapshot: tuple[int, StaticMap] | None = None
         self.last_update: ScanUpdate | None = None
+        self._near_fill = True  # a speed-up with identical results (tests compare both ways)
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
@@ -455,10 +456,18 @@ class OccupancyGrid:
         hit_mask = np.zeros(ww * wh, dtype=bool)
         hit_mask[hit_local] = True
         free_mask = np.zeros(ww * wh, dtype=bool)
-        # Beams in chunks: the flat index arrays of a chunk stay in cache (measured ~20% faster).
+        # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
+        # beams from its rim only (exactly the same cells, see _near_disc).
+        su0, sv0 = np.full(leu.size, lu0), np.full(lev.size, lv0)
+        rho = _near_disc(theta, lu0, lv0, leu, lev) if self._near_fill else 0.0
+        if rho > 0:
+            _fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho)
+            lens = np.hypot(leu - lu0, lev - lv0)
+            su0 = lu0 + (leu - lu0) * (rho / lens)
+            sv0 = lv0 + (lev - lv0) * (rho / lens)
         for c in range(0, leu.size, _RAY_CHUNK):
             sl = slice(c, c + _RAY_CHUNK)
-            free_mask[free_cell_ids(lu0, lv0, leu[sl], lev[sl], ww)] = True
+            free_mask[free_cell_ids(su0[sl], sv0[sl], leu[sl], lev[sl], ww)] = True
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask &= ~hit_mask  # occupied wins
@@ -624,6 +633,40 @@ class OccupancyGrid:
         ld[ids] = np.clip(ld[ids] + l_add, logit(dm.p_min), logit(dm.p_max))
         self._version += 1
         return ids
+
+
+def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.ndarray) -> float:
+    """Radius [cells] of the disc around the sensor whose every cell the beams cross (0: none).
+
+    A cell whose nearest point is closer than ``rho`` has its centre within ``rho + 1/sqrt(2)``
+    and contains the disc of radius 1/2 around its centre, which subtends more than
+    ``1 / d_centre`` radians; if that exceeds the widest gap between beam angles, some beam passes
+    through the cell's inside, and it does so before its end when every beam is longer than
+    ``rho + sqrt(2)``. So with ``rho = min(1 / gap - 1/sqrt(2), min_length - sqrt(2))`` the cells
+    of the disc are exactly crossed, and casting each beam from distance ``rho`` on gives the same
+    set as casting it from the sensor. Scans that leave gaps (a 270 degree field of view) get 0.
+    """
+    if theta.size < 8:
+        return 0.0
+    a = np.sort(np.mod(theta, 2 * math.pi))
+    gap = max(float(np.max(np.diff(a), initial=0.0)), 2 * math.pi - float(a[-1] - a[0]))
+    if gap <= 0:
+        return 0.0
+    lmin = float(np.min(np.hypot(eu - u0, ev - v0)))
+    rho = min(1.0 / gap - 1.0 / math.sqrt(2.0), lmin - math.sqrt(2.0)) - 1e-6
+    return rho if rho > 2.0 else 0.0
+
+
+def _fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float) -> None:
+    """Set the cells of ``mask`` whose nearest point lies within ``rho`` of ``(u0, v0)``."""
+    h, w = mask.shape
+    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
+    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
+    xs = np.arange(x0, x1 + 1, dtype=float)
+    ys = np.arange(y0, y1 + 1, dtype=float)
+    dx = np.maximum(np.maximum(xs - u0, u0 - (xs + 1.0)), 0.0)
+    dy = np.maximum(np.maximum(ys - v0, v0 - (ys + 1.0)), 0.0)
+    mask[y0:y1 + 1, x0:x1 + 1] |= (dy * dy)[:, None] + (dx * dx)[None, :] < rho * rho
 
 
 def _view(a: np.ndarray) -> np.ndarray:

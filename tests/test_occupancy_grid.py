@@ -284,3 +284,36 @@ def test_models_reject_bad_parameters():
         GridSpec(0.0, 10, 10)
     with pytest.raises(ValueError, match="width"):
         GridSpec(0.1, 0, 10)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([360, 1080, 2000]), st.booleans())
+def test_near_disc_fill_gives_the_same_map_as_casting_every_cell(seed, n, open_space):
+    """The speed-up that fills the disc a dense scan crosses anyway changes no cell."""
+    rng = np.random.default_rng(seed)
+    spec = GridSpec(0.05, 300, 260, (0.0, 0.0, 0.0))
+    fast, plain = OccupancyGrid(spec), OccupancyGrid(spec)
+    plain._near_fill = False
+    ang = np.linspace(-math.pi, math.pi, n, endpoint=False) + rng.uniform(0, 0.01)
+    for _ in range(2):
+        pose = (rng.uniform(3, 12), rng.uniform(3, 10), rng.uniform(-3, 3))
+        r = np.full(n, 10.0) if open_space else rng.uniform(1.0, 12.0, n)
+        a = fast.insert_scan(pose, ang, r, 10.0)
+        b = plain.insert_scan(pose, ang, r, 10.0)
+        assert np.array_equal(np.sort(a.free_cells), np.sort(b.free_cells))
+    assert np.array_equal(fast.logodds, plain.logodds)
+
+
+def test_near_disc_radius_rules():
+    from occupancy.grid import _near_disc
+
+    ang = np.linspace(-math.pi, math.pi, 1080, endpoint=False)
+    u = 100 + 200 * np.cos(ang)
+    v = 100 + 200 * np.sin(ang)
+    rho = _near_disc(ang, 100.0, 100.0, u, v)
+    assert rho == pytest.approx(1080 / (2 * math.pi) - 1 / math.sqrt(2), abs=1e-3)  # beam gaps
+    short = np.hypot(u - 100, v - 100) * 0 + 30.0
+    assert _near_disc(ang, 100.0, 100.0, 100 + short * np.cos(ang), 100 + short * np.sin(ang)) \
+        == pytest.approx(30 - math.sqrt(2), abs=1e-3)  # shortest beam
+    fov = ang[:810]  # a 270-degree scanner leaves a gap: no disc
+    assert _near_disc(fov, 100.0, 100.0, u[:810], v[:810]) == 0.0
