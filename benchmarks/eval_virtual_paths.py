@@ -14,11 +14,13 @@ Figures per held-out part:
 - ``nll``: mean negative log-likelihood per observation [nats] of the virtual-path density
   (``VirtualPathModel.density``) against a uniform density over the map, a 1 m histogram
   (pseudo-count chosen on training data) and a binned Gaussian KDE (bandwidth chosen on
-  training data). Hyper-parameters of every method (the model's kernel ``scale`` too) are
-  chosen on an inner split of the training data: fit on its first 70 %, score on the rest.
+  training data). Hyper-parameters of every method (the model's kernel ``scale``,
+  ``max_extent`` and ``merge_threshold`` too) are chosen on an inner split of the training
+  data: fit on its first 70 %, score on the rest.
 - ``checkpoint``: ROC-AUC of the checkpoint network for "at least one person crosses this
   2 m stretch within the next 10 s", on 2 m stretches of random straight paths through the
-  map at random start times in the held-out part; the network is trained on labelled
+  map at random start times in the held-out part (more paths for sparse scenes, until 100
+  positives or 4000 paths); the network is trained on labelled
   stretches of the training data (mixture fitted on the first 70 % of it, labels from the
   rest; threshold on a held-apart 30 % of those stretches), and tested with the mixture
   fitted on all the training data. The baseline is the same linear network fed with the 1 m
@@ -76,28 +78,39 @@ def concat(parts: list[Trajectories]) -> Trajectories:
         xys.append(p.xy)
         off = ts[-1][-1] + 100.0
         idoff = int(ids[-1].max()) + 1
+    frames = np.concatenate([p.frame_times() - p.t[0] + (t[0]) for p, t in zip(parts, ts)])
     return Trajectories(np.concatenate(ts), np.concatenate(ids), np.vstack(xys), parts[0].size,
-                        "+".join(p.source for p in parts))
+                        "+".join(p.source for p in parts), {"frame_times": frames})
 
 
 def nll(density: np.ndarray) -> float:
     return float(-np.mean(np.log(np.maximum(density, 1e-300))))
 
 
-def fit_model(tr: Trajectories, bounds, scale: float) -> VirtualPathModel:
-    return VirtualPathModel(bounds=bounds, scale=scale).fit_arrays(tr.t, tr.xy, tr.size)
+MODEL_GRID = [{"scale": s, "max_extent": e, "merge_threshold": m}
+              for s in (0.5, 0.75, 1.0, 1.5) for e in (1.0, 2.0) for m in (0.6, 0.8)]
+
+
+def fit_model(tr: Trajectories, bounds, params: dict) -> VirtualPathModel:
+    """Fit on ``tr``; frames without anybody count as observed time (each scene's own clock,
+    never the gaps between concatenated scenes)."""
+    frames = tr.notes.get("frame_times")
+    if frames is None:
+        frames = tr.frame_times()
+    frames = frames[(frames >= tr.t[0]) & (frames <= tr.t[-1])]
+    return VirtualPathModel(bounds=bounds, **params).fit_arrays(tr.t, tr.xy, tr.size,
+                                                                frame_times=frames)
 
 
 def choose(train: Trajectories, bounds) -> dict:
     """Hyper-parameters of every method from an inner 70/30 split of the training data."""
     a, b = train.split(0.7)
-    scales = [0.5, 0.75, 1.0, 1.5, 2.0]
-    s_nll = [nll(fit_model(a, bounds, s).density(b.xy)) for s in scales]
+    s_nll = [nll(fit_model(a, bounds, p).density(b.xy)) for p in MODEL_GRID]
     alphas = [0.01, 0.1, 0.5, 1.0, 2.0, 5.0]
     h_nll = [nll(HistogramDensity(bounds, alpha=al).fit(a.xy).density(b.xy)) for al in alphas]
     bws = [0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.2, 1.6]
     k_nll = [nll(GaussianKDE(bounds, bandwidth=h).fit(a.xy).density(b.xy)) for h in bws]
-    return {"scale": scales[int(np.argmin(s_nll))], "alpha": alphas[int(np.argmin(h_nll))],
+    return {"model": MODEL_GRID[int(np.argmin(s_nll))], "alpha": alphas[int(np.argmin(h_nll))],
             "bandwidth": bws[int(np.argmin(k_nll))]}
 
 
@@ -124,13 +137,21 @@ def random_stretches(bounds, n_paths: int, rng: np.random.Generator):
     return np.array(p0s), np.array(p1s), np.array(idx)
 
 
-def labelled(tr: Trajectories, bounds, n_paths: int, rng):
-    p0, p1, idx = random_stretches(bounds, n_paths, rng)
-    t_lo, t_hi = float(tr.t[0]), float(tr.t[-1]) - HORIZON
-    start = rng.uniform(t_lo, max(t_lo, t_hi), n_paths)[idx]
+def labelled(tr: Trajectories, bounds, n_paths: int, rng, min_positives: int = 100,
+             max_paths: int = 4000):
+    """Labelled stretches of random paths at random start times; sparse scenes (Edinburgh)
+    draw more paths, in rounds of ``n_paths``, until ``min_positives`` or ``max_paths``."""
     seg = tr.segments(max_dt=2.0)
-    y = crossing_labels(*seg, p0, p1, start, HORIZON)
-    return p0, p1, y
+    t_lo, t_hi = float(tr.t[0]), float(tr.t[-1]) - HORIZON
+    parts, drawn = [], 0
+    while drawn < max_paths:
+        p0, p1, idx = random_stretches(bounds, n_paths, rng)
+        start = rng.uniform(t_lo, max(t_lo, t_hi), n_paths)[idx]
+        parts.append((p0, p1, crossing_labels(*seg, p0, p1, start, HORIZON)))
+        drawn += n_paths
+        if sum(int(p[2].sum()) for p in parts) >= min_positives:
+            break
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
 
 
 def hist_features(hist: HistogramDensity, p0, p1, samples: int, floor: float) -> np.ndarray:
@@ -140,7 +161,7 @@ def hist_features(hist: HistogramDensity, p0, p1, samples: int, floor: float) ->
 
 def checkpoint_eval(train: Trajectories, test: Trajectories, bounds, hp: dict, rng, n_paths: int):
     inner_a, inner_b = train.split(0.7)
-    m_inner = fit_model(inner_a, bounds, hp["scale"])
+    m_inner = fit_model(inner_a, bounds, hp["model"])
     h_inner = HistogramDensity(bounds, alpha=hp["alpha"]).fit(inner_a.xy)
     p0, p1, y = labelled(inner_b, bounds, n_paths, rng)
     n_fit = int(0.7 * len(y))
@@ -155,7 +176,7 @@ def checkpoint_eval(train: Trajectories, test: Trajectories, bounds, hp: dict, r
     hnet.fit(Xh[fi], y[fi])
     hnet.choose_threshold(Xh[vi], y[vi])
     # Test: mixture and histogram on all the training data, stretches in the held-out part.
-    m = fit_model(train, bounds, hp["scale"])
+    m = fit_model(train, bounds, hp["model"])
     h = HistogramDensity(bounds, alpha=hp["alpha"]).fit(train.xy)
     q0, q1, yt = labelled(test, bounds, n_paths, rng)
     Xt = net.stretch_features(m, q0, q1)
@@ -173,7 +194,7 @@ def checkpoint_eval(train: Trajectories, test: Trajectories, bounds, hp: dict, r
 def evaluate(train: Trajectories, test: Trajectories, bounds, rng, n_paths: int) -> dict:
     hp = choose(train, bounds)
     t = time.perf_counter()
-    m = fit_model(train, bounds, hp["scale"])
+    m = fit_model(train, bounds, hp["model"])
     fit_s = time.perf_counter() - t
     x0, y0, x1, y1 = bounds
     res = {
@@ -198,7 +219,7 @@ def timings(students001: Trajectories, bounds, repeats: int) -> dict:
     pts = rng.uniform(bounds[:2], bounds[2:], (1_000_000, 2))
     for _ in range(repeats):
         t = time.perf_counter()
-        m = fit_model(students001, bounds, 1.0)
+        m = fit_model(students001, bounds, {})
         fit_t.append(time.perf_counter() - t)
         t = time.perf_counter()
         m.uncertainty(pts)

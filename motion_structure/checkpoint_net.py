@@ -116,6 +116,10 @@ class CheckpointNetwork:
         Added before the logarithm [same units as the channel].
     l2 : float
         Ridge penalty on the standardised weights.
+    nonnegative : bool
+        Keep every weight >= 0: more uncertainty never argues against a checkpoint (the
+        paper's "weighted sum of uncertainty"; it also keeps the many strongly correlated
+        features from trading signs when the training stretches are few).
 
     Examples
     --------
@@ -131,7 +135,7 @@ class CheckpointNetwork:
 
     def __init__(self, samples: int = 9, channels: Sequence[str] = CHANNELS, *,
                  stretch: float = 2.0, transform: str = "log", floor: float = 1e-4,
-                 l2: float = 1e-3):
+                 l2: float = 1e-2, nonnegative: bool = True):
         if not (isinstance(samples, int) and samples >= 2):
             raise ValueError(f"samples must be an int >= 2, got {samples!r}")
         channels = tuple(channels)
@@ -147,6 +151,7 @@ class CheckpointNetwork:
         if not (stretch > 0 and math.isfinite(stretch)):
             raise ValueError(f"stretch must be a positive length [m], got {stretch!r}")
         self.stretch = float(stretch)
+        self.nonnegative = bool(nonnegative)
         self.samples, self.channels, self.transform = samples, channels, transform
         self.floor, self.l2 = float(floor), float(l2)
         self.mean: np.ndarray | None = None
@@ -199,7 +204,7 @@ class CheckpointNetwork:
 
     def fit(self, X: Any, y: Any, *, balanced: bool = True) -> "CheckpointNetwork":
         """Train weights and bias by minimising the (class-balanced) logistic loss plus
-        ``l2 * |w|^2 / 2`` (L-BFGS); returns self."""
+        ``l2 * |w|^2 / 2`` (L-BFGS-B, weights >= 0 when ``nonnegative``); returns self."""
         from scipy.optimize import minimize
 
         X, y = self._check_xy(X, y)
@@ -225,7 +230,8 @@ class CheckpointNetwork:
             f = float(sw @ lz) + 0.5 * self.l2 * float(w @ w)
             return f, np.concatenate([Z.T @ g + self.l2 * w, [g.sum()]])
 
-        res = minimize(loss, np.zeros(Z.shape[1] + 1), jac=True, method="L-BFGS-B")
+        bounds = [(0.0, None) if self.nonnegative else (None, None)] * Z.shape[1] + [(None, None)]
+        res = minimize(loss, np.zeros(Z.shape[1] + 1), jac=True, method="L-BFGS-B", bounds=bounds)
         self.w, self.b = res.x[:-1], float(res.x[-1])
         self.threshold = 0.5
         return self
@@ -300,6 +306,7 @@ class CheckpointNetwork:
         return {"format": FORMAT, "samples": self.samples, "channels": list(self.channels),
                 "stretch": self.stretch,
                 "transform": self.transform, "floor": self.floor, "l2": self.l2,
+                "nonnegative": self.nonnegative,
                 "mean": self.mean.tolist(), "std": self.std.tolist(), "w": self.w.tolist(),
                 "b": self.b, "threshold": self.threshold}
 
@@ -310,7 +317,8 @@ class CheckpointNetwork:
         try:
             net = cls(int(d["samples"]), tuple(d["channels"]), stretch=float(d["stretch"]),
                       transform=d["transform"],
-                      floor=float(d["floor"]), l2=float(d["l2"]))
+                      floor=float(d["floor"]), l2=float(d["l2"]),
+                      nonnegative=bool(d.get("nonnegative", True)))
             n = net.n_features
             net.mean = np.array(d["mean"], float).reshape(n)
             net.std = np.array(d["std"], float).reshape(n)

@@ -15,7 +15,8 @@ Units on the way out are always metres and seconds, in a right-handed ground fra
   keep the frame right-handed. Raw tracker output: :func:`load_edinburgh` drops repeated
   frames, splits tracks at jumps faster than ``max_speed`` or gaps longer than ``max_gap``,
   and drops pieces shorter than ``min_points`` or travelling less than ``min_travel``
-  (mostly false tracks on static clutter); the counts are in ``Trajectories.notes``.
+  (mostly false tracks on static clutter) or lingering on the image border; the counts are in
+  ``Trajectories.notes``.
 
 Malformed files raise :class:`DataFormatError` naming the file and the line.
 """
@@ -39,6 +40,7 @@ UCY_FPS = 25.0            # [frames/s] of the UCY videos
 EDINBURGH_M_PER_PX = 0.0247
 EDINBURGH_FPS = 9.0
 EDINBURGH_HEIGHT_PX = 480
+EDINBURGH_WIDTH_PX = 640
 
 
 class DataFormatError(ValueError):
@@ -251,8 +253,9 @@ _TRACK_START = re.compile(r"^\s*TRACK\b")
 
 def load_edinburgh(path: str | pathlib.Path, *, m_per_px: float = EDINBURGH_M_PER_PX,
                    fps: float = EDINBURGH_FPS, image_height: float = EDINBURGH_HEIGHT_PX,
-                   max_speed: float = 3.0, max_gap: float = 2.0, min_points: int = 10,
-                   min_travel: float = 1.0, size: float = 0.5) -> Trajectories:
+                   image_width: float = EDINBURGH_WIDTH_PX, max_speed: float = 3.0,
+                   max_gap: float = 2.0, min_points: int = 10, min_travel: float = 1.0,
+                   edge_px: float = 25.0, size: float = 0.5) -> Trajectories:
     """The Edinburgh Informatics Forum tracker output (see the module docstring).
 
     Parameters
@@ -263,6 +266,8 @@ def load_edinburgh(path: str | pathlib.Path, *, m_per_px: float = EDINBURGH_M_PE
     max_gap : frame gaps longer than this split a track [s]
     min_points, min_travel : pieces with fewer points or a smaller bounding-box diagonal [m]
         are dropped
+    edge_px : pieces that spend more than half their points within this many pixels of the
+        image border are dropped (tracks stuck on the border: 01Aug holds one of ten minutes)
     """
     path = pathlib.Path(path)
     try:
@@ -271,7 +276,7 @@ def load_edinburgh(path: str | pathlib.Path, *, m_per_px: float = EDINBURGH_M_PE
         raise DataFormatError(path, None, f"cannot read: {e.strerror or e}") from None
     ts, ids, xys = [], [], []
     notes = {"tracks_read": 0, "repeated_frames": 0, "splits": 0, "pieces_dropped": 0,
-             "rows_dropped": 0}
+             "edge_pieces_dropped": 0, "rows_dropped": 0}
     next_id = 0
     for n, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -314,6 +319,13 @@ def load_edinburgh(path: str | pathlib.Path, *, m_per_px: float = EDINBURGH_M_PE
             piece = xy[lo:hi]
             if hi - lo < min_points or np.hypot(*np.ptp(piece, axis=0)) < min_travel:
                 notes["pieces_dropped"] += 1
+                notes["rows_dropped"] += hi - lo
+                continue
+            px = a[lo:hi, :2]
+            near_edge = ((px[:, 0] < edge_px) | (px[:, 0] > image_width - edge_px)
+                         | (px[:, 1] < edge_px) | (px[:, 1] > image_height - edge_px))
+            if near_edge.mean() > 0.5:
+                notes["edge_pieces_dropped"] += 1
                 notes["rows_dropped"] += hi - lo
                 continue
             ts.append(t[lo:hi])

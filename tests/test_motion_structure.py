@@ -340,13 +340,16 @@ def test_edinburgh_noise_rules(tmp_path):
     walk = ";".join(f"[{100 + 4 * i} 200 {1000 + i}]" for i in range(30))
     jump = ";".join(f"[{100 + 4 * i + (300 if i >= 15 else 0)} 100 {2000 + i}]" for i in range(30))
     blob = ";".join(f"[{300 + (i % 2)} 300 {3000 + i}]" for i in range(30))
+    edge = ";".join(f"[{630 + (i % 3)} {100 + 2 * i} {4000 + i}]" for i in range(30))
     e = tmp_path / "tracks.x.txt"
-    e.write_text(f"TRACK.R1=[{walk};[216 200 1029]];\nTRACK.R2=[{jump}];\nTRACK.R3=[{blob}];\n")
+    e.write_text(f"TRACK.R1=[{walk};[216 200 1029]];\nTRACK.R2=[{jump}];\nTRACK.R3=[{blob}];\n"
+                 f"TRACK.R4=[{edge}];\n")
     tr = load_edinburgh(e)
     assert tr.notes["repeated_frames"] == 1
     assert tr.notes["splits"] >= 1
     assert tr.n_tracks == 3             # the walk and the two halves of the jump
     assert tr.notes["pieces_dropped"] == 1
+    assert tr.notes["edge_pieces_dropped"] == 1     # the track stuck on the right border
 
 
 # -- checkpoint network -----------------------------------------------------------------------
@@ -383,6 +386,27 @@ def test_network_learns_lane_crossings(corridor, corridor_model):
     assert auc > 0.85
     # The paper's reading: a weighted sum of the features against a bias.
     assert np.allclose(X[700:] @ net.weights + net.bias, net.decision_function(X[700:]))
+
+
+def test_network_weights_stay_nonnegative():
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(300, 1))
+    X = base + 0.05 * rng.normal(size=(300, 4))      # four nearly identical features
+    y = base[:, 0] + 0.5 * rng.normal(size=300) > 0
+    net = CheckpointNetwork(samples=4, channels=("uncertainty",)).fit(X, y)
+    assert (net.weights >= 0).all() and net.weights.sum() > 0
+    assert roc_auc(net.decision_function(X), y) > 0.8
+
+
+def test_import_is_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, motion_structure; "
+            "bad = [m for m in ('scipy', 'matplotlib', 'shapely', 'pymunk') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_network_threshold_from_validation_only():

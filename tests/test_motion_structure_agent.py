@@ -169,3 +169,32 @@ def test_builder_puts_an_obstacle_checkpoint_before_the_stretch(agent):
     # Obstacles keep the right of way.
     for r in obstacle_regions:
         assert coord.priority[r.id] != "a1"
+
+
+def test_sim2d_person_route_end_to_end():
+    """In the sim2d world a person walks one route back and forth for five minutes; the agent,
+    fed the world's observations at 2.5 Hz, flags the crossing stretch of the robot's path
+    and cpad.build puts an obstacle checkpoint before it."""
+    pytest.importorskip("pymunk")
+    from sim2d.world import World
+
+    w = World(BOUNDS, dt=0.1, seed=3)
+    w.add_person(ROUTE, at_end="reverse", speed=1.2)
+    w.add_robot("a1", (0.0, 0.0, 0.0), 0.5, kind="diff", max_speed=1.0)
+    # One walker crosses y = 0 about every 17 s: P(a crossing within 10 s) is about 0.45, so
+    # this (cautious) mission flags stretches from risk 0.3.
+    ag = MapWatchingAgent(VirtualPathModel(bounds=BOUNDS), assess_every=100, risk_threshold=0.3)
+    ag.watch("a1", ROBOT_PATH)
+    for step in range(3000):
+        w.step()
+        if step % 4 == 3:
+            ag.observe(w.observations(), t=round(w.t, 6))
+    ag.flush()
+    ag.model.finalize()
+    rep = ag.assess("a1")
+    assert len(rep.stretches) == 1
+    assert rep.stretches[0].interval.lo < CROSS_S < rep.stretches[0].interval.hi
+    coord = cpad.build({"a1": ROBOT_PATH}, {"a1": cpad.Footprint(0.5)},
+                       obstacles=rep.obstacle_map())
+    cps = [c for c in coord.checkpoints if c.robot == "a1" and c.kind is cpad.CheckpointKind.OBSTACLE]
+    assert cps and min(c.s for c in cps) < CROSS_S
