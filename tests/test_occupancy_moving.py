@@ -19,9 +19,9 @@ def _room_grid(room: WalkingRoom) -> OccupancyGrid:
     return OccupancyGrid(GridSpec.from_bounds(-1.0, -1.0, room.width + 1.0, room.height + 1.0, 0.05))
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_people_walking_through_a_room(seed):
-    room = WalkingRoom(seed=seed, n_people=8, duration=15.0)
+@pytest.mark.parametrize("seed, noise, wall_blur", [(0, 0.01, 0.1), (1, 0.03, 0.15)])
+def test_people_walking_through_a_room(seed, noise, wall_blur):
+    room = WalkingRoom(seed=seed, n_people=8, duration=15.0, noise_std=noise)
     grid = _room_grid(room)
     preds, truths = [], []
     leaked_max = 0
@@ -32,7 +32,7 @@ def test_people_walking_through_a_room(seed):
         truths.append(true_moving_cells(grid.spec, scan, moving_beam))
         # Never in the static map: no static-occupied cell away from walls and boxes, ever.
         if k % 5 == 0:
-            leaked_max = max(leaked_max, static_false_cells(grid, room.segments, 0.1).size)
+            leaked_max = max(leaked_max, static_false_cells(grid, room.segments, wall_blur).size)
         centres, radii = room.people_at(scan.t)
         # Each observation is a person seen now: its disc touches a person's (two people side by
         # side may come out as one observation).
