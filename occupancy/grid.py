@@ -190,9 +190,13 @@ class Scan:
 
     @classmethod
     def from_tuple(cls, scan) -> "Scan":
-        """From ``(t, pose, angles, ranges, max_range)``."""
+        """From ``(t, pose, angles, ranges, max_range)``, or any object with those attributes
+        (e.g. ``sim2d.frames.LidarScan``)."""
         if isinstance(scan, Scan):
             return scan
+        if all(hasattr(scan, a) for a in ("t", "pose", "angles", "ranges", "max_range")):
+            return cls(float(scan.t), tuple(scan.pose), np.asarray(scan.angles),
+                       np.asarray(scan.ranges), float(scan.max_range))
         try:
             t, pose, angles, ranges, max_range = scan
         except (TypeError, ValueError):

@@ -317,3 +317,16 @@ def test_near_disc_radius_rules():
         == pytest.approx(30 - math.sqrt(2), abs=1e-3)  # shortest beam
     fov = ang[:810]  # a 270-degree scanner leaves a gap: no disc
     assert _near_disc(fov, 100.0, 100.0, u[:810], v[:810]) == 0.0
+
+
+def test_accepts_any_scan_like_object():
+    """sim2d's LidarScan (robot, t, pose, angles, ranges, max_range) goes in as it is."""
+    from types import SimpleNamespace
+
+    ang = np.linspace(-math.pi, math.pi, 90, endpoint=False)
+    r = np.full(90, 2.0)
+    a, b = _grid(), _grid()
+    a.insert_scan(SimpleNamespace(robot="a1", t=3.0, pose=(5.0, 5.0, 0.1), angles=ang, ranges=r,
+                                  max_range=4.0))
+    b.insert_scan((5.0, 5.0, 0.1), ang, r, 4.0, t=3.0)
+    assert np.array_equal(a.logodds, b.logodds) and a.last_update.t == 3.0
