@@ -14,9 +14,9 @@ Figures per held-out part:
 - ``nll``: mean negative log-likelihood per observation [nats] of the virtual-path density
   (``VirtualPathModel.density``) against a uniform density over the map, a 1 m histogram
   (pseudo-count chosen on training data) and a binned Gaussian KDE (bandwidth chosen on
-  training data). Hyper-parameters of every method (the model's kernel ``scale``,
-  ``max_extent`` and ``merge_threshold`` too) are chosen on an inner split of the training
-  data: fit on its first 70 %, score on the rest.
+  training data). Hyper-parameters of every method (the model's kernel ``scale`` and
+  ``max_extent`` too, with ``merge_threshold=0.8``) are chosen on an inner split of the
+  training data: fit on its first 70 %, score on the rest.
 - ``checkpoint``: ROC-AUC of the checkpoint network for "at least one person crosses this
   2 m stretch within the next 10 s", on 2 m stretches of random straight paths through the
   map at random start times in the held-out part (more paths for sparse scenes, until 100
@@ -87,8 +87,8 @@ def nll(density: np.ndarray) -> float:
     return float(-np.mean(np.log(np.maximum(density, 1e-300))))
 
 
-MODEL_GRID = [{"scale": s, "max_extent": e, "merge_threshold": m}
-              for s in (0.5, 0.75, 1.0, 1.5) for e in (1.0, 2.0) for m in (0.6, 0.8)]
+MODEL_GRID = [{"scale": s, "max_extent": e, "merge_threshold": 0.8}
+              for s in (0.5, 0.75, 1.0) for e in (1.0, 2.0)]
 
 
 def fit_model(tr: Trajectories, bounds, params: dict) -> VirtualPathModel:

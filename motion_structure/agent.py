@@ -298,16 +298,18 @@ class MapWatchingAgent:
         flag = (risk >= thr) | (held & (risk >= thr - self.hysteresis))
         stretches = []
         lanes = None
+        lane_obstacles: dict[int, ObstaclePath] = {}   # one object per lane across stretches
         for lo, hi in _runs(flag):
             iv = Interval(float(starts[lo]), float(starts[hi - 1] + L))
             if lanes is None:
                 lanes = self.model.virtual_paths()
-            stretches.append(self._stretch(path, iv, float(risk[lo:hi].max()), lanes))
+            stretches.append(self._stretch(path, iv, float(risk[lo:hi].max()), lanes,
+                                           lane_obstacles))
         replan = any(st.expected_crossings > self.replan_crossings for st in stretches)
         return ObstacleReport(robot, t, tuple(stretches), replan, self.horizon)
 
-    def _stretch(self, path: Path, iv: Interval, risk: float,
-                 lanes: list[VirtualPath]) -> FlaggedStretch:
+    def _stretch(self, path: Path, iv: Interval, risk: float, lanes: list[VirtualPath],
+                 lane_obstacles: dict[int, ObstaclePath]) -> FlaggedStretch:
         from shapely.geometry import LineString
 
         ss = iv.lo + path.slice(iv.lo, iv.hi).resample(0.25).s
@@ -338,7 +340,9 @@ class MapWatchingAgent:
                 ln = lanes[lane]
                 if LineString(ln.points).distance(stretch_line) <= ln.radius:
                     used_lanes.add(lane)
-                    obstacles.append(ln.to_obstacle_path())
+                    if lane not in lane_obstacles:
+                        lane_obstacles[lane] = ln.to_obstacle_path()
+                    obstacles.append(lane_obstacles[lane])
                     continue
             obstacles.append(self._kernel_obstacle(ker, k, pts))
         return FlaggedStretch(iv, risk, expected, tuple(obstacles))

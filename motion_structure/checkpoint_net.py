@@ -93,9 +93,9 @@ def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
     npos, nneg = int(label.sum()), int((~label).sum())
     if npos == 0 or nneg == 0:
         return float("nan")
-    from scipy.stats import rankdata
-
-    r = rankdata(score)
+    # Average ranks (1-based), ties sharing the mean of their ranks.
+    _, inv, counts = np.unique(score, return_inverse=True, return_counts=True)
+    r = (np.cumsum(counts) - (counts - 1) / 2.0)[inv]
     return float((r[label].sum() - npos * (npos + 1) / 2) / (npos * nneg))
 
 
