@@ -5,6 +5,8 @@ tracking stages:
 
 * ``multimodal``: the CyberScout detector with classifier feedback (the default pipeline);
 * ``multimodal_no_feedback``: the same detector, default learning rate everywhere;
+* ``multimodal_position_only``: the default pipeline with the tracker's appearance term off
+  (position gating and Hungarian assignment alone), to show what appearance adds;
 * ``mog2``: OpenCV's MOG2 background subtractor (3 mixtures, shadows off) as the baseline.
 
 Detection: precision, recall, F1 of reported blobs against ground-truth boxes at IoU >= 0.5
@@ -36,6 +38,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from benchmarks._data import data_dir  # noqa: E402
 from perception.datasets import load_cvml, read_video  # noqa: E402
 from perception.pipeline import CameraPipeline, PipelineParams, load_default_models  # noqa: E402
+from perception.tracker import TrackerParams  # noqa: E402
 
 HELD_OUT = 560
 
@@ -121,6 +124,7 @@ def main(argv=None) -> int:
     variants = {
         "multimodal": PipelineParams(),
         "multimodal_no_feedback": PipelineParams(feedback=False),
+        "multimodal_position_only": PipelineParams(tracker=TrackerParams(appearance_weight=0.0)),
         "mog2": PipelineParams(background="mog2", feedback=False),
     }
     result: dict = {"video": "PETS2009 S2.L1 View_001 480x360", "frames": len(frames),

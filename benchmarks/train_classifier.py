@@ -32,8 +32,8 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from benchmarks._data import data_dir  # noqa: E402
-from perception.classifier import (CLASSES, REJECT, SequenceClassifier,  # noqa: E402
-                                   SilhouetteClassifier, normalise_silhouette)
+from perception.classifier import (REJECT, load_chips, normalise_silhouette,  # noqa: E402
+                                   save_chips, train_models)
 from perception.datasets import load_cvml, read_video  # noqa: E402
 from perception.detector import MultimodalBackground, find_blobs  # noqa: E402
 
@@ -138,70 +138,49 @@ def synthetic(rng, kind, n_seq, length=WINDOW):
     return np.array(chips), np.array(labels), np.array(seqs)
 
 
+def build_chips(seed: int = 0, max_frames: int | None = None):
+    """The training chips described in the module docstring: chips, labels, sequence, split."""
+    d = data_dir() / "video"
+    rng = np.random.default_rng(seed)
+    chips, labels, keys, frames = video_chips(d / "vtest_pets2009_480x360.mp4",
+                                              d / "PETS2009-S2L1_groundtruth_OpenTraj.xml",
+                                              max_frames)
+    key_ids = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+    vseq = np.array([key_ids[k] for k in keys])
+    car_c, car_l, car_s = synthetic(rng, "vehicle", 60)
+    fol_c, _, fol_s = synthetic(rng, REJECT, 40)
+    off = vseq.max() + 1
+    syn_s = np.concatenate([car_s + off, fol_s + off + car_s.max() + 1])
+    return (np.concatenate([chips, car_c, fol_c]),
+            np.concatenate([labels, car_l, [REJECT] * len(fol_c)]),
+            np.concatenate([vseq, syn_s]),
+            np.concatenate([frames >= SPLIT_FRAME, (syn_s - off) % 10 >= 7]).astype(np.int8))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(pathlib.Path(__file__).resolve().parents[1]
                                          / "perception" / "models" / "silhouette_v1.npz"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--chips-out", help="also write the chips used (perception chips format)")
+    ap.add_argument("--chips-in", help="train from this chips file instead of the video")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    d = data_dir() / "video"
-    rng = np.random.default_rng(args.seed)
-    chips, labels, keys, frames = video_chips(d / "vtest_pets2009_480x360.mp4",
-                                              d / "PETS2009-S2L1_groundtruth_OpenTraj.xml",
-                                              args.max_frames)
-    key_ids = {k: i for i, k in enumerate(dict.fromkeys(keys))}
-    vseq = np.array([key_ids[k] for k in keys])
-    train_v = frames < SPLIT_FRAME
-    car_c, car_l, car_s = synthetic(rng, "vehicle", 60)
-    fol_c, fol_l, fol_s = synthetic(rng, REJECT, 40)
-    fol_l = np.array([REJECT] * len(fol_l))
-    off = vseq.max() + 1
-    syn_c = np.concatenate([car_c, fol_c])
-    syn_l = np.concatenate([car_l, fol_l])
-    syn_s = np.concatenate([car_s + off, fol_s + off + car_s.max() + 1])
-    train_s = (syn_s - off) % 10 < 7
-    Xtr = np.concatenate([chips[train_v], syn_c[train_s]])
-    ytr = np.concatenate([labels[train_v], syn_l[train_s]])
-    str_ = np.concatenate([vseq[train_v], syn_s[train_s]])
-    Xva = np.concatenate([chips[~train_v], syn_c[~train_s]])
-    yva = np.concatenate([labels[~train_v], syn_l[~train_s]])
-    sva = np.concatenate([vseq[~train_v], syn_s[~train_s]])
-    clf = SilhouetteClassifier.fit(Xtr, ytr, Xva, yva, detection_rate=0.95, max_shift=2)
-
-    def seq_rows(X, y, s):
-        pred = clf.predict_chips(X)
-        rows, outs = [], []
-        for sid in np.unique(s):
-            sel = s == sid
-            if sel.sum() < 3:
-                continue
-            counts = np.bincount(np.where(pred[sel] < 0, len(CLASSES), pred[sel]),
-                                 minlength=len(CLASSES) + 1)
-            rows.append(counts)
-            outs.append("unknown" if y[sel][0] == REJECT else y[sel][0])
-        return np.array(rows), np.array(outs)
-
-    rtr, otr = seq_rows(Xtr, ytr, str_)
-    rva, ova = seq_rows(Xva, yva, sva)
-    seq = SequenceClassifier.fit(rtr, otr)
-    pred_seq = np.array([seq.predict(r)[0] for r in rva])
-    seq_fig = {o: {"n": int(np.sum(ova == o)), "accuracy": float(np.mean(pred_seq[ova == o] == o))}
-               for o in sorted(set(ova))}
-    figures = {
-        "image_validation": clf.evaluate(Xva, yva),
-        "image_train": clf.evaluate(Xtr, ytr),
-        "sequence_validation": seq_fig,
-        "thresholds": dict(zip(CLASSES, map(float, clf.thresholds))),
-        "counts": {"train": {u: int(np.sum(ytr == u)) for u in sorted(set(ytr))},
-                   "validation": {u: int(np.sum(yva == u)) for u in sorted(set(yva))}},
-    }
+    if args.chips_in:
+        chips, labels, seq, split = load_chips(args.chips_in, with_split=True)
+    else:
+        chips, labels, seq, split = build_chips(args.seed, args.max_frames)
+    if args.chips_out:
+        save_chips(args.chips_out, chips, labels, seq, split)
+    clf, seq_clf, figures = train_models(chips, labels, seq, split, detection_rate=0.95,
+                                         max_shift=2)
     clf.info = {"format": 1, "trained_by": "benchmarks/train_classifier.py",
                 "seed": args.seed, "split_frame": SPLIT_FRAME,
-                "data": "PETS 2009 S2.L1 detector blobs labelled by ground truth (person, people, "
-                        "reject) + synthetic vehicles and foliage",
-                "sequence": seq.to_dict(), "figures": figures}
+                "data": args.chips_in or (
+                    "PETS 2009 S2.L1 detector blobs labelled by ground truth (person, people, "
+                    "reject) + synthetic vehicles and foliage"),
+                "sequence": seq_clf.to_dict(), "figures": figures}
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     clf.save(out)

@@ -17,8 +17,11 @@ Training data ("chips") format
     An ``.npz`` file with ``chips`` (M, N, N) uint8 0/1 silhouettes already normalised by
     :func:`normalise_silhouette`, ``labels`` (M,) str — one of :data:`CLASSES` or ``"reject"``
     (a spurious detection: noise, foliage, shadows), and ``sequence`` (M,) int — chips that
-    belong to one object's track share a sequence id (used by the sequence classifier).
-    ``benchmarks/train_classifier.py`` builds such files from video plus ground truth.
+    belong to one object's track share a sequence id (used by the sequence classifier), and
+    optionally ``split`` (M,) int — 0 for training, 1 for validation (default: every fifth
+    sequence is validation). :func:`save_chips` writes one, :func:`train_models` trains from
+    the arrays; ``benchmarks/train_classifier.py`` builds one from video plus ground truth
+    (``--chips-out``) or trains from one (``--chips-in``).
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ import numpy as np
 from cpad._deps import require
 
 __all__ = ["CLASSES", "REJECT", "normalise_silhouette", "shifted", "ImageLabel",
-           "SilhouetteClassifier", "SequenceClassifier", "load_chips", "fit_logistic"]
+           "SilhouetteClassifier", "SequenceClassifier", "load_chips", "save_chips",
+           "fit_logistic", "train_models"]
 
 log = logging.getLogger(__name__)
 
@@ -335,16 +339,86 @@ class SequenceClassifier:
                    min_length=int(d.get("min_length", 3)))
 
 
-def load_chips(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a chips file (see the module docstring): ``chips, labels, sequence``."""
+def save_chips(path: str | os.PathLike, chips: np.ndarray, labels, sequence,
+               split=None) -> None:
+    """Write a chips file (see the module docstring)."""
+    chips = np.asarray(chips, np.uint8)
+    labels = np.asarray(labels).astype(str)
+    sequence = np.asarray(sequence, int)
+    if chips.ndim != 3 or not (len(chips) == len(labels) == len(sequence)):
+        raise ValueError(f"chips (M, N, N), labels (M,) and sequence (M,) must agree: got "
+                         f"{chips.shape}, {labels.shape}, {sequence.shape}")
+    extra = {} if split is None else {"split": np.asarray(split, np.int8)}
+    np.savez_compressed(path, chips=chips, labels=labels, sequence=sequence, **extra)
+
+
+def load_chips(path: str | os.PathLike, *, with_split: bool = False):
+    """Read a chips file (see the module docstring): ``chips, labels, sequence`` (and
+    ``split``, when ``with_split``; every fifth sequence is validation if the file has none)."""
     p = os.fspath(path)
     try:
         z = np.load(p, allow_pickle=False)
         chips, labels = z["chips"], z["labels"].astype(str)
         seq = z["sequence"] if "sequence" in z else np.arange(len(labels))
+        split = z["split"] if "split" in z else None
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"cannot read chips file {p}: {e}") from e
-    if chips.ndim != 3 or chips.shape[1] != chips.shape[2] or len(chips) != len(labels):
-        raise ValueError(f"{p}: chips must be (M, N, N) with M labels, got {chips.shape} and "
-                         f"{labels.shape}")
-    return chips.astype(np.uint8), labels, np.asarray(seq, int)
+    if chips.ndim != 3 or chips.shape[1] != chips.shape[2] or len(chips) != len(labels) \
+            or len(seq) != len(labels):
+        raise ValueError(f"{p}: chips must be (M, N, N) with M labels and sequence ids, got "
+                         f"{chips.shape}, {labels.shape} and {np.shape(seq)}")
+    seq = np.asarray(seq, int)
+    if not with_split:
+        return chips.astype(np.uint8), labels, seq
+    if split is None:
+        split = (np.unique(seq, return_inverse=True)[1] % 5 == 4).astype(np.int8)
+    return chips.astype(np.uint8), labels, seq, np.asarray(split, np.int8)
+
+
+def train_models(chips: np.ndarray, labels, sequence, split, *, detection_rate: float = 0.95,
+                 max_shift: int = 2, l2: float = 1e-3, min_sequence: int = 3
+                 ) -> tuple[SilhouetteClassifier, SequenceClassifier, dict]:
+    """Train the image classifier (thresholds on the validation part) and the sequence
+    classifier (on the label distributions the image classifier gives each training sequence);
+    returns both and the validation figures. ``split`` is 0 (train) / 1 (validation) per chip.
+    Reject sequences train the sequence classifier's ``"unknown"`` outcome.
+    """
+    chips = np.asarray(chips)
+    labels = np.asarray(labels).astype(str)
+    sequence = np.asarray(sequence, int)
+    va = np.asarray(split).astype(bool)
+    if not va.any() or va.all():
+        raise ValueError("train_models needs both training (split 0) and validation (split 1) "
+                         "chips")
+    clf = SilhouetteClassifier.fit(chips[~va], labels[~va], chips[va], labels[va],
+                                   detection_rate=detection_rate, max_shift=max_shift, l2=l2)
+    n = len(clf.classes)
+
+    def rows(sel):
+        pred = clf.predict_chips(chips[sel])
+        lab, seq = labels[sel], sequence[sel]
+        out_r, out_o = [], []
+        for sid in np.unique(seq):
+            m = seq == sid
+            if m.sum() < min_sequence:
+                continue
+            out_r.append(np.bincount(np.where(pred[m] < 0, n, pred[m]), minlength=n + 1))
+            out_o.append("unknown" if lab[m][0] == REJECT else lab[m][0])
+        return np.array(out_r).reshape(-1, n + 1), np.array(out_o)
+
+    rtr, otr = rows(~va)
+    rva, ova = rows(va)
+    seq_clf = SequenceClassifier.fit(rtr, otr)
+    pred = np.array([seq_clf.predict(r)[0] for r in rva])
+    figures = {
+        "image_validation": clf.evaluate(chips[va], labels[va]),
+        "image_train": clf.evaluate(chips[~va], labels[~va]),
+        "sequence_validation": {o: {"n": int(np.sum(ova == o)),
+                                    "accuracy": float(np.mean(pred[ova == o] == o))}
+                                for o in sorted(set(ova))},
+        "thresholds": dict(zip(clf.classes, map(float, clf.thresholds))),
+        "counts": {"train": {u: int(np.sum(labels[~va] == u)) for u in sorted(set(labels))},
+                   "validation": {u: int(np.sum(labels[va] == u)) for u in sorted(set(labels))}},
+        "detection_rate": detection_rate,
+    }
+    return clf, seq_clf, figures

@@ -49,7 +49,9 @@ class PipelineParams:
     detector: DetectorParams = field(default_factory=DetectorParams)
     blobs: BlobParams = field(default_factory=BlobParams)
     tracker: TrackerParams = field(default_factory=TrackerParams)
-    background: str = "multimodal"   # or "mog2": OpenCV's MOG2 (3 mixtures), a baseline
+    background: str = "multimodal"   # "mog2": OpenCV's MOG2 (3 mixtures), a baseline;
+                                     # "mosaic": a prebuilt Mosaic indexed by pan/tilt
+    mosaic_threshold: float = 25.0   # [grey levels] foreground difference in mosaic mode
     feedback: bool = True            # classifier verdicts steer the detector's learning rates
     drop_rejected: bool = True       # rejected blobs are not reported as objects
     confident_gap: float = 0.3       # an accepted chip with top-two gap >= this is confident
@@ -85,19 +87,28 @@ class CameraPipeline:
     classifier, sequence
         Image and sequence classifiers; ``classifier=None`` turns classification and feedback
         off (every blob is reported, kind ``"unknown"``).
+    mosaic
+        A background :class:`~perception.mosaic.Mosaic` of the scene, for a panning or tilting
+        camera (``params.background == "mosaic"``): each frame then needs its ``pan, tilt``.
     """
 
     def __init__(self, shape: tuple[int, int], *, ground: GroundProjection | None = None,
                  classifier: SilhouetteClassifier | None = None,
                  sequence: SequenceClassifier | None = None,
-                 params: PipelineParams | None = None) -> None:
+                 params: PipelineParams | None = None, mosaic=None) -> None:
         self.params = p = params or PipelineParams()
+        self.mosaic = mosaic
+        self._prev_fg: np.ndarray | None = None
         self.shape = tuple(shape)
         self.ground = ground
         self.classifier, self.sequence = classifier, sequence
         self.tracker = Tracker(p.tracker)
         self.index = 0
-        if p.background == "multimodal":
+        if p.background == "mosaic":
+            if mosaic is None:
+                raise ValueError("PipelineParams.background 'mosaic' needs a Mosaic (mosaic=...)")
+            self.background, self._mog = None, None
+        elif p.background == "multimodal":
             self.background = MultimodalBackground(self.shape, p.detector)
             self._mog = None
         elif p.background == "mog2":
@@ -108,7 +119,8 @@ class CameraPipeline:
             self._mog.setNMixtures(3)
             self._mog.setDetectShadows(False)
         else:
-            raise ValueError(f"PipelineParams.background must be 'multimodal' or 'mog2', "
+            raise ValueError(f"PipelineParams.background must be 'multimodal', 'mog2' or "
+                             f"'mosaic', "
                              f"got {p.background!r}")
         self._ground_prev: dict[int, tuple[float, np.ndarray]] = {}
 
@@ -129,14 +141,26 @@ class CameraPipeline:
             return Verdict.CONFIDENT
         return Verdict.DEFAULT
 
-    def process(self, gray: np.ndarray, t: float) -> FrameResult:
-        """Process one grayscale frame taken at time ``t`` [s]."""
+    def process(self, gray: np.ndarray, t: float, pan: float | None = None,
+                tilt: float | None = None) -> FrameResult:
+        """Process one grayscale frame taken at time ``t`` [s] (at ``pan, tilt`` [rad] in
+        mosaic mode)."""
         gray = np.asarray(gray)
         if gray.shape != self.shape:
             raise ValueError(f"frame {self.index}: shape {gray.shape} != pipeline shape "
                              f"{self.shape}")
         p = self.params
-        fg = self.background.segment(gray) if self._mog is None else self._mog.apply(gray) > 0
+        if self.mosaic is not None and p.background == "mosaic":
+            if pan is None or tilt is None:
+                raise ValueError(f"frame {self.index}: mosaic mode needs the frame's pan and tilt")
+            # last frame's moving pixels are kept out of the registration
+            fg, _ = self.mosaic.foreground(gray, pan, tilt, self._prev_fg,
+                                           threshold=p.mosaic_threshold)
+            self._prev_fg = fg
+        elif self._mog is not None:
+            fg = self._mog.apply(gray) > 0
+        else:
+            fg = self.background.segment(gray)
         blobs = find_blobs(fg, p.blobs)
         labels_full = [self.classifier.classify(b.mask) for b in blobs] if self.classifier else \
             [None] * len(blobs)
@@ -165,7 +189,7 @@ class CameraPipeline:
             tr.label_counts[n_cls if lab.rejected else self.classifier.classes.index(lab.label)] += 1
             if self.sequence is not None:
                 tr.kind, tr.confidence = self.sequence.predict(tr.label_counts)
-        if self._mog is None:
+        if self.background is not None:
             if self.classifier is not None and p.feedback:
                 verdicts = [self._verdict(lab, tid) for lab, tid in zip(labels_full, ids)]
                 self.background.adapt(self.background.learning_rates(blobs, verdicts))

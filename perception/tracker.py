@@ -29,9 +29,10 @@ class TrackerParams:
     patch: tuple[int, int] = (8, 16)   # appearance grid (w, h) [cells]
     gate: float = 1.0                  # gate radius in box heights around the prediction
     min_gate: float = 20.0             # [px]
-    position_weight: float = 1.0       # cost per gate radius of position error
+    appearance_weight: float = 1.0     # cost per unit of relevance-weighted appearance distance
+    position_weight: float = 2.0       # cost per gate radius of position error
     max_cost: float = 2.5              # assignments costlier than this are refused
-    max_missed: int = 5                # frames a track survives unmatched
+    max_missed: int = 15               # frames a track survives unmatched
     min_hits: int = 3                  # matched frames before a track is reported
     relevance_rate: float = 0.1        # running-mean rate of the relevance statistics
     velocity_rate: float = 0.5         # smoothing of the velocity estimate
@@ -126,7 +127,7 @@ class Tracker:
             dpos = np.linalg.norm(pred[:, None, :] - centers[None, :, :], axis=2) / radius
             # boxes of very different height are not the same object
             hr = np.abs(np.log(np.maximum(boxes_a[None, :, 3], 1) / heights[:, None]))
-            cost = self._distances(feats) + p.position_weight * dpos + hr
+            cost = p.appearance_weight * self._distances(feats) + p.position_weight * dpos + hr
             feasible = (dpos <= 1.0) & (hr < 0.7)
             big = 1e6
             r, c = linear_sum_assignment(np.where(feasible, cost, big))

@@ -146,3 +146,23 @@ def test_shipped_model_loads_with_validation_figures():
     figs = clf.info["figures"]["image_validation"]
     assert set(figs) >= {"person", "people", "vehicle", REJECT}
     assert seq is not None and "unknown" in seq.outcomes
+
+
+def test_train_models_from_a_chips_file(tmp_path):
+    from perception.classifier import save_chips, train_models
+
+    rng = np.random.default_rng(2)
+    kinds = list(CLASSES) + [REJECT]
+    chips = np.concatenate([synth(rng, k, 50) for k in kinds])
+    labels = np.repeat(kinds, 50)
+    seq = np.arange(len(labels)) // 5                 # sequences of five chips
+    split = (seq % 5 == 4).astype(np.int8)
+    save_chips(tmp_path / "c.npz", chips, labels, seq, split)
+    c, lab, s, sp = load_chips(tmp_path / "c.npz", with_split=True)
+    assert np.array_equal(sp, split)
+    clf, seq_clf, figs = train_models(c, lab, s, sp)
+    assert figs["image_validation"]["person"]["error_rate"] < 0.2
+    assert figs["sequence_validation"]["person"]["accuracy"] >= 0.5
+    assert set(seq_clf.outcomes) == {"person", "people", "vehicle", "unknown"}
+    with pytest.raises(ValueError, match="validation"):
+        train_models(c, lab, s, np.zeros(len(lab)))

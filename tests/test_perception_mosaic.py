@@ -113,3 +113,26 @@ def test_indexing_corrects_pan_tilt_hysteresis_and_masks_moving_objects():
 def test_empty_mosaic_cannot_be_indexed():
     with pytest.raises(ValueError, match="empty"):
         Mosaic((H, W)).index(0.0, 0.0)
+
+
+def test_pipeline_in_mosaic_mode_finds_the_moving_object_while_panning():
+    from perception.pipeline import CameraPipeline, PipelineParams
+
+    scene = textured_scene(4)
+    pans = [0.0, 0.02, 0.04, 0.06, 0.08]
+    m = build_sweep(scene, pans)
+    pipe = CameraPipeline((H, W), mosaic=m,
+                          params=PipelineParams(background="mosaic", warmup=0))
+    found = []
+    for k, p in enumerate(np.linspace(0.01, 0.07, 8)):
+        f = view(scene, pose(p, 0.0))
+        x = 30 + 8 * k
+        f[30:90, x:x + 18] = 250
+        res = pipe.process(f, 0.1 * k, pan=p, tilt=0.0)
+        assert len(res.blobs) == 1
+        bx, by, bw, bh = res.blobs[0].bbox
+        found.append(bx)
+        assert abs(bx - x) <= 2 and abs(bw - 18) <= 3 and abs(bh - 60) <= 3
+    assert len(set(res.track_ids)) == 1
+    with pytest.raises(ValueError, match="pan and tilt"):
+        pipe.process(view(scene, pose(0.02, 0.0)), 1.0)
