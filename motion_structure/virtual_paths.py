@@ -838,10 +838,10 @@ class VirtualPathModel:
 
     # -- picture --------------------------------------------------------------------------
     def plot(self, ax: Any = None, *, bounds: Sequence[float] | None = None,
-             resolution: float = 0.1, arrows: int = 20, log_scale: bool = True) -> Any:
-        """Heat map of :meth:`uncertainty` with flow arrows; returns the matplotlib Axes.
-        Needs matplotlib (``pip install 'cpad[viz]'``)."""
+             resolution: float = 0.1, arrow_scale: float = 1.0, log_scale: bool = True) -> Any:
+        """Heat map of :meth:`uncertainty` with flow arrows and the learned lanes; returns
+        the matplotlib Axes. Needs matplotlib (``pip install 'cpad[viz]'``)."""
         from .plot import plot_model
 
-        return plot_model(self, ax, bounds=bounds, resolution=resolution, arrows=arrows,
-                          log_scale=log_scale)
+        return plot_model(self, ax, bounds=bounds, resolution=resolution,
+                          arrow_scale=arrow_scale, log_scale=log_scale)
