@@ -57,6 +57,7 @@ class PipelineParams:
     confident_gap: float = 0.3       # an accepted chip with top-two gap >= this is confident
     split_groups: bool = True        # split "people" blobs into their members
     moving_speed: float = 0.3        # [px/frame] a track this fast counts as moving
+    velocity_window: int = 8         # ground positions in a track's velocity fit
     warmup: int = 10                 # frames before anything is reported (model settling)
 
 
@@ -122,7 +123,7 @@ class CameraPipeline:
             raise ValueError(f"PipelineParams.background must be 'multimodal', 'mog2' or "
                              f"'mosaic', "
                              f"got {p.background!r}")
-        self._ground_prev: dict[int, tuple[float, np.ndarray]] = {}
+        self._ground_prev: dict[int, list[tuple[float, np.ndarray]]] = {}
 
     def _verdict(self, label, tid: int) -> int:
         """Feedback for one blob. Only *moving* objects earn the low rate: a still object (or
@@ -207,6 +208,9 @@ class CameraPipeline:
                 obs_ = self._observation(b, lab, tr, t)
                 if obs_ is not None:
                     obs.append(obs_)
+        if self._ground_prev and self.index % 50 == 0:
+            live = {t.id for t in self.tracker.tracks}
+            self._ground_prev = {k: v for k, v in self._ground_prev.items() if k in live}
         self.index += 1
         return FrameResult(self.index - 1, t, blobs, labels, ids, reported, obs, fg)
 
@@ -216,11 +220,18 @@ class CameraPipeline:
             return None  # at or beyond the horizon: drop (documented)
         kind = tr.kind if tr.kind != "unknown" else (lab.label if lab is not None and lab.label
                                                      else "unknown")
+        # velocity: least-squares slope over the track's last few ground positions (a single
+        # frame difference is dominated by the box's jitter)
+        hist = self._ground_prev.setdefault(tr.id, [])
+        hist.append((float(t), pos))
+        del hist[:-self.params.velocity_window]
         vel = None
-        prev = self._ground_prev.get(tr.id)
-        if prev is not None and t > prev[0]:
-            vel = tuple((pos - prev[1]) / (t - prev[0]))
-        self._ground_prev[tr.id] = (t, pos)
+        if len(hist) >= 2:
+            ts = np.array([h[0] for h in hist])
+            if ts[-1] > ts[0]:
+                P = np.array([h[1] for h in hist])
+                dt = ts - ts.mean()
+                vel = tuple(float(v) for v in (dt @ (P - P.mean(axis=0))) / (dt @ dt))
         return Observation(t=float(t), position=(float(pos[0]), float(pos[1])), size=float(size),
                            kind=kind, track_id=int(tr.id), velocity=vel)
 

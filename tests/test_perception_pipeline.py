@@ -103,6 +103,9 @@ def test_camera_source_tracks_the_walker_in_metres(video):
     assert speed == pytest.approx(0.6, rel=0.15)
     assert all(o.position[1] == pytest.approx(2.0, abs=0.1) for o in obs)   # feet at row 100
     assert all(0.2 < o.size < 0.5 for o in obs)   # 16 px wide = 0.32 m
+    vx = np.array([o.velocity[0] for o in obs[8:]])
+    vy = np.array([o.velocity[1] for o in obs[8:]])
+    assert np.allclose(vx, 0.6, rtol=0.2) and np.all(np.abs(vy) < 0.1)
 
 
 def test_cli_writes_mcap_and_preview_and_is_deterministic(video, tmp_path, capsys):
