@@ -287,17 +287,21 @@ def test_models_reject_bad_parameters():
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.integers(0, 10_000), st.sampled_from([360, 1080, 2000]), st.booleans())
-def test_near_disc_fill_gives_the_same_map_as_casting_every_cell(seed, n, open_space):
+@given(st.integers(0, 10_000), st.sampled_from([360, 1080, 2000]), st.booleans(),
+       st.sampled_from([2 * math.pi, 1.5 * math.pi]), st.booleans())
+def test_near_disc_fill_gives_the_same_map_as_casting_every_cell(seed, n, open_space, fov,
+                                                                 close):
     """The speed-up that fills the disc a dense scan crosses anyway changes no cell."""
     rng = np.random.default_rng(seed)
     spec = GridSpec(0.05, 300, 260, (0.0, 0.0, 0.0))
     fast, plain = OccupancyGrid(spec), OccupancyGrid(spec)
     plain._near_fill = False
-    ang = np.linspace(-math.pi, math.pi, n, endpoint=False) + rng.uniform(0, 0.01)
+    ang = np.linspace(-fov / 2, fov / 2, n, endpoint=False) + rng.uniform(0, 0.01)
     for _ in range(2):
         pose = (rng.uniform(3, 12), rng.uniform(3, 10), rng.uniform(-3, 3))
         r = np.full(n, 10.0) if open_space else rng.uniform(1.0, 12.0, n)
+        if close:  # a few returns next to the robot, as a person beside it
+            r[rng.integers(0, n, 5)] = rng.uniform(0.1, 1.0, 5)
         a = fast.insert_scan(pose, ang, r, 10.0)
         b = plain.insert_scan(pose, ang, r, 10.0)
         assert np.array_equal(np.sort(a.free_cells), np.sort(b.free_cells))
