@@ -8,7 +8,6 @@ scans: true positives, false positives and false negatives are summed first.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Iterable
 

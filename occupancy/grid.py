@@ -43,7 +43,7 @@ import numpy as np
 from cpad.types import Observation
 
 from ._raycast import free_cell_ids
-from .spec import GridSpec, as_points
+from .spec import GridSpec
 from .static_map import StaticMap, _exit_parameter
 
 __all__ = ["SensorModel", "DynamicModel", "Scan", "ScanUpdate", "OccupancyGrid", "logit",
