@@ -9,12 +9,13 @@ on the same emulator in the same run (the floor that link, emulator and report r
 * ``estop_to_report``: ``emergency_stop()`` at 2 m/s until the first position report that shows
   the rover braking (speed below the speed at the call minus 0.1 m/s). Baseline: a hand-sent
   zero-velocity target, same criterion.
-* ``hold_to_report``: ``hold(None)``, same criterion (driver only: it goes through the control tick).
+* ``hold_to_report``: ``hold(None)``, same criterion (its zero-velocity target is sent by the
+  link thread, woken by the call).
 * ``follow_to_motion``: ``follow()`` from standstill in MANUAL until the first report with
   speed > 0.1 m/s: DO_SET_MODE, ARM and DO_CHANGE_SPEED handshakes included.
 
-Tracking: RMS and maximum cross-track error of the emulator's true position (sampled at 20 Hz)
-against the route, for the driver at several lookaheads and for a baseline that sends the route's
+Tracking (medians of ``--track-runs`` runs): RMS and maximum cross-track error of the
+emulator's true position (sampled at 20 Hz) against the route, for the driver at several lookaheads and for a baseline that sends the route's
 vertices one by one as position targets (next one within 1 m). The route is an L (30 m east,
 20 m north) with a 4 m-radius rounded corner, or any route given with ``--waypoints FILE.json``
 (``[[x, y], ...]`` in metres): :func:`measure_tracking` takes any :class:`cpad.Path`.
@@ -288,11 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=2.0, help="[m/s] route speed")
     ap.add_argument("--lookaheads", type=float, nargs="+", default=[1.0, 2.0, 3.0])
     ap.add_argument("--waypoints", type=pathlib.Path, help="route as JSON [[x, y], ...] [m]")
-    ap.add_argument("--quick", action="store_true", help="one lookahead, 3 reps")
+    ap.add_argument("--track-runs", type=int, default=3, help="runs per tracking figure (median)")
+    ap.add_argument("--quick", action="store_true", help="one lookahead, 3 reps, 1 tracking run")
     args = ap.parse_args(argv)
+    if args.reps < 1 or args.track_runs < 1 or not args.speed > 0:
+        ap.error("--reps and --track-runs must be >= 1 and --speed > 0")
     logging.basicConfig(level=logging.WARNING)
     if args.quick:
-        args.reps, args.lookaheads = 3, [2.0]
+        args.reps, args.lookaheads, args.track_runs = 3, [2.0], 1
     if args.waypoints:
         try:
             route = cpad.Path(json.loads(args.waypoints.read_text()), name=str(args.waypoints))
@@ -309,18 +313,31 @@ def main(argv: list[str] | None = None) -> int:
         args.reps, speed=args.speed,
         emu_kw={"uplink": LinkImpairment(**imp, seed=21), "downlink": LinkImpairment(**imp, seed=22)})
 
-    tracking: dict[str, dict] = {}
     acks: list[float] = list(drv["ack_rtt"])
+
+    def repeated(run) -> dict:
+        """Median over ``--track-runs`` runs of each figure (and the RMS of every run)."""
+        runs = []
+        for k in range(args.track_runs):
+            r = run(k)
+            acks.extend(r.pop("ack_rtts", []))
+            runs.append(r)
+        out = {key: round(statistics.median(r[key] for r in runs), 4)
+               for key in ("rms_cross_track_m", "max_cross_track_m", "time_s")}
+        out["arrived"] = all(r["arrived"] for r in runs)
+        out["rms_each_run"] = [r["rms_cross_track_m"] for r in runs]
+        return out
+
+    tracking: dict[str, dict] = {}
     for la in args.lookaheads:
-        r = measure_tracking(route, speed=args.speed, lookahead=la)
-        acks += r.pop("ack_rtts")
-        tracking[f"driver_lookahead_{la:g}m"] = r
-    r = measure_tracking(route, speed=args.speed, lookahead=2.0,
-                         emu_kw={"uplink": LinkImpairment(**imp, seed=31),
-                                 "downlink": LinkImpairment(**imp, seed=32)})
-    r.pop("ack_rtts")
-    tracking["driver_lookahead_2m_lossy_10pct_20ms"] = r
-    tracking["baseline_vertex_by_vertex"] = baseline_waypoints(route, speed=args.speed)
+        tracking[f"driver_lookahead_{la:g}m"] = repeated(
+            lambda k, la=la: measure_tracking(route, speed=args.speed, lookahead=la))
+    tracking["driver_lookahead_2m_lossy_10pct_20ms"] = repeated(
+        lambda k: measure_tracking(route, speed=args.speed, lookahead=2.0,
+                                   emu_kw={"uplink": LinkImpairment(**imp, seed=31 + 2 * k),
+                                           "downlink": LinkImpairment(**imp, seed=32 + 2 * k)}))
+    tracking["baseline_vertex_by_vertex"] = repeated(
+        lambda k: baseline_waypoints(route, speed=args.speed))
 
     result = {
         "benchmark": "vehicles_mavlink",

@@ -18,7 +18,9 @@ Conventions (ArduPilot Rover, see the ArduPilot developer pages "Rover Commands 
   the ``SET_MODE`` message when the command is unsupported), arms with
   ``MAV_CMD_COMPONENT_ARM_DISARM`` and sets the speed with ``MAV_CMD_DO_CHANGE_SPEED``. Every
   command waits for its ``COMMAND_ACK`` (``ack_timeout``) and is re-sent up to ``retries``
-  times; mode and arming count as done only when the vehicle's heartbeat shows them.
+  times (``TEMPORARILY_REJECTED`` too, with the ``confirmation`` counter raised); an ACCEPTED
+  mode or arming command is believed at once (ArduPilot acts before it answers) and re-sent if
+  the heartbeats do not show it.
   A denied, failed or unanswered command puts the driver in ``FAULT`` (never an exception from
   the background thread); :meth:`follow` or :meth:`resume` tries again.
 * The path is followed by streaming position targets (``SET_POSITION_TARGET_LOCAL_NED`` in
@@ -33,9 +35,12 @@ Conventions (ArduPilot Rover, see the ArduPilot developer pages "Rover Commands 
 * :meth:`emergency_stop` sends a zero-velocity target and HOLD at once, from the caller's thread
   (optionally disarms too), and keeps streaming zero velocity while the vehicle is in GUIDED.
 * Link loss: no vehicle heartbeat for ``link_timeout`` reports ``LOST`` (the mission controller
-  keeps the robot's regions occupied); when heartbeats return the state is restored, and an I/O
-  error on the connection reopens it. The driver never overrides a mode change it did not ask for
-  (a pilot's or a failsafe's): such a change is a ``FAULT`` until :meth:`resume`.
+  keeps the robot's regions occupied). Meanwhile the driver sends zero-velocity targets, in case
+  only the downlink is down; if nothing gets through, ArduPilot drives on to the last carrot at
+  most. When heartbeats return the state is restored and the path goes on; an I/O error on the
+  connection (a serial device unplugged) reopens it. The driver never overrides a mode change
+  it did not ask for (a pilot's or a failsafe's): such a change is a ``FAULT`` until
+  :meth:`resume`.
 
 Frames are described in :mod:`vehicles._mavlink_frames`: NED (x north, y east, yaw clockwise from
 north) on the wire, the library's ENU frame (x east, y north, yaw counter-clockwise from east)
@@ -59,7 +64,7 @@ from cpad.geometry import Path
 from cpad.vehicle import Pose, VehicleCapabilities, VehicleState, VehicleStatus
 
 from ._mavlink_frames import (GeoOrigin, PlanarTransform, enu_to_ned, hdg_cdeg_to_yaw_ned,
-                              ned_to_enu, wrap_angle, yaw_ned_to_enu)
+                              ned_to_enu, yaw_ned_to_enu)
 
 __all__ = ["MavlinkVehicle", "MavlinkError", "MavlinkConnectError", "MavlinkCommandError",
            "ROVER_MODES"]
@@ -173,7 +178,11 @@ class MavlinkVehicle:
     geo_origin : (lat, lon) or None
         [deg] tangent-plane origin for ``frame="global"``.
     lookahead : float
-        [m] carrot distance ahead of the vehicle's projection on the path.
+        [m] carrot distance ahead of the vehicle's projection on the path. Shorter tracks
+        corners closer (cross-track grows with it, see benchmarks/bench_vehicles_mavlink.py);
+        on a real Rover keep it above the braking distance at cruise speed plus ``WP_RADIUS``,
+        as the autopilot slows down to stop on every target it is given. It also bounds how
+        far the rover drives on if the link is lost.
     rate, report_rate, heartbeat_rate : float
         [Hz] target streaming / control tick, requested position reports, our heartbeat.
     hold_style : {"target", "mode"}
@@ -250,7 +259,8 @@ class MavlinkVehicle:
         try:
             ox, oy, oyaw = (float(c) for c in origin)
         except (TypeError, ValueError):
-            raise ValueError(f"MavlinkVehicle: origin must be a Pose or (x, y, yaw), got {origin!r}") from None
+            raise ValueError(
+                f"MavlinkVehicle: origin must be a Pose or (x, y, yaw), got {origin!r}") from None
         if not _finite(ox, oy, oyaw):
             raise ValueError(f"MavlinkVehicle: origin must be finite, got {origin!r}")
         self._tf = PlanarTransform(ox, oy, oyaw)
@@ -260,7 +270,8 @@ class MavlinkVehicle:
             try:
                 lat, lon = (float(c) for c in geo_origin)
             except (TypeError, ValueError):
-                raise ValueError(f"MavlinkVehicle: geo_origin must be (lat, lon) [deg], got {geo_origin!r}") from None
+                raise ValueError(
+                    f"MavlinkVehicle: geo_origin must be (lat, lon) [deg], got {geo_origin!r}") from None
             self._geo = GeoOrigin(lat, lon)
         self._lookahead = _positive("lookahead", lookahead)
         self._period = 1.0 / _positive("rate", rate)
@@ -303,6 +314,7 @@ class MavlinkVehicle:
         self._yaw_hdg: float | None = None       # from GLOBAL_POSITION_INT.hdg
         self._t_report = 0.0
         self._status_text = ""
+        self._status_text_t = -math.inf
         self._stats = {"received": 0, "bad_data": 0, "foreign": 0, "rejected_values": 0,
                        "commands_sent": 0, "command_retries": 0, "acks": 0, "targets_sent": 0,
                        "heartbeats_sent": 0, "errors": 0, "reconnects": 0}
@@ -565,6 +577,7 @@ class MavlinkVehicle:
             if msg.severity <= 3:  # EMERGENCY..ERROR
                 text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
                 self._status_text = text.rstrip("\x00")
+                self._status_text_t = now
                 log.warning("vehicle %d: %s", self._sysid, self._status_text)
 
     # -- commands --------------------------------------------------------------------------
@@ -600,8 +613,9 @@ class MavlinkVehicle:
             del self._pending[command]
             self._issue(MSG_SET_MODE, (c.params[1],), critical=c.critical, confirm=c.confirm)
         else:
-            self._fail(c, f"{c.name} rejected by the vehicle: {name}"
-                          + (f" ({self._status_text})" if self._status_text else ""))
+            # the autopilot explains a refusal in a STATUSTEXT just before the ACK ("PreArm: ...")
+            why = self._status_text if now - self._status_text_t < 2.0 else ""
+            self._fail(c, f"{c.name} rejected by the vehicle: {name}" + (f" ({why})" if why else ""))
 
     def _effect_timeout(self) -> float:
         # heartbeats carry the effect of mode and arming commands: allow two of them (1 Hz)
@@ -867,7 +881,8 @@ class MavlinkVehicle:
             return self._pose_now()
 
     def speed(self) -> float:
-        """Last reported ground speed [m/s] (magnitude of the horizontal velocity)."""
+        """Last reported ground speed [m/s]: the magnitude of the horizontal velocity, so that
+        sideways or backwards motion never reads as stopped."""
         with self._lock:
             return self._speed_now()
 
