@@ -625,7 +625,12 @@ def _finish(coord: Coordination, affected: set) -> None:
                 f"{who!r} and {other!r} both park inside region {rid}" if both else
                 f"{who!r}'s goal lies inside region {rid} with {other!r}: {other!r} must pass first",
                 blocking=both or reg.obstacle))
-            if not both and not reg.obstacle:
+            if initial.get(rid) == who and not both:
+                problems.append(Problem(
+                    ProblemKind.GOAL_IN_REGION, (who, other), rid, pt,
+                    f"{who!r} starts and parks inside region {rid}: {other!r} can never pass",
+                    blocking=True))
+            elif not both and not reg.obstacle:
                 forced.append(HardPrecedence(other, who, rid, reg.interval(other).hi))
 
     coord.hard = _resolve_hard(coord)

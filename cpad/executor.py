@@ -1,0 +1,280 @@
+"""A deterministic, seeded executor: many mission controllers over kinematic vehicles, with
+random cruise speeds, random pauses and random start delays, checked for safety at every step.
+
+Time advances in fixed steps ``dt``; events (start delays ending, pauses, failures) are
+scheduled on that clock. Everything random comes from ``seed``.
+
+>>> import cpad
+>>> from cpad.executor import Executor
+>>> c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]}, 0.5)
+>>> res = Executor(c, seed=1).run()
+>>> res.all_arrived, res.collisions, res.region_violations
+(True, 0, 0)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from .builder import Coordination
+from .kinematic import KinematicVehicle
+from .mission import MissionController
+from .runtime import Arbiter, Policy
+from .types import RobotId
+
+__all__ = ["Executor", "RunResult", "Contact"]
+
+
+@dataclass(frozen=True, slots=True)
+class Contact:
+    t: float
+    a: RobotId
+    b: RobotId
+    distance: float  # [m] between centres, below r_a + r_b
+
+
+@dataclass
+class RunResult:
+    sim_time: float
+    arrived: dict[RobotId, bool]
+    arrival_time: dict[RobotId, float | None]
+    waiting_time: dict[RobotId, float]
+    checkpoints_held: dict[RobotId, int]
+    replans: dict[RobotId, int]
+    contacts: list[Contact]
+    region_violations: int
+    violation_log: list[tuple]
+    deadlock: bool
+    events: list[dict]
+    min_clearance: float  # [m] smallest (distance - r_a - r_b) seen; negative means contact
+    entries: dict[int, list[RobotId]] = field(default_factory=dict)  # region -> order entered
+    occupancy: dict[int, list[list]] = field(default_factory=dict)  # region -> [robot, t_in, t_out]
+
+    @property
+    def all_arrived(self) -> bool:
+        return all(self.arrived.values())
+
+    @property
+    def collisions(self) -> int:
+        return len(self.contacts)
+
+    @property
+    def makespan(self) -> float | None:
+        ts = [t for t in self.arrival_time.values() if t is not None]
+        return max(ts) if ts and self.all_arrived else None
+
+    @property
+    def total_waiting(self) -> float:
+        return float(sum(self.waiting_time.values()))
+
+
+class Executor:
+    """Run a coordination to completion.
+
+    Parameters
+    ----------
+    coord : the coordination to execute (paths, footprints, sections)
+    policy : "cpad", or the baselines "fixed" / "none"
+    dt : [s] time step
+    seed : seeds cruise speeds, pauses and start delays
+    speed_range : cruise speed of each robot as a fraction of its nominal speed, drawn uniformly
+    start_delay : [s] maximum random start delay (or a mapping robot -> delay)
+    pause_rate : [1/s] rate of random pauses per robot; ``pause_duration`` (lo, hi) [s]
+    fail : mapping robot -> time at which it stops dead and stops reporting
+    deadlock_timeout : [s] no robot progressing (and none delayed or paused) for this long
+    accel, decel : [m/s^2] vehicle limits
+    """
+
+    def __init__(self, coord: Coordination, *, policy: Policy | str = "cpad", dt: float = 0.1,
+                 seed: int = 0, speed_range: tuple[float, float] = (1.0, 1.0),
+                 start_delay: float | Mapping[RobotId, float] = 0.0, pause_rate: float = 0.0,
+                 pause_duration: tuple[float, float] = (1.0, 5.0),
+                 fail: Mapping[RobotId, float] | None = None, deadlock_timeout: float = 30.0,
+                 accel: float = 1.0, decel: float = 2.0, report_timeout: float | None = None,
+                 check_regions: bool = True):
+        self.coord = coord
+        self.dt = dt
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.deadlock_timeout = deadlock_timeout
+        self.check_regions = check_regions
+        robots = list(coord.paths)
+        self.robots = robots
+        timeout = report_timeout if report_timeout is not None else (
+            5 * dt if fail else math.inf)
+        self.arbiter = Arbiter(coord, policy=policy, report_timeout=timeout)
+        lo, hi = speed_range
+        self.vehicles: dict[RobotId, KinematicVehicle] = {}
+        self.controllers: dict[RobotId, MissionController] = {}
+        self.cruise: dict[RobotId, float] = {}
+        for r in robots:
+            v = coord.speeds[r] * float(self.rng.uniform(lo, hi))
+            self.cruise[r] = v
+            veh = KinematicVehicle(coord.paths[r], max_speed=max(coord.speeds[r], v),
+                                   max_accel=accel, max_decel=decel, name=str(r))
+            veh.set_speed(v)
+            self.vehicles[r] = veh
+            self.controllers[r] = MissionController(r, veh, self.arbiter, speed=v)
+        if isinstance(start_delay, Mapping):
+            self.delay = {r: float(start_delay.get(r, 0.0)) for r in robots}
+        else:
+            self.delay = {r: float(self.rng.uniform(0, start_delay)) if start_delay else 0.0
+                          for r in robots}
+        self.pauses: dict[RobotId, list[tuple[float, float]]] = {}
+        for r in robots:
+            ps, t = [], 0.0
+            if pause_rate > 0:
+                while True:
+                    t += float(self.rng.exponential(1.0 / pause_rate))
+                    if t > 10 * (coord.paths[r].length / self.cruise[r] + self.delay[r]) + 60:
+                        break
+                    ps.append((t, float(self.rng.uniform(*pause_duration))))
+            self.pauses[r] = ps
+        self.fail = dict(fail or {})
+        self._radius = np.array([coord.footprints[r].radius for r in robots])
+
+    def bound(self) -> float:
+        """A time by which every robot must have arrived: robots one after another, each at its
+        cruise speed with its pauses and acceleration, after the longest start delay."""
+        total = 0.0
+        for r in self.robots:
+            v = self.cruise[r]
+            total += self.coord.paths[r].length / v + 2 * v + sum(d for _, d in self.pauses[r])
+            total += 2.0 * len(self.coord.sections_of(r))
+        return max(self.delay.values(), default=0.0) + total + 10.0
+
+    def run(self, t_max: float | None = None) -> RunResult:
+        t_max = self.bound() * 1.5 if t_max is None else t_max
+        arb, dt = self.arbiter, self.dt
+        started: set = set()
+        failed: set = set()
+        contacts: list[Contact] = []
+        touching: set = set()
+        violations: list[tuple] = []
+        entries: dict[int, list] = {}
+        occupancy: dict[int, list] = {}
+        inside_prev: dict[int, set] = {}
+        pause_idx = {r: 0 for r in self.robots}
+        last_progress_t = 0.0
+        last_s = {r: 0.0 for r in self.robots}
+        min_clear = math.inf
+        deadlock = False
+        t = 0.0
+        n = len(self.robots)
+        while t <= t_max:
+            busy = False
+            reports = []
+            for r in self.robots:
+                ctl = self.controllers[r]
+                if r in failed:
+                    continue
+                if r in self.fail and t >= self.fail[r]:
+                    failed.add(r)
+                    self.vehicles[r].emergency_stop()
+                    self.vehicles[r]._v = 0.0  # stops dead where it is
+                    continue
+                if r not in started:
+                    if t + 1e-9 >= self.delay[r]:
+                        ctl.start()
+                        started.add(r)
+                    else:
+                        busy = True
+                        reports.append(None)
+                ps = self.pauses[r]
+                while pause_idx[r] < len(ps) and ps[pause_idx[r]][0] <= t:
+                    ctl.pause(t, ps[pause_idx[r]][1])
+                    pause_idx[r] += 1
+                if t < ctl._paused_until:
+                    busy = True
+                ctl.report(t)
+            decisions = arb.update(t)
+            for r in self.robots:
+                if r in started and r not in failed:
+                    self.controllers[r].apply(t, decisions[r])
+            # safety: geometry and region occupancy
+            pos = np.array([self.vehicles[r].pose().as_array() for r in self.robots])
+            if n > 1:
+                if n <= 64:
+                    d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
+                    gap = d - self._radius[:, None] - self._radius[None, :]
+                    iu = np.triu_indices(n, 1)
+                    g = gap[iu]
+                    min_clear = min(min_clear, float(g.min()))
+                    close = np.flatnonzero(g < -1e-9)
+                    pairs = {(int(iu[0][k]), int(iu[1][k])) for k in close}
+                else:
+                    from scipy.spatial import cKDTree
+
+                    tree = cKDTree(pos)
+                    cand = tree.query_pairs(2 * float(self._radius.max()), output_type="ndarray")
+                    pairs = set()
+                    if len(cand):
+                        dd = np.hypot(*(pos[cand[:, 0]] - pos[cand[:, 1]]).T)
+                        gg = dd - self._radius[cand[:, 0]] - self._radius[cand[:, 1]]
+                        min_clear = min(min_clear, float(gg.min()))
+                        pairs = {(int(a), int(b)) for (a, b), x in zip(cand, gg) if x < -1e-9}
+                for p in pairs - touching:
+                    a, b = p
+                    contacts.append(Contact(t, self.robots[a], self.robots[b],
+                                            float(np.hypot(*(pos[a] - pos[b])))))
+                touching = pairs
+            if self.check_regions:
+                for reg in arb._regions.values():
+                    if reg.obstacle:
+                        continue
+                    ins = {w for w in (reg.a, reg.b) if arb.inside(w, reg.id)}
+                    prev = inside_prev.get(reg.id, set())
+                    for w in ins - prev:
+                        entries.setdefault(reg.id, []).append(w)
+                        occupancy.setdefault(reg.id, []).append([w, t, None])
+                    for w in prev - ins:
+                        for row in reversed(occupancy[reg.id]):
+                            if row[0] == w and row[2] is None:
+                                row[2] = t
+                                break
+                    inside_prev[reg.id] = ins
+                    if len(ins) == 2:
+                        cv = self.coord.convoy(reg.a, reg.b)
+                        if cv is None:
+                            violations.append((t, reg.id, reg.a, reg.b))
+            # termination and deadlock
+            done = all(self.vehicles[r].status().state.value == "arrived" or r in failed
+                       for r in self.robots)
+            if done:
+                break
+            for r in self.robots:
+                s = self.vehicles[r].progress
+                if s > last_s[r] + 1e-6:
+                    last_progress_t = t
+                    last_s[r] = s
+            if busy:
+                last_progress_t = t
+            if t - last_progress_t > self.deadlock_timeout:
+                deadlock = True
+                break
+            for r in self.robots:
+                if r in started and r not in failed:
+                    self.vehicles[r].step(dt)
+            t = round(t + dt, 9)
+        arrived = {r: self.vehicles[r].status().state.value == "arrived" for r in self.robots}
+        stats = {r: self.controllers[r].stats for r in self.robots}
+        return RunResult(
+            sim_time=t,
+            arrived=arrived,
+            arrival_time={r: stats[r].arrival_time for r in self.robots},
+            waiting_time={r: round(stats[r].waiting_time, 6) for r in self.robots},
+            checkpoints_held={r: stats[r].checkpoints_held for r in self.robots},
+            replans={r: stats[r].replans for r in self.robots},
+            contacts=contacts,
+            region_violations=len(violations),
+            violation_log=violations,
+            deadlock=deadlock,
+            events=[e.to_dict() for e in arb.events],
+            min_clearance=min_clear,
+            entries=entries,
+            occupancy=occupancy,
+        )

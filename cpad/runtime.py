@@ -1,0 +1,455 @@
+"""The CPAD arbiter: grants critical sections to robots at hold points.
+
+The contract (DESIGN.md §3):
+
+* a robot only stops at hold points (outside every region); regions with no hold point between
+  them form one critical section, granted all at once;
+* **soft priority**: at its hold point a robot may enter when no other robot owns any region of
+  the section and, for each region, it holds priority or the other robot is not approaching within
+  its safe distance (a robot that is waiting, paused or failed is not approaching). Entering gives
+  the entering robot the region until it leaves — when the lower-priority robot enters first, the
+  pair's priority is reversed (the paper's swap) and recorded as an event;
+* **hard precedence**: "j may enter region k only after i has passed s";
+* **convoys**: a follower may share a same-direction region with its leader once the leader is in
+  it, keeping ``gap`` behind it;
+* **obstacles**: a region on a moving obstacle's virtual path is granted only while no obstacle is
+  in it or predicted to reach it before the robot has cleared it; the obstacle is never demoted;
+* a robot that stops reporting is **failed**: it keeps every region it owns and those it may reach,
+  and robots waiting for them are told to replan.
+
+No robot ever waits while it owns a region (its next hold point lies after its section), so there
+is no hold-and-wait and no deadlock among robots; hard precedences are acyclic with path order (the
+builder checks it), and goals parked in regions are ordered by forced precedences.
+
+>>> import cpad
+>>> from cpad.runtime import Arbiter, RobotReport
+>>> c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]}, 0.5)
+>>> arb = Arbiter(c)
+>>> d = arb.update(0.0, [RobotReport("a", 3.3, 0.0, "holding"), RobotReport("b", 3.3, 0.0, "holding")])
+>>> d["a"].limit, round(d["b"].limit, 2)   # a has priority (tie: listed first); b holds
+(10.0, 3.3)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Iterable, Mapping
+
+from .builder import Coordination
+from .types import RegionKind, RobotId
+
+__all__ = ["Arbiter", "RobotReport", "Decision", "ObstacleState", "RobotMode", "Policy",
+           "RuntimeEvent"]
+
+log = logging.getLogger(__name__)
+_EPS = 1e-9
+
+
+class RobotMode(str, Enum):
+    MOVING = "moving"
+    HOLDING = "holding"    # waiting at a hold point
+    STOPPED = "stopped"    # paused or emergency-stopped: not approaching
+    FAILED = "failed"      # stopped reporting (set by the arbiter) or reports a fault
+    ARRIVED = "arrived"
+
+
+class Policy(str, Enum):
+    CPAD = "cpad"              # soft priorities with the swap on entry
+    FIXED = "fixed"            # baseline: the lower-priority robot waits until the other has passed
+    UNCOORDINATED = "none"     # baseline: everybody drives (collides)
+
+
+@dataclass(frozen=True, slots=True)
+class RobotReport:
+    robot: RobotId
+    s: float          # [m] progress along its path
+    speed: float      # [m/s]
+    mode: RobotMode | str = RobotMode.MOVING
+    t: float | None = None  # [s] time of the report (defaults to the update time)
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleState:
+    """Where a moving obstacle is on its virtual path: ``s`` [m] (None: not on it) and its
+    signed speed along it [m/s]."""
+
+    s: float | None
+    speed: float = 1.3
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    robot: RobotId
+    limit: float               # [m] may proceed up to here (the path's length: no limit)
+    section: int | None        # section it is held before, if any
+    reason: str = ""
+    replan: bool = False       # waiting for a failed robot or an unresolvable problem
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeEvent:
+    t: float
+    robot: RobotId
+    kind: str                  # grant, release, swap, hold, failed, recovered, replan
+    region: int | None = None
+    section: int | None = None
+    other: RobotId | None = None
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {"t": round(self.t, 6), "robot": self.robot, "kind": self.kind}
+        for k in ("region", "section", "other"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = v
+        if self.detail:
+            d["detail"] = self.detail
+        return d
+
+
+@dataclass
+class _Robot:
+    id: RobotId
+    index: int
+    length: float
+    s: float = 0.0
+    speed: float = 0.0
+    mode: RobotMode = RobotMode.STOPPED
+    t: float = -math.inf
+    next_sec: int = 0                  # index of the first section not yet left
+    granted: set = field(default_factory=set)   # section ids granted, not yet left
+    owned: set = field(default_factory=set)     # region ids owned
+    waiting_since: float | None = None
+    failed: bool = False
+
+
+class Arbiter:
+    """Grants critical sections; one object, fed robots' progress, answering with limits.
+
+    Parameters
+    ----------
+    coord : the :class:`~cpad.builder.Coordination` to execute
+    policy : ``"cpad"`` (default), or the baselines ``"fixed"`` and ``"none"``
+    grant_horizon : [s] a robot is granted its next section once within its stopping distance
+        plus this many seconds of travel of the hold point
+    safe_time : [s] a higher-priority robot within its stopping distance plus this many seconds of
+        a region is "approaching" it
+    report_timeout : [s] a robot silent for longer is marked failed
+    """
+
+    def __init__(self, coord: Coordination, *, policy: Policy | str = Policy.CPAD,
+                 grant_horizon: float = 1.0, safe_time: float = 2.0,
+                 report_timeout: float = math.inf, obstacle_clearance: float = 1.0):
+        self.coord = coord
+        self.policy = Policy(policy)
+        self.grant_horizon = grant_horizon
+        self.safe_time = safe_time
+        self.report_timeout = report_timeout
+        self.obstacle_clearance = obstacle_clearance
+        self.events: list[RuntimeEvent] = []
+        self.obstacles: dict[RobotId, ObstacleState] = {}
+        self.t = 0.0
+        self._robots: dict[RobotId, _Robot] = {}
+        for k, r in enumerate(coord.paths):
+            self._robots[r] = _Robot(r, k, coord.paths[r].length)
+        self.owner: dict[int, set] = {}
+        self._reindex()
+        for rid, who in coord.initial_owner.items():
+            self._take(who, rid)
+        for r in self._robots.values():
+            secs = self._sections[r.id]
+            if secs and secs[0].span.lo <= _EPS and secs[0].hold_s <= _EPS:
+                r.granted.add(secs[0].id)
+
+    # -- structure -------------------------------------------------------------------------
+    def _reindex(self) -> None:
+        c = self.coord
+        self.priority: dict[int, RobotId] = dict(getattr(self, "priority", {}))
+        for k, w in c.priority.items():
+            self.priority.setdefault(k, w)
+        self._regions = {r.id: r for r in c.regions}
+        self.priority = {k: w for k, w in self.priority.items() if k in self._regions}
+        self._sections = {r: list(c.sections_of(r)) for r in c.paths}
+        self._iv = {}
+        for reg in c.regions:
+            self._iv[(reg.id, reg.a)] = (reg.on_a.lo, reg.on_a.hi)
+            self._iv[(reg.id, reg.b)] = (reg.on_b.lo, reg.on_b.hi)
+        self._hard: dict[RobotId, list] = {}
+        for h in (*c.hard, *c.forced):
+            self._hard.setdefault(h.after, []).append(h)
+        self._convoy = {}
+        for cv in c.convoys:
+            self._convoy[(cv.leader, cv.follower)] = cv
+        self._blocking = {r for p in c.problems if p.blocking for r in p.robots}
+
+    # -- ownership -------------------------------------------------------------------------
+    def _take(self, robot: RobotId, rid: int) -> None:
+        self.owner.setdefault(rid, set()).add(robot)
+        self._robots[robot].owned.add(rid)
+
+    def _release(self, robot: RobotId, rid: int) -> None:
+        holders = self.owner.get(rid)
+        if holders is not None:
+            holders.discard(robot)
+            if not holders:
+                del self.owner[rid]
+        self._robots[robot].owned.discard(rid)
+        self.events.append(RuntimeEvent(self.t, robot, "release", region=rid))
+
+    def inside(self, robot: RobotId, rid: int) -> bool:
+        """Whether ``robot`` is inside region ``rid`` (strictly within its interval)."""
+        lo, hi = self._iv[(rid, robot)]
+        s = self._robots[robot].s
+        return lo + _EPS < s < hi - _EPS
+
+    def state(self, robot: RobotId) -> _Robot:
+        return self._robots[robot]
+
+    # -- the update ------------------------------------------------------------------------
+    def update(self, t: float, reports: Iterable[RobotReport] = (),
+               obstacles: Mapping[RobotId, ObstacleState] | None = None) -> dict[RobotId, Decision]:
+        """Take reports (any subset of robots) and obstacle states; return every robot's decision."""
+        self.t = t
+        for rep in reports:
+            self.report(rep)
+        if obstacles is not None:
+            self.obstacles = dict(obstacles)
+        if self.report_timeout < math.inf:
+            for r in self._robots.values():
+                if (not r.failed and r.mode is not RobotMode.ARRIVED
+                        and t - r.t > self.report_timeout):
+                    self._fail(r, f"no report for {t - r.t:.2f} s")
+        order = sorted(self._robots.values(),
+                       key=lambda r: (r.waiting_since is None, r.waiting_since or 0.0, r.index))
+        return {r.id: self._decide(r) for r in order}
+
+    def report(self, rep: RobotReport) -> None:
+        r = self._robots.get(rep.robot)
+        if r is None:
+            raise KeyError(f"report from unknown robot {rep.robot!r}")
+        s, v = float(rep.s), float(rep.speed)
+        if not (math.isfinite(s) and math.isfinite(v)):
+            raise ValueError(f"report from {rep.robot!r}: s={rep.s!r}, speed={rep.speed!r} "
+                             "must be finite")
+        mode = RobotMode(rep.mode)
+        r.t = self.t if rep.t is None else float(rep.t)
+        if r.failed and mode is not RobotMode.FAILED:
+            r.failed = False
+            self.events.append(RuntimeEvent(self.t, r.id, "recovered"))
+        r.s = min(max(s, r.s if mode is not RobotMode.FAILED else s), r.length)
+        r.speed = max(0.0, v)
+        r.mode = mode
+        if mode is RobotMode.FAILED and not r.failed:
+            self._fail(r, "reported a fault")
+        # Release what it has left. A region that reaches its goal is kept: it parks there.
+        for rid in list(r.owned):
+            hi = self._iv[(rid, r.id)][1]
+            if r.s >= hi - _EPS and hi < r.length - _EPS and not r.failed:
+                self._release(r.id, rid)
+        secs = self._sections[r.id]
+        while r.next_sec < len(secs) and r.s >= secs[r.next_sec].span.hi - _EPS \
+                and secs[r.next_sec].span.hi < r.length - _EPS:
+            r.granted.discard(secs[r.next_sec].id)
+            r.next_sec += 1
+
+    def _fail(self, r: _Robot, why: str) -> None:
+        r.failed = True
+        r.mode = RobotMode.FAILED
+        r.waiting_since = None
+        # It may be anywhere it could reach: keep what it owns and block the regions ahead of it
+        # within its stopping distance (it might still be rolling).
+        reach = r.s + self.coord.stopping_distance[r.id] + r.speed * 1.0
+        for reg in self.coord.regions_of(r.id):
+            lo, hi = self._iv[(reg.id, r.id)]
+            if lo < reach and hi > r.s:
+                self._take(r.id, reg.id)
+        self.events.append(RuntimeEvent(self.t, r.id, "failed", detail=why))
+
+    # -- decisions -------------------------------------------------------------------------
+    def _decide(self, r: _Robot) -> Decision:
+        if r.failed:
+            return Decision(r.id, r.s, None, "failed", False)
+        secs = self._sections[r.id]
+        limit = r.length
+        k = r.next_sec
+        reason, held, replan = "", None, False
+        while k < len(secs):
+            sec = secs[k]
+            if sec.id in r.granted:
+                k += 1
+                continue
+            if self.policy is Policy.UNCOORDINATED:
+                k += 1
+                continue
+            lookahead = (self.coord.stopping_distance[r.id]
+                         + max(r.speed, 0.0) * self.grant_horizon + 0.05)
+            if sec.hold_s - r.s > lookahead:
+                limit, held, reason = sec.hold_s, sec.id, "approaching"
+                break
+            ok, why, rep = self._can_enter(r, sec)
+            if ok:
+                self._grant(r, sec)
+                k += 1
+                continue
+            limit, held, reason, replan = max(sec.hold_s, min(r.s, sec.span.lo)), sec.id, why, rep
+            break
+        limit = self._convoy_limit(r, limit)
+        waiting = held is not None and r.s >= limit - 0.05 and reason != "approaching"
+        if waiting and r.waiting_since is None:
+            r.waiting_since = self.t
+            self.events.append(RuntimeEvent(self.t, r.id, "hold", section=held, detail=reason))
+        elif not waiting:
+            r.waiting_since = None
+        if r.id in self._blocking:
+            replan = True
+        return Decision(r.id, limit, held, reason, replan)
+
+    def _grant(self, r: _Robot, sec) -> None:
+        r.granted.add(sec.id)
+        r.waiting_since = None
+        for rid in sec.regions:
+            reg = self._regions[rid]
+            other = reg.other(r.id)
+            if not reg.obstacle and self.priority.get(rid) == other:
+                self.priority[rid] = r.id
+                self.events.append(RuntimeEvent(self.t, r.id, "swap", region=rid, other=other))
+            self._take(r.id, rid)
+        self.events.append(RuntimeEvent(self.t, r.id, "grant", section=sec.id,
+                                        detail=",".join(map(str, sec.regions))))
+
+    def _can_enter(self, r: _Robot, sec) -> tuple[bool, str, bool]:
+        for h in self._hard.get(r.id, ()):
+            if h.region in sec.regions:
+                b = self._robots[h.before]
+                if b.s < h.s - _EPS:
+                    return False, f"hard: {h.before} to pass s={h.s:.2f}", b.failed
+        for rid in sec.regions:
+            reg = self._regions[rid]
+            other = reg.other(r.id)
+            if reg.obstacle:
+                if self._obstacle_blocks(r, reg):
+                    return False, f"obstacle {other}", False
+                continue
+            o = self._robots[other]
+            holders = self.owner.get(rid, set()) - {r.id}
+            if holders:
+                if not self._convoy_share(r, reg, holders):
+                    return False, f"owned by {other}", o.failed
+                continue
+            if self.policy is Policy.FIXED:
+                if self.priority[rid] == other and o.s < self._iv[(rid, other)][1] - _EPS:
+                    return False, f"fixed priority: {other} first", o.failed
+                continue
+            if self.priority.get(rid) == other and self._approaching(o, rid):
+                return False, f"priority: {other} approaching", False
+        return True, "", False
+
+    def _approaching(self, o: _Robot, rid: int) -> bool:
+        if o.mode is not RobotMode.MOVING or o.failed:
+            return False
+        lo, _ = self._iv[(rid, o.id)]
+        d = lo - o.s
+        if d < -_EPS:
+            return False
+        safe = self.coord.stopping_distance[o.id] + self.coord.speeds[o.id] * self.safe_time
+        return d <= safe
+
+    def _convoy_share(self, r: _Robot, reg, holders: set) -> bool:
+        if reg.kind is not RegionKind.SAME_DIRECTION or len(holders) != 1:
+            return False
+        (leader,) = holders
+        if (leader, r.id) not in self._convoy:
+            return False
+        lo, _ = self._iv[(reg.id, leader)]
+        return self._robots[leader].s >= lo
+
+    def _convoy_limit(self, r: _Robot, limit: float) -> float:
+        """A follower sharing a region with its leader keeps the gap behind it."""
+        if not r.owned:
+            return limit
+        for rid in r.owned:
+            holders = self.owner.get(rid, ())
+            if len(holders) < 2:
+                continue
+            for leader in holders:
+                cv = self._convoy.get((leader, r.id))
+                if cv is None:
+                    continue
+                L = self._robots[leader]
+                hi_l = self._iv[(rid, leader)][1]
+                if L.s >= hi_l - _EPS and hi_l < L.length - _EPS:
+                    continue  # the leader has left (a leader parked at its goal still counts)
+                pos = self.coord.paths[leader].point_at(L.s)
+                lo, hi = self._iv[(rid, r.id)]
+                R = (self.coord.footprints[leader].radius + self.coord.footprints[r.id].radius
+                     + self.coord.margin)
+                s_proj = self.coord.paths[r.id].project(pos, s_min=max(0.0, lo - R),
+                                                        s_max=min(r.length, hi + R))
+                rr = self.coord.footprints[leader].radius + self.coord.footprints[r.id].radius
+                limit = min(limit, max(r.s, s_proj - rr - cv.gap))
+        return limit
+
+    def _obstacle_blocks(self, r: _Robot, reg) -> bool:
+        st = self.obstacles.get(reg.b)
+        if st is None or st.s is None:
+            return False
+        lo, hi = reg.on_b.lo, reg.on_b.hi
+        lo_r, hi_r = self._iv[(reg.id, r.id)]
+        v = max(self.coord.speeds[r.id], 1e-3)
+        t_clear = (hi_r - r.s) / v + self.obstacle_clearance
+        s = st.s
+        if lo - _EPS <= s <= hi + _EPS:
+            return True
+        if st.speed > 0 and s < lo:
+            return (lo - s) / st.speed < t_clear
+        if st.speed < 0 and s > hi:
+            return (s - hi) / -st.speed < t_clear
+        return False
+
+    # -- replanning ------------------------------------------------------------------------
+    def replace_path(self, robot: RobotId, path) -> None:
+        """Swap ``robot``'s path (it must be outside every region) and update incrementally."""
+        r = self._robots[robot]
+        for rid in list(r.owned):
+            if self.inside(robot, rid):
+                raise RuntimeError(f"{robot!r} is inside region {rid}: it cannot replan there")
+        for rid in list(r.owned):
+            self._release(robot, rid)
+        progress = {x.id: x.s for x in self._robots.values()}
+        self.coord.replace_path(robot, path, progress=progress)
+        r.length = self.coord.paths[robot].length
+        r.s = 0.0
+        r.next_sec = 0
+        r.granted.clear()
+        r.waiting_since = None
+        old_sections = self._sections
+        self._reindex()
+        for rid in [k for k in self.owner if k not in self._regions]:
+            for who in self.owner.pop(rid):
+                self._robots[who].owned.discard(rid)
+        # Other robots keep what they were granted; sections that changed under a robot that is
+        # already committed to them (past the hold point) are granted whole, which is safe because
+        # the replanning robot stands outside all its regions.
+        for o in self._robots.values():
+            if o.id == robot:
+                continue
+            secs = self._sections[o.id]
+            if secs is old_sections.get(o.id):
+                continue
+            granted_regions = set(o.owned)
+            o.granted = set()
+            o.next_sec = 0
+            while o.next_sec < len(secs) and o.s >= secs[o.next_sec].span.hi - _EPS \
+                    and secs[o.next_sec].span.hi < o.length - _EPS:
+                o.next_sec += 1
+            for sec in secs[o.next_sec:]:
+                if o.s > sec.hold_s + _EPS or set(sec.regions) & granted_regions:
+                    o.granted.add(sec.id)
+                    for rid in sec.regions:
+                        self._take(o.id, rid)
+                else:
+                    break
+        self.events.append(RuntimeEvent(self.t, robot, "replan"))

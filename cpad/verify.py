@@ -1,0 +1,160 @@
+"""Exhaustive check of every interleaving of moves for small coordinations.
+
+Each robot's progress is abstracted to a position per critical section ``k``:
+``FREE`` (driving, far from the section), ``APPROACH`` (driving, at its hold point's doorstep, so
+"approaching" for the soft-priority rule), ``HOLD`` (waiting at the hold point) and ``IN`` (inside
+the section, owning its regions); then ``DONE``. Moves only go forward:
+
+* FREE -> APPROACH and APPROACH -> HOLD always (a robot may always slow down and stop);
+* APPROACH -> IN and HOLD -> IN when the real :class:`~cpad.runtime.Arbiter` grants the section;
+* IN -> FREE of the next section (or DONE) always: a robot inside a section never waits.
+
+A robot DONE at a goal that lies inside regions keeps owning those regions forever.
+
+A state is *stuck* when some robot is not done and no move is enabled, *unsafe* when two robots
+own one region (outside a convoy). Because positions only advance, the state graph is acyclic and
+a search without stuck states proves every interleaving reaches the end (no deadlock, no livelock).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import deque
+from dataclasses import dataclass, field
+
+from .builder import Coordination
+from .runtime import Arbiter, RobotMode
+
+__all__ = ["explore", "Exploration"]
+
+FREE, APPROACH, HOLD, IN = range(4)
+_NAMES = {FREE: "free", APPROACH: "approach", HOLD: "hold", IN: "in"}
+
+
+@dataclass
+class Exploration:
+    states: int
+    stuck: list = field(default_factory=list)    # example stuck states (readable)
+    unsafe: list = field(default_factory=list)   # example unsafe states (readable)
+    terminal: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.stuck and not self.unsafe
+
+
+def explore(coord: Coordination, *, policy: str = "cpad", max_states: int = 2_000_000,
+            keep: int = 5) -> Exploration:
+    """Visit every reachable abstract state of ``coord`` under ``policy``."""
+    arb = Arbiter(coord, policy=policy)
+    robots = list(coord.paths)
+    secs = {r: coord.sections_of(r) for r in robots}
+    region_ids = sorted(arb.priority)
+    # Position encoding per robot: 4 * k + phase, or 4 * len(sections) for DONE.
+    start = []
+    for r in robots:
+        st = arb.state(r)
+        start.append(IN if secs[r] and secs[r][0].id in st.granted else (FREE if secs[r] else 0))
+    start_prio = tuple(arb.priority[k] for k in region_ids)
+    init = (tuple(start), start_prio)
+    seen = {init}
+    queue = deque([init])
+    res = Exploration(0)
+    done_pos = {r: 4 * len(secs[r]) for r in robots}
+
+    while queue:
+        state = queue.popleft()
+        res.states += 1
+        if res.states > max_states:
+            raise RuntimeError(f"more than {max_states} states")
+        pos, prio = state
+        _load(arb, coord, robots, secs, pos, prio, region_ids)
+        # safety
+        for rid, holders in arb.owner.items():
+            if len(holders) > 1:
+                reg = arb._regions[rid]
+                if coord.convoy(reg.a, reg.b) is None and len(res.unsafe) < keep:
+                    res.unsafe.append(_describe(robots, secs, pos))
+        finished = all(p == done_pos[r] for r, p in zip(robots, pos))
+        if finished:
+            res.terminal += 1
+            continue
+        moves = []
+        for idx, r in enumerate(robots):
+            p = pos[idx]
+            if p == done_pos[r]:
+                continue
+            k, phase = divmod(p, 4)
+            if phase == FREE:
+                moves.append((idx, 4 * k + APPROACH, None))
+            elif phase == APPROACH:
+                moves.append((idx, 4 * k + HOLD, None))
+            elif phase == IN:
+                moves.append((idx, 4 * (k + 1) if k + 1 < len(secs[r]) else done_pos[r], None))
+            if phase in (APPROACH, HOLD):
+                _load(arb, coord, robots, secs, pos, prio, region_ids)
+                rs = arb.state(r)
+                ok, _, _ = arb._can_enter(rs, secs[r][k])
+                if ok:
+                    arb._grant(rs, secs[r][k])
+                    new_prio = tuple(arb.priority[x] for x in region_ids)
+                    moves.append((idx, 4 * k + IN, new_prio))
+        if not moves:
+            if len(res.stuck) < keep:
+                res.stuck.append(_describe(robots, secs, pos))
+            continue
+        for idx, newp, new_prio in moves:
+            npos = pos[:idx] + (newp,) + pos[idx + 1:]
+            nxt = (npos, new_prio if new_prio is not None else prio)
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append(nxt)
+    return res
+
+
+def _describe(robots, secs, pos):
+    out = {}
+    for r, p in zip(robots, pos):
+        k, phase = divmod(p, 4)
+        out[r] = "done" if k >= len(secs[r]) else f"{_NAMES[phase]} section {secs[r][k].id}"
+    return out
+
+
+def _load(arb: Arbiter, coord: Coordination, robots, secs, pos, prio, region_ids) -> None:
+    """Put the arbiter in the concrete state that the abstract one stands for."""
+    arb.owner.clear()
+    arb.events.clear()
+    arb.priority.update(zip(region_ids, prio))
+    for r, p in zip(robots, pos):
+        st = arb.state(r)
+        st.owned.clear()
+        st.granted.clear()
+        st.waiting_since = None
+        k, phase = divmod(p, 4)
+        ss = secs[r]
+        st.next_sec = k
+        if k >= len(ss):
+            L = coord.paths[r].length
+            st.s, st.mode = L, RobotMode.ARRIVED
+            for rid in (ss[-1].regions if ss else ()):  # parked at a goal inside regions
+                if arb._iv[(rid, r)][1] >= L - 1e-9:
+                    arb._take(r, rid)
+            continue
+        sec = ss[k]
+        prev_end = ss[k - 1].span.hi if k > 0 else 0.0
+        if phase == FREE:
+            st.s, st.mode = min(prev_end, sec.hold_s), RobotMode.MOVING
+            # far enough not to count as approaching any region of the section, if there is room
+            lo_min = min(arb._iv[(rid, r)][0] for rid in sec.regions)
+            safe = coord.stopping_distance[r] + coord.speeds[r] * arb.safe_time
+            if lo_min - st.s <= safe:
+                st.mode = RobotMode.MOVING  # no room: FREE behaves like APPROACH
+        elif phase == APPROACH:
+            st.s, st.mode = sec.hold_s, RobotMode.MOVING
+        elif phase == HOLD:
+            st.s, st.mode = sec.hold_s, RobotMode.HOLDING
+        else:
+            st.s, st.mode = sec.span.lo + 1e-6, RobotMode.MOVING
+            st.granted.add(sec.id)
+            for rid in sec.regions:
+                arb._take(r, rid)

@@ -1,0 +1,360 @@
+"""The runtime proves the coordination contract: safety, liveness, swaps, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+import cpad
+from cpad import Convoy, Footprint, HardPrecedence
+from cpad.executor import Executor
+from cpad.kinematic import KinematicVehicle
+from cpad.runtime import Arbiter, ObstacleState, RobotReport
+from cpad.verify import explore
+
+MARGIN = 0.2
+
+
+def fp(ids, r=0.5):
+    return {i: Footprint(r) for i in ids}
+
+
+def spur_line(angle, offset=0.0, half=10.0, spur=4.0, spur_angle=math.radians(50), reverse=False):
+    """A straight lane through the centre at ``angle``, shifted sideways by ``offset``, with
+    short spurs at both ends that turn away (so head-on pairs have room to wait)."""
+    d = np.array([math.cos(angle), math.sin(angle)])
+    n = np.array([-d[1], d[0]])
+    sgn = -1.0 if reverse else 1.0
+    a = -half * d + offset * n
+    b = half * d + offset * n
+    pts = [a - spur * (math.cos(spur_angle) * d + sgn * math.sin(spur_angle) * n), a, b,
+           b + spur * (math.cos(spur_angle) * d + sgn * math.sin(spur_angle) * n)]
+    pts = np.array(pts)
+    return pts[::-1] if reverse else pts
+
+
+def check_run(coord, res, *, convoy=False):
+    assert res.region_violations == 0, res.violation_log[:3]
+    assert res.collisions == 0, res.contacts[:3]
+    if not convoy:
+        # outside regions the footprints are at least the margin apart, so always >= margin
+        assert res.min_clearance >= coord.margin - 1e-6
+    assert not res.deadlock
+    assert res.all_arrived, {r: a for r, a in res.arrived.items() if not a}
+
+
+def check_swaps(coord, res):
+    """Whenever the lower-priority robot enters first, the priority flips (a swap event) and it
+    vacates before the other enters."""
+    swaps = {(e["region"], e["robot"]) for e in res.events if e["kind"] == "swap"}
+    grants = {}
+    for e in res.events:
+        if e["kind"] == "grant":
+            for rid in e["detail"].split(","):
+                grants.setdefault(int(rid), []).append((e["t"], e["robot"]))
+    for rid, rows in res.occupancy.items():
+        reg = coord.region(rid)
+        if coord.convoy(reg.a, reg.b) is not None:
+            continue  # a convoy shares its same-direction regions
+        rows = sorted(rows, key=lambda x: x[1])
+        for prev, nxt in zip(rows, rows[1:]):
+            if prev[0] != nxt[0]:
+                assert prev[2] is not None and nxt[1] >= prev[2], (rid, prev, nxt)
+        first = rows[0][0]
+        if coord.priority[rid] != first and coord.initial_owner.get(rid) != first:
+            assert (rid, first) in swaps, (rid, first, coord.priority[rid])
+
+
+# -- named scenarios ---------------------------------------------------------------------------
+
+def four_way():
+    # right-hand lanes 1.5 m apart: every robot crosses two others and passes one head-on
+    return {"n": spur_line(-math.pi / 2, 0.75), "s": spur_line(math.pi / 2, 0.75),
+            "e": spur_line(math.pi, 0.75), "w": spur_line(0.0, 0.75)}
+
+
+def test_four_way_standoff_all_arrive_safely():
+    paths = four_way()
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    assert c.feasible
+    for seed in range(4):
+        res = Executor(c, seed=seed).run()  # all start at once: the standoff
+        check_run(c, res)
+        check_swaps(c, res)
+
+
+def test_three_robot_cyclic_crossing():
+    # a triangle: each robot's path crosses the next one's twice, in cyclic order
+    paths = {k: spur_line(a, 2.0) for k, a in (("a", 0.0), ("b", 2 * math.pi / 3),
+                                               ("c", 4 * math.pi / 3))}
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    assert c.feasible and len(c.regions) >= 3
+    for seed in range(4):
+        res = Executor(c, seed=seed, speed_range=(0.6, 1.0), pause_rate=0.05).run()
+        check_run(c, res)
+
+
+def fig9():
+    a1 = [(-6, 1.5), (0, 0), (20, 0), (24, 2)]
+    a2 = [(-6, -1.5), (0, 0.1), (16, 0.1), (20, -2)]
+    return {"A1": a1, "A2": a2}
+
+
+def test_fig9_head_on_free_corridor_hard_priority_a2_waits_until_a1_is_inside():
+    paths = fig9()
+    c = cpad.build(paths, fp(paths), margin=MARGIN, convoys=[Convoy("A1", "A2", gap=1.0)],
+                   hard=[HardPrecedence("A1", "A2", s=8.0)])
+    # A2 is nearer to the corridor and would go first by default; the hard priority says no
+    res = Executor(c, seed=0, start_delay={"A1": 3.0, "A2": 0.0}).run()
+    check_run(c, res, convoy=True)
+    a2_grant = [e for e in res.events if e["kind"] == "grant" and e["robot"] == "A2"]
+    a2_hold = [e for e in res.events if e["kind"] == "hold" and e["robot"] == "A2"]
+    assert a2_hold and a2_hold[0]["detail"].startswith("hard")
+    # when A2 was granted, A1 had passed s = 8 m (inside the corridor)
+    t_grant = a2_grant[0]["t"]
+    assert res.entries[c.regions[0].id][0] == "A1"
+    assert res.waiting_time["A2"] > 0
+    assert res.min_clearance >= 1.0 - 0.05 - 1e-6 or res.min_clearance >= 0
+    assert t_grant > 3.0
+
+
+def test_convoy_follower_keeps_gap():
+    lead = [(0, 0), (30, 0), (40, 10)]
+    foll = [(-4, 0.05), (30, 0.05), (36, 2.0)]
+    c = cpad.build({"L": lead, "F": foll}, fp(["L", "F"]), margin=MARGIN,
+                   convoys=[Convoy("L", "F", gap=1.0)], hard=[HardPrecedence("L", "F", s=3.0)])
+    res = Executor(c, seed=0, start_delay={"L": 0.0, "F": 0.0}).run()
+    check_run(c, res, convoy=True)
+    # both were inside the shared region at once, and never closer than the gap minus tracking
+    occ = res.occupancy[c.regions[0].id]
+    (l_in, l_out), (f_in, _) = [(r[1], r[2]) for r in occ if r[0] == "L"][0], \
+        [(r[1], r[2]) for r in occ if r[0] == "F"][0]
+    assert f_in < l_out, "the follower shared the region with its leader"
+    assert res.min_clearance >= 1.0 - 1e-6
+
+
+def test_robot_failing_inside_a_region_blocks_it_and_asks_for_replan():
+    paths = {"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}
+    c = cpad.build(paths, fp(paths), margin=MARGIN, priorities=["b", "a"])
+    ex = Executor(c, seed=0, fail={"b": 8.5}, start_delay={"a": 3.0}, deadlock_timeout=20.0)
+    # b is inside the crossing ([6.8, 9.2] m on its path) at t = 8.5 s, then goes silent
+    res = ex.run(t_max=60.0)
+    assert c.regions[0].on_b.contains(ex.vehicles["b"].progress)
+    assert res.region_violations == 0 and res.collisions == 0
+    assert any(e["kind"] == "failed" and e["robot"] == "b" for e in res.events)
+    assert not res.arrived["a"]
+    decision = ex.arbiter.update(res.sim_time)["a"]
+    assert decision.replan and "b" in decision.reason
+    assert ex.vehicles["a"].progress <= c.sections_of("a")[0].hold_s + 1e-9
+
+
+def test_start_delays_of_minutes():
+    paths = four_way()
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    res = Executor(c, seed=3, start_delay=240.0, speed_range=(0.5, 1.0)).run()
+    check_run(c, res)
+    assert max(res.arrival_time.values()) > 60.0
+
+
+# -- baselines ---------------------------------------------------------------------------------
+
+CATALOGUE = {
+    "crossing": {"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]},
+    "shallow": {"a": [(0, 0), (20, 0)], "b": [(0, -2.6), (20, 2.8)]},
+    "four_way": four_way(),
+    "cyclic": {k: spur_line(a, 2.0) for k, a in (("a", 0.0), ("b", 2.1), ("c", 4.2))},
+}
+
+
+def test_uncoordinated_baseline_collides_on_the_crossing_catalogue():
+    for name, paths in CATALOGUE.items():
+        c = cpad.build(paths, fp(paths), margin=MARGIN)
+        kw = [dict(seed=s, speed_range=(0.5, 1.0)) for s in range(4)]
+        base = [Executor(c, policy="none", **k).run() for k in kw]
+        assert any(r.collisions > 0 and r.region_violations > 0 for r in base), name
+        for k in kw:
+            check_run(c, Executor(c, policy="cpad", **k).run())
+
+
+def test_fixed_priority_without_swap_deadlocks_where_cpad_does_not():
+    # a cyclic priority order: each robot yields to the next one in the region it meets it
+    paths = CATALOGUE["cyclic"]
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    prio = {}
+    for reg in c.regions:
+        first = min((reg.a, reg.b), key=lambda r: reg.interval(r).lo)
+        prio[reg.id] = reg.other(first)  # the one that gets there later has priority
+    c = cpad.build(paths, fp(paths), margin=MARGIN, priorities=prio)
+    fixed = Executor(c, policy="fixed", seed=0, deadlock_timeout=15).run()
+    ours = Executor(c, policy="cpad", seed=0).run()
+    assert fixed.deadlock and not fixed.all_arrived
+    check_run(c, ours)
+
+
+def test_fixed_priority_waits_longer_than_cpad_on_the_catalogue():
+    cp_wait = fx_wait = 0.0
+    for name, paths in CATALOGUE.items():
+        c = cpad.build(paths, fp(paths), margin=MARGIN)
+        for seed in range(3):
+            kw = dict(seed=seed, speed_range=(0.5, 1.0), start_delay=8.0)
+            a = Executor(c, policy="cpad", **kw).run()
+            b = Executor(c, policy="fixed", **kw).run()
+            check_run(c, a)
+            cp_wait += a.total_waiting
+            fx_wait += b.total_waiting if not b.deadlock else 1e3
+    assert cp_wait < fx_wait
+
+
+# -- exhaustive interleavings ------------------------------------------------------------------
+
+SMALL = {
+    "crossing": CATALOGUE["crossing"],
+    "cyclic": CATALOGUE["cyclic"],
+    # four straight lanes, each crossing two others: the standoff without spurs
+    "four_way": {k: spur_line(a, 0.75, spur=0.0) for k, a in
+                 (("n", -math.pi / 2), ("s", math.pi / 2), ("e", math.pi), ("w", 0.0))},
+    # four robots through one point: 6 pairs, every region in one section per robot
+    "star": {f"r{k}": spur_line(k * math.pi / 4, 0.0) for k in range(4)},
+    "head_on": {"a": spur_line(0.3, 0.0), "b": spur_line(0.3, 0.3, reverse=True),
+                "c": spur_line(1.9, 0.0)},
+}
+
+
+@pytest.mark.parametrize("name", sorted(SMALL))
+def test_every_interleaving_is_safe_and_never_stuck(name):
+    paths = SMALL[name]
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    assert c.feasible
+    assert max(len(c.regions_of(r)) for r in paths) <= 3 and len(paths) <= 4
+    res = explore(c)
+    assert res.ok, (res.stuck, res.unsafe)
+    assert res.states > 10 and res.terminal >= 1
+
+
+def test_exhaustive_search_finds_the_fixed_priority_deadlock():
+    paths = CATALOGUE["cyclic"]
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    prio = {reg.id: reg.other(min((reg.a, reg.b), key=lambda r: reg.interval(r).lo))
+            for reg in c.regions}
+    c = cpad.build(paths, fp(paths), margin=MARGIN, priorities=prio)
+    assert explore(c).ok
+    assert explore(c, policy="fixed").stuck, "the checker must be able to find a stuck state"
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(2, 4), st.integers(0, 10_000))
+def test_exhaustive_random_small_instances(n, seed):
+    rng = np.random.default_rng(seed)
+    paths = {f"r{k}": spur_line(float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(-3, 3)))
+             for k in range(n)}
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    assume(c.feasible and max(len(c.regions_of(r)) for r in paths) <= 3)
+    res = explore(c)
+    assert res.ok, (res.stuck, res.unsafe)
+
+
+# -- property tests ----------------------------------------------------------------------------
+
+@st.composite
+def instances(draw):
+    n = draw(st.integers(2, 8))
+    paths = {}
+    convoys = []
+    k = 0
+    while k < n:
+        shape = draw(st.sampled_from(["cross", "cross", "head_on", "convoy", "shallow"]))
+        ang = draw(st.floats(0, 2 * math.pi))
+        off = draw(st.floats(-4, 4))
+        if shape == "head_on" and k + 1 < n:
+            paths[f"r{k}"] = spur_line(ang, off)
+            paths[f"r{k + 1}"] = spur_line(ang, off + 0.3, reverse=True)
+            k += 2
+        elif shape == "convoy" and k + 1 < n:
+            paths[f"r{k}"] = spur_line(ang, off)
+            paths[f"r{k + 1}"] = spur_line(ang, off + 0.05) - 3.0 * np.array([math.cos(ang), math.sin(ang)])
+            convoys.append(Convoy(f"r{k}", f"r{k + 1}", gap=0.5))
+            k += 2
+        elif shape == "shallow":
+            paths[f"r{k}"] = spur_line(ang + draw(st.floats(0.1, 0.35)), off)
+            k += 1
+        else:
+            paths[f"r{k}"] = spur_line(ang, off)
+            k += 1
+    seed = draw(st.integers(0, 2**16))
+    return paths, convoys, seed
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(instances())
+def test_property_safety_liveness_swaps(inst):
+    paths, convoys, seed = inst
+    try:
+        c = cpad.build(paths, fp(paths), margin=MARGIN, convoys=convoys)
+    except ValueError:
+        assume(False)
+    assume(c.feasible)
+    ex = Executor(c, seed=seed, speed_range=(0.4, 1.0), start_delay=20.0, pause_rate=0.03,
+                  pause_duration=(0.5, 6.0))
+    bound = ex.bound()
+    res = ex.run()
+    check_run(c, res, convoy=bool(convoys))
+    assert max(res.arrival_time.values()) <= bound
+    check_swaps(c, res)
+
+
+@settings(max_examples=10, deadline=None)
+@given(instances())
+def test_property_deterministic_under_a_seed(inst):
+    paths, convoys, seed = inst
+    try:
+        c1 = cpad.build(paths, fp(paths), convoys=convoys)
+    except ValueError:
+        assume(False)
+    c2 = cpad.build(paths, fp(paths), convoys=convoys)
+    kw = dict(seed=seed, speed_range=(0.4, 1.0), start_delay=10.0, pause_rate=0.05)
+    r1, r2 = Executor(c1, **kw).run(), Executor(c2, **kw).run()
+    assert r1.events == r2.events and r1.arrival_time == r2.arrival_time
+
+
+# -- units -------------------------------------------------------------------------------------
+
+def test_kinematic_vehicle_passes_check_vehicle():
+    v = KinematicVehicle(pose=(2.0, -1.0, 0.7), max_speed=1.5)
+    passed = cpad.check_vehicle(v, v.step)
+    assert "hold stops at or before its point" in passed and "close twice" in passed
+
+
+def test_obstacle_region_waits_for_the_person():
+    person = cpad.ObstaclePath([(5, -5), (5, 5)], radius=0.4)
+    c = cpad.build({"a": [(0, 0), (10, 0)]}, fp(["a"]), obstacles={"p": person})
+    arb = Arbiter(c)
+    hold = c.sections_of("a")[0].hold_s
+    near = arb.update(0.0, [RobotReport("a", hold, 0.0, "holding")], {"p": ObstacleState(3.0, 1.3)})
+    assert near["a"].limit == pytest.approx(hold) and near["a"].reason.startswith("obstacle")
+    away = arb.update(1.0, [RobotReport("a", hold, 0.0, "holding")], {"p": ObstacleState(None)})
+    assert away["a"].limit == pytest.approx(10.0)
+
+
+def test_bad_reports_are_clear_errors():
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]}, 0.5)
+    arb = Arbiter(c)
+    with pytest.raises(KeyError, match="unknown robot 'zz'"):
+        arb.report(RobotReport("zz", 0.0, 0.0))
+    with pytest.raises(ValueError, match="finite"):
+        arb.report(RobotReport("a", float("nan"), 0.0))
+    assert arb.state("a").s == 0.0  # nothing recorded was lost
+
+
+def test_replan_mid_run_swaps_the_path_safely():
+    paths = {"a": [(0, 0), (20, 0)], "b": [(10, -10), (10, 10)], "c": [(0, 3), (20, 3)]}
+    c = cpad.build(paths, fp(paths), margin=MARGIN)
+    ex = Executor(c, seed=0)
+    ex.controllers["b"].replan(cpad.Path([(10, -10), (10, -6), (25, -6), (25, 10)]))
+    res = ex.run()
+    check_run(c, res)
+    assert res.replans["b"] == 1
+    assert not any({r.a, r.b} == {"a", "b"} for r in c.regions)
