@@ -16,9 +16,10 @@ Such a hit raises ``L_d`` and leaves the static layer almost untouched (``absorb
 object that parks for long enough does join the static map); any other hit is a static hit and
 lowers ``L_d``; a miss lowers both. A motion hit does not make its cell "observed" (it says
 nothing about what is static there). Cells that are moving in the current scan are grouped into
-connected components, each one becoming a :class:`cpad.Observation` whose ``position`` is the
-centroid of the cells seen (the visible side of the object, so biased towards the sensor by up
-to its radius) and ``size`` the diameter of the disc through those cells plus one cell.
+connected components, each one becoming a :class:`cpad.Observation`: ``size`` is the spread of
+its cells across the line of sight (plus one cell) and ``position`` the centre of that disc,
+behind the cells' centroid by pi/4 of its radius (the lidar sees the near half of a round
+object; ``DynamicModel.centre_behind=False`` reports the centroid).
 
 Each scan updates a cell at most once: the cells crossed by beams are misses, the cells of beam
 endpoints are hits, and a cell that is both is a hit (occupied wins). Readings at or beyond
@@ -141,6 +142,9 @@ class DynamicModel:
     min_cells : int
         Smallest component reported as an observation [cells]; smaller ones are taken as noise
         (kept out of the static map all the same).
+    centre_behind : bool
+        Report the centre of the disc through the visible cells (behind them, away from the
+        sensor) rather than the centroid of the cells, which lies on the object's near side.
     """
 
     free_confidence: float = 0.25
@@ -154,6 +158,7 @@ class DynamicModel:
     absorb: float = 0.1
     cluster_gap: float = 0.1
     min_cells: int = 2
+    centre_behind: bool = True
 
     def __post_init__(self) -> None:
         for n in ("free_confidence", "p_moving_hit", "p_static_hit", "p_miss", "p_min", "p_max"):
@@ -499,7 +504,7 @@ class OccupancyGrid:
         self._apply(window, free_mask.reshape(wh, ww), hit_mask.reshape(wh, ww),
                     hit_l[~moving_hit], hit_l[moving_hit], hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
-        observations, reported = self._group(moving_g, t)
+        observations, reported = self._group(moving_g, t, (x, y))
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
@@ -570,7 +575,8 @@ class OccupancyGrid:
             hit_w.ravel()[moving_l] = False
         obs |= hit_w
 
-    def _group(self, moving_g: np.ndarray, t: float) -> tuple[list[Observation], np.ndarray]:
+    def _group(self, moving_g: np.ndarray, t: float,
+               sensor: tuple[float, float]) -> tuple[list[Observation], np.ndarray]:
         """Connected components of moving cells -> observations (and the cells reported).
 
         Cells whose centres are within ``cluster_gap`` plus one cell diagonal of each other are
@@ -597,10 +603,21 @@ class OccupancyGrid:
         k = np.maximum(counts, 1)
         cx = np.bincount(lab, centres[:, 0], minlength=n_comp) / k
         cy = np.bincount(lab, centres[:, 1], minlength=n_comp) / k
-        r = np.hypot(centres[:, 0] - cx[lab], centres[:, 1] - cy[lab])
-        rmax = np.zeros(n_comp)
-        np.maximum.at(rmax, lab, r)
-        obs = [Observation(t, (float(cx[i]), float(cy[i])), float(2 * rmax[i] + spec.resolution))
+        # The lidar sees the near side of an object: take the disc through the visible cells.
+        # Its radius is half their spread across the line of sight; its centre lies behind
+        # their centroid by pi/4 of it (the mean depth of a half circle sampled evenly across).
+        ux, uy = cx - sensor[0], cy - sensor[1]
+        norm = np.maximum(np.hypot(ux, uy), 1e-12)
+        ux, uy = ux / norm, uy / norm
+        across = (centres[:, 0] - cx[lab]) * -uy[lab] + (centres[:, 1] - cy[lab]) * ux[lab]
+        lo = np.full(n_comp, np.inf)
+        hi = np.full(n_comp, -np.inf)
+        np.minimum.at(lo, lab, across)
+        np.maximum.at(hi, lab, across)
+        radius = (hi - lo) / 2 + spec.resolution / 2
+        depth = (math.pi / 4) * radius if dm.centre_behind else 0.0 * radius
+        obs = [Observation(t, (float(cx[i] + depth[i] * ux[i]), float(cy[i] + depth[i] * uy[i])),
+                           float(2 * radius[i]))
                for i in np.unique(lab)]
         return obs, moving_g[good]
 

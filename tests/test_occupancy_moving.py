@@ -26,6 +26,7 @@ def test_people_walking_through_a_room(seed, noise, wall_blur):
     preds, truths = [], []
     leaked_max = 0
     seen_people = 0
+    errors = []
     for k, (scan, moving_beam) in enumerate(room.scans()):
         up = grid.insert_scan(scan)
         preds.append(up.moving_cells)
@@ -41,12 +42,15 @@ def test_people_walking_through_a_room(seed, noise, wall_blur):
             d = np.hypot(*(centres - o.position).T)
             assert d.size and (d - radii - o.size / 2).min() < 0.05, (scan.t, o)
             assert 0.05 <= o.size <= 1.5  # two people side by side may merge
+            errors.append((d - 0.0).min())
         seen_people += len(up.observations)
     scores = moving_cell_scores(preds, truths)
     assert scores.precision >= 0.9 and scores.recall >= 0.9, scores.to_dict()
     assert scores.tp > 3000
     assert leaked_max == 0
     assert seen_people > 100
+    # Positions are the people's centres, not their near sides (median error a few cm).
+    assert np.median(errors) < 0.08
     # The static map has the room: the walls' cells are occupied.
     sm = grid.static_map()
     c = grid.world_to_cell([(3.0, 0.0), (0.0, 2.0), (room.width, 7.0)])
@@ -90,8 +94,14 @@ def test_object_appearing_in_free_space_is_moving_not_static():
     up = grid.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=5.0)
     assert len(up.observations) == 1
     o = up.observations[0]
-    assert o.position[0] == pytest.approx(4.3, abs=0.1) and o.position[1] == pytest.approx(3.0, abs=0.05)
-    assert 0.25 <= o.size <= 0.6
+    # The disc through the visible cells: centre and diameter of the 0.25 m-radius object.
+    assert o.position[0] == pytest.approx(4.5, abs=0.05) and o.position[1] == pytest.approx(3.0, abs=0.03)
+    assert o.size == pytest.approx(0.5, abs=0.08)
+    near = DynamicModel(centre_behind=False)
+    g2, _, _ = _static_room_grid()
+    g2.dynamic = near
+    o2 = g2.insert_scan((3.0, 3.0, 0.0), ang, r, 10.0, t=5.0).observations[0]
+    assert o2.position[0] == pytest.approx(4.5 - math.pi / 4 * 0.25, abs=0.05)  # the centroid
     assert not grid.static_map().occupied[grid.world_to_cell([(4.26, 3.0)])[0][::-1][0],
                                          grid.world_to_cell([(4.26, 3.0)])[0][0]]
     # The same object in a map that never saw that place free is taken as static.
