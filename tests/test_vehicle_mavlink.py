@@ -7,7 +7,10 @@ by itself after its lifetime, so nothing can hang.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import math
+import random
+import threading
 import os
 import socket
 import subprocess
@@ -29,6 +32,14 @@ pytest.importorskip("pymavlink")
 import vehicles  # noqa: E402
 from rover_emulator import GUIDED, HOLD, LinkImpairment, RoverEmulator  # noqa: E402
 from vehicles import mavlink as drv  # noqa: E402
+
+@pytest.fixture(autouse=True)
+def _never_hang():
+    """A test stuck past 90 s kills the run with every thread's traceback, never hangs CI."""
+    faulthandler.dump_traceback_later(90.0, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
 
 FAST = dict(heartbeat_rate=5.0, report_rate=20.0)           # emulator
 QUICK = dict(link_timeout=1.0, ack_timeout=0.25, retries=3,  # driver
@@ -202,7 +213,7 @@ def test_check_vehicle_local_frame_with_origin_offset():
         p = v.pose()
         assert (p.x, p.y) == pytest.approx((x, y), abs=0.05)
         assert wrap_angle(p.yaw - yaw) == pytest.approx(0.0, abs=0.02)
-        assert v.capabilities.realtime
+        assert v.capabilities.realtime and isinstance(v, cpad.Vehicle)
         passed = check_vehicle(v, time.sleep, speed=2.0, timeout=40.0)
         assert "close twice" in passed and len(passed) >= 12
         assert not v.thread_alive
@@ -363,7 +374,8 @@ def test_link_loss_reports_lost_and_recovers_when_the_link_returns():
         assert v.status().progress == pytest.approx(s_cut, abs=0.5)   # no news while lost
         emu.set(link_up=True)
         assert until(lambda: v.status().state is VehicleState.MOVING, 3.0)
-        assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 15.0)
+        s_back = v.status().progress
+        assert until(lambda: v.status().progress > s_back + 1.5, 4.0), "did not go on"
 
 
 def test_failsafe_mode_change_is_a_fault_until_resume():
@@ -377,8 +389,10 @@ def test_failsafe_mode_change_is_a_fault_until_resume():
         assert "left GUIDED for HOLD" in v.status().fault
         time.sleep(0.5)
         assert emu.truth()["mode"] == HOLD   # the driver did not fight the failsafe
+        s_fault = v.status().progress
         v.resume()
-        assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 15.0)
+        assert until(lambda: v.status().progress > s_fault + 1.5, 5.0), "resume did not re-engage"
+        assert emu.truth()["mode"] == GUIDED and v.status().state is VehicleState.MOVING
 
 
 def test_denied_arming_is_a_fault_not_a_crash():
@@ -497,3 +511,41 @@ def test_a_broken_connection_is_reopened():
         assert until(lambda: v.stats()["reconnects"] == 1, 3.0)
         assert v.thread_alive
         assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 10.0)
+
+
+def test_calls_from_several_threads_at_once_keep_the_driver_consistent():
+    with rig() as (emu, v):
+        path = straight(v, 6.0)
+        errors: list[BaseException] = []
+
+        def hammer(seed: int) -> None:
+            rnd = random.Random(seed)
+            try:
+                for _ in range(60):
+                    op = rnd.choice(["follow", "hold", "hold_none", "resume", "status", "estop"])
+                    if op == "follow":
+                        v.follow(path, rnd.choice([None, 1.0, 2.0]))
+                    elif op == "hold":
+                        v.hold(rnd.uniform(0.0, 6.0))
+                    elif op == "hold_none":
+                        v.hold(None)
+                    elif op == "resume":
+                        v.resume()
+                    elif op == "estop":
+                        v.emergency_stop()
+                    else:
+                        v.status()
+                    time.sleep(rnd.uniform(0.0, 0.02))
+            except BaseException as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        threads = [threading.Thread(target=hammer, args=(k,)) for k in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=20.0)
+        assert not errors and not any(t.is_alive() for t in threads)
+        assert v.thread_alive and v.stats()["errors"] == 0
+        v.follow(path, 2.0)
+        v.resume()
+        assert v.wait_for(lambda v: v.status().state is VehicleState.ARRIVED, 12.0), v.status()

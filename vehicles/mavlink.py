@@ -773,6 +773,10 @@ class MavlinkVehicle:
         for mid in ids:  # best effort, unacknowledged on purpose: the reports are the answer
             self._send("command_long_send", self._sysid, self._compid, CMD_SET_MESSAGE_INTERVAL, 0,
                        float(mid), interval_us, 0.0, 0.0, 0.0, 0.0, 0.0)
+        # firmware without SET_MESSAGE_INTERVAL streams by group (POSITION = 6, EXTRA1 = 10)
+        hz = max(1, int(round(self._report_rate)))
+        for stream in (6, 10):
+            self._send("request_data_stream_send", self._sysid, self._compid, stream, hz, 1)
         self._streams_requested = True
 
     def _update_progress(self) -> None:
