@@ -267,9 +267,9 @@ class VideoSource:
         else:
             H = np.asarray(homography, float)
             self.ground = GroundProjection(np.linalg.inv(H) if world_to_image else H)
+        if fps is not None and not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
         self.fps = float(fps or self.info["fps"] or 10.0)
-        if not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {fps!r}")
         if model is False:
             clf, seq = None, None
         else:

@@ -169,3 +169,39 @@ def test_pets_pipeline_on_real_frames(shared_data):
         kinds += [o.kind for o in res.observations]
     assert total > 0 and hits / total > 0.4
     assert kinds and kinds.count("person") + kinds.count("people") > 0.5 * len(kinds)
+
+
+class _RejectEverything:
+    """Stands in for a classifier that recognises foliage: every blob is rejected."""
+
+    classes = ("person", "people", "vehicle")
+
+    def classify(self, mask):
+        from perception.classifier import ImageLabel
+
+        return ImageLabel(None, "person", (0.1, 0.1, 0.1), 0.0, 0)
+
+
+def test_rejection_feedback_absorbs_flickering_foliage_faster():
+    """A patch whose pixels flip between two values (foliage in wind) appears after the
+    model has settled; with the classifier's rejections fed back it fades much sooner."""
+    from perception.pipeline import CameraPipeline, PipelineParams
+
+    shape = (80, 100)
+    fg_share = {}
+    for feedback in (False, True):
+        pipe = CameraPipeline(shape, classifier=_RejectEverything(),
+                              params=PipelineParams(feedback=feedback, warmup=0))
+        rng = np.random.default_rng(1)
+        share = []
+        for k in range(170):
+            f = np.full(shape, 120, np.uint8)
+            if k >= 120:
+                f[20:60, 20:60] = np.where(rng.random((40, 40)) < 0.5, 60, 180)
+            res = pipe.process(f, 0.1 * k)
+            if k >= 120:
+                share.append(res.foreground[20:60, 20:60].mean())
+                assert all(not ok for ok in res.reported) or not res.blobs
+        fg_share[feedback] = np.array(share)
+    assert fg_share[False][25:].mean() > 0.9           # still all foreground without feedback
+    assert fg_share[True][25:].mean() < 0.6 * fg_share[False][25:].mean()
