@@ -66,8 +66,7 @@ from cpad.vehicle import Pose, VehicleCapabilities, VehicleState, VehicleStatus
 from ._mavlink_frames import (GeoOrigin, PlanarTransform, enu_to_ned, hdg_cdeg_to_yaw_ned,
                               ned_to_enu, yaw_ned_to_enu)
 
-__all__ = ["MavlinkVehicle", "MavlinkError", "MavlinkConnectError", "MavlinkCommandError",
-           "ROVER_MODES"]
+__all__ = ["MavlinkVehicle", "MavlinkError", "MavlinkConnectError", "ROVER_MODES"]
 
 log = logging.getLogger(__name__)
 
@@ -114,10 +113,6 @@ class MavlinkError(RuntimeError):
 
 class MavlinkConnectError(MavlinkError):
     """The link could not be opened, or the vehicle did not show itself in time."""
-
-
-class MavlinkCommandError(MavlinkError):
-    """The vehicle rejected a command or never confirmed it."""
 
 
 @dataclass
