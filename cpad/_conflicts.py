@@ -235,7 +235,9 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
     a_hi = seg.s0[i] + ua_hi
     b_lo = seg.s0[j] + ub_lo
     b_hi = seg.s0[j] + ub_hi
-    w = ua_hi - ua_lo
+    # a piece's weight: its extent on the shorter side, so that many short segments (a
+    # sampled arc) against one long segment do not outweigh a long parallel stretch
+    w = np.minimum(ua_hi - ua_lo, ub_hi - ub_lo)
     cosang = np.einsum("ij,ij->i", seg.unit[i], seg.unit[j])
 
     out_a = np.zeros(ncomp, np.int64)
@@ -249,7 +251,7 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
         fn.at(init, label, vals)
         res[name] = init
     # Kind score: +1 where the directions agree within `parallel_cos`, -1 where they oppose,
-    # 0 otherwise, weighted by the piece's extent along A; the sign of the majority decides.
+    # 0 otherwise, weighted by the piece's extent (the smaller of its two projections); the majority decides.
     score = np.where(cosang >= parallel_cos, 1.0, np.where(cosang <= -parallel_cos, -1.0, 0.0))
     wsum = np.bincount(label, weights=w, minlength=ncomp)
     csum = np.bincount(label, weights=w * score, minlength=ncomp)

@@ -92,6 +92,7 @@ class Coordination:
     plans: dict[RobotId, MissionPlan]
     forced: list[HardPrecedence] = field(default_factory=list)  # from goals parked in regions
     initial_owner: dict[int, RobotId] = field(default_factory=dict)  # starts inside regions
+    initial_convoy: dict[int, RobotId] = field(default_factory=dict)  # followers sharing them
     _user_hard: tuple = ()
     _user_priorities: Any = None
     _index: _Index | None = None
@@ -174,6 +175,7 @@ class Coordination:
             "convoys": [c.to_dict() for c in self.convoys],
             "problems": [p.to_dict() for p in self.problems],
             "initial_owner": {str(k): v for k, v in self.initial_owner.items()},
+            "initial_convoy": {str(k): v for k, v in self.initial_convoy.items()},
             "plans": {str(r): p.to_dict() for r, p in self.plans.items()},
         }
 
@@ -202,6 +204,7 @@ class Coordination:
                        for o, v in d.get("obstacles", {}).items()},
             problems=[Problem.from_dict(x) for x in d["problems"]],
             initial_owner={int(k): v for k, v in d.get("initial_owner", {}).items()},
+            initial_convoy={int(k): v for k, v in d.get("initial_convoy", {}).items()},
             plans={r: MissionPlan.from_dict(p) for r, p in d["plans"].items()},
         )
 
@@ -584,6 +587,7 @@ def _finish(coord: Coordination, affected: set) -> None:
     # Starts inside regions: the robot owns its whole first section from the start.
     problems: list[Problem] = []
     initial: dict[int, RobotId] = {}
+    coord.initial_convoy = {}
     for r in robots:
         secs = coord.sections[r]
         if not secs or secs[0].span.lo > _EPS:
@@ -595,6 +599,12 @@ def _finish(coord: Coordination, affected: set) -> None:
             if reg.obstacle:
                 problems.append(Problem(ProblemKind.START_IN_REGION, (r, other), rid, pt,
                                         f"{r!r} starts on obstacle path {other!r}'s band"))
+            elif rid in initial and reg.kind is RegionKind.SAME_DIRECTION and (
+                    c := coord.convoy(initial[rid], r)) is not None:
+                # a convoy lined up on its road: the follower shares from the start
+                coord.initial_convoy[rid] = c.follower
+                if c.follower == initial[rid]:
+                    initial[rid] = r
             elif rid in initial:
                 problems.append(Problem(ProblemKind.START_IN_REGION, (initial[rid], r), rid, pt,
                                         f"{initial[rid]!r} and {r!r} both start in sections "

@@ -26,7 +26,43 @@ from .mission import MissionController
 from .runtime import Arbiter, Policy
 from .types import RobotId
 
-__all__ = ["Executor", "RunResult", "Contact"]
+__all__ = ["Executor", "RunResult", "Contact", "RegionMonitor"]
+
+
+class RegionMonitor:
+    """Watches who is inside each region: entry order, occupancy intervals and violations
+    (two robots inside one region outside a convoy)."""
+
+    def __init__(self, coord: Coordination):
+        self.coord = coord
+        self.entries: dict[int, list] = {}
+        self.occupancy: dict[int, list] = {}
+        self.violation_log: list[tuple] = []
+        self._inside: dict[int, set] = {}
+
+    @property
+    def violations(self) -> int:
+        return len(self.violation_log)
+
+    def observe(self, t: float, arb: Arbiter) -> None:
+        for reg in arb._regions.values():
+            if reg.obstacle:
+                continue
+            ins = {w for w in (reg.a, reg.b) if arb.inside(w, reg.id)}
+            prev = self._inside.get(reg.id, set())
+            if ins == prev:
+                continue
+            for w in ins - prev:
+                self.entries.setdefault(reg.id, []).append(w)
+                self.occupancy.setdefault(reg.id, []).append([w, t, None])
+            for w in prev - ins:
+                for row in reversed(self.occupancy[reg.id]):
+                    if row[0] == w and row[2] is None:
+                        row[2] = t
+                        break
+            self._inside[reg.id] = ins
+            if len(ins) == 2 and self.coord.convoy(reg.a, reg.b) is None:
+                self.violation_log.append((t, reg.id, reg.a, reg.b))
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,10 +190,7 @@ class Executor:
         failed: set = set()
         contacts: list[Contact] = []
         touching: set = set()
-        violations: list[tuple] = []
-        entries: dict[int, list] = {}
-        occupancy: dict[int, list] = {}
-        inside_prev: dict[int, set] = {}
+        monitor = RegionMonitor(self.coord)
         pause_idx = {r: 0 for r in self.robots}
         last_progress_t = 0.0
         last_s = {r: 0.0 for r in self.robots}
@@ -223,24 +256,7 @@ class Executor:
                                             float(np.hypot(*(pos[a] - pos[b])))))
                 touching = pairs
             if self.check_regions:
-                for reg in arb._regions.values():
-                    if reg.obstacle:
-                        continue
-                    ins = {w for w in (reg.a, reg.b) if arb.inside(w, reg.id)}
-                    prev = inside_prev.get(reg.id, set())
-                    for w in ins - prev:
-                        entries.setdefault(reg.id, []).append(w)
-                        occupancy.setdefault(reg.id, []).append([w, t, None])
-                    for w in prev - ins:
-                        for row in reversed(occupancy[reg.id]):
-                            if row[0] == w and row[2] is None:
-                                row[2] = t
-                                break
-                    inside_prev[reg.id] = ins
-                    if len(ins) == 2:
-                        cv = self.coord.convoy(reg.a, reg.b)
-                        if cv is None:
-                            violations.append((t, reg.id, reg.a, reg.b))
+                monitor.observe(t, arb)
             # termination and deadlock
             done = all(self.vehicles[r].status().state.value == "arrived" or r in failed
                        for r in self.robots)
@@ -270,11 +286,11 @@ class Executor:
             checkpoints_held={r: stats[r].checkpoints_held for r in self.robots},
             replans={r: stats[r].replans for r in self.robots},
             contacts=contacts,
-            region_violations=len(violations),
-            violation_log=violations,
+            region_violations=monitor.violations,
+            violation_log=monitor.violation_log,
             deadlock=deadlock,
             events=[e.to_dict() for e in arb.events],
             min_clearance=min_clear,
-            entries=entries,
-            occupancy=occupancy,
+            entries=monitor.entries,
+            occupancy=monitor.occupancy,
         )

@@ -152,6 +152,37 @@ class Path:
         inner = self._pts[(self._s > s0) & (self._s < s1)]
         return Path(np.vstack([self.point_at(s0), inner, self.point_at(s1)]))
 
+    def rounded(self, radius: float, *, step: float = 0.2) -> "Path":
+        """The path with every corner replaced by a circular arc of ``radius`` [m] tangent to
+        both segments (smaller where a segment is too short), so that a car-like vehicle with
+        that turning radius can follow it. Arcs are sampled every ``step`` metres."""
+        if not (radius >= 0 and math.isfinite(radius)):
+            raise ValueError(f"radius must be a non-negative finite number, got {radius}")
+        if radius == 0 or len(self._pts) < 3:
+            return self
+        out = [self._pts[0]]
+        n = len(self._pts)
+        for i in range(1, n - 1):
+            d_in, d_out = self._dirs[i - 1], self._dirs[i]
+            cross = d_in[0] * d_out[1] - d_in[1] * d_out[0]
+            turn = math.atan2(cross, float(d_in @ d_out))  # signed turn angle
+            if abs(turn) < 1e-6:
+                out.append(self._pts[i])
+                continue
+            # the tangent length may use at most half of each adjacent segment
+            half = 0.5 * min(self._seg_len[i - 1], self._seg_len[i])
+            t = min(radius * math.tan(abs(turn) / 2), half)
+            r = t / math.tan(abs(turn) / 2)
+            a = self._pts[i] - d_in * t
+            normal = np.array([-d_in[1], d_in[0]]) * math.copysign(1.0, turn)
+            centre = a + normal * r
+            k = max(2, int(math.ceil(abs(turn) * r / step)) + 1)
+            phi0 = math.atan2(a[1] - centre[1], a[0] - centre[0])
+            phis = phi0 + np.linspace(0.0, turn, k)
+            out.extend(centre + r * np.stack([np.cos(phis), np.sin(phis)], axis=1))
+        out.append(self._pts[-1])
+        return Path(np.vstack(out))
+
     def reversed(self) -> "Path":
         return Path(self._pts[::-1])
 

@@ -159,6 +159,8 @@ class Arbiter:
         self._reindex()
         for rid, who in coord.initial_owner.items():
             self._take(who, rid)
+        for rid, who in coord.initial_convoy.items():
+            self._take(who, rid)
         for r in self._robots.values():
             secs = self._sections[r.id]
             if secs and secs[0].span.lo <= _EPS and secs[0].hold_s <= _EPS:
@@ -210,8 +212,10 @@ class Arbiter:
 
     # -- the update ------------------------------------------------------------------------
     def update(self, t: float, reports: Iterable[RobotReport] = (),
-               obstacles: Mapping[RobotId, ObstacleState] | None = None) -> dict[RobotId, Decision]:
-        """Take reports (any subset of robots) and obstacle states; return every robot's decision."""
+               obstacles: Mapping[RobotId, ObstacleState | Iterable[ObstacleState]] | None = None
+               ) -> dict[RobotId, Decision]:
+        """Take reports (any subset of robots) and obstacle states (one or several per virtual
+        path; ``None`` keeps the last ones); return every robot's decision."""
         self.t = t
         for rep in reports:
             self.report(rep)
@@ -315,7 +319,9 @@ class Arbiter:
             other = reg.other(r.id)
             if not reg.obstacle and self.priority.get(rid) == other:
                 self.priority[rid] = r.id
-                self.events.append(RuntimeEvent(self.t, r.id, "swap", region=rid, other=other))
+                if self._robots[other].s < self._iv[(rid, other)][1] - _EPS:
+                    # the other still has to pass: the pair's priority is reversed (the swap)
+                    self.events.append(RuntimeEvent(self.t, r.id, "swap", region=rid, other=other))
             self._take(r.id, rid)
         self.events.append(RuntimeEvent(self.t, r.id, "grant", section=sec.id,
                                         detail=",".join(map(str, sec.regions))))
@@ -393,20 +399,27 @@ class Arbiter:
         return limit
 
     def _obstacle_blocks(self, r: _Robot, reg) -> bool:
-        st = self.obstacles.get(reg.b)
-        if st is None or st.s is None:
+        """Whether an obstacle on the virtual path is in the region or reaches it before the
+        robot has cleared it (plus ``obstacle_clearance`` seconds)."""
+        states = self.obstacles.get(reg.b)
+        if states is None:
             return False
+        if isinstance(states, ObstacleState):
+            states = (states,)
         lo, hi = reg.on_b.lo, reg.on_b.hi
-        lo_r, hi_r = self._iv[(reg.id, r.id)]
+        _, hi_r = self._iv[(reg.id, r.id)]
         v = max(self.coord.speeds[r.id], 1e-3)
         t_clear = (hi_r - r.s) / v + self.obstacle_clearance
-        s = st.s
-        if lo - _EPS <= s <= hi + _EPS:
-            return True
-        if st.speed > 0 and s < lo:
-            return (lo - s) / st.speed < t_clear
-        if st.speed < 0 and s > hi:
-            return (s - hi) / -st.speed < t_clear
+        for st in states:
+            s = st.s
+            if s is None:
+                continue
+            if lo - _EPS <= s <= hi + _EPS:
+                return True
+            if st.speed > 0 and s < lo and (lo - s) / st.speed < t_clear:
+                return True
+            if st.speed < 0 and s > hi and (s - hi) / -st.speed < t_clear:
+                return True
         return False
 
     # -- replanning ------------------------------------------------------------------------

@@ -1,0 +1,320 @@
+"""Run a scenario: the pymunk world driven by the CPAD runtime through the Vehicle protocol.
+
+>>> from sim2d.runner import run_scenario                      # doctest: +SKIP
+>>> out = run_scenario("examples/intersection.toml", seed=1)   # doctest: +SKIP
+>>> out.result["collisions"], out.result["deadlock"]           # doctest: +SKIP
+(0, False)
+
+The result follows DESIGN.md §6 and adds the discrete outcomes golden tests compare: the order
+in which robots entered each region (``entries``) and where each robot held (``held``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import pathlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+import cpad
+from cpad.builder import Coordination
+from cpad.executor import RegionMonitor
+from cpad.mission import MissionController
+from cpad.runtime import Arbiter, ObstacleState
+
+from .scenario import Scenario, load_scenario
+
+__all__ = ["run_scenario", "RunOutcome", "build_world", "build_coordination", "Run"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunOutcome:
+    result: dict
+    coordination: Coordination
+    frames: list = field(default_factory=list)
+    static: Any = None
+    wall_time: float = 0.0  # [s]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.result["sim_time"] / self.wall_time if self.wall_time > 0 else math.inf
+
+
+def _stopping_distance(spec, scn: Scenario) -> float:
+    if scn.stopping_distance is not None:
+        return scn.stopping_distance
+    v = spec.speed
+    # braking distance, one control step of reaction, and room for tracking error
+    return v * v / (2.0 * spec.max_decel) + v * scn.dt + 0.3
+
+
+def virtual_paths(scn: Scenario) -> dict[str, cpad.ObstaclePath]:
+    """The people's routes declared ``virtual_path = true``, as obstacle paths."""
+    out = {}
+    for i, p in enumerate(scn.people):
+        if p.virtual_path and p.route is not None:
+            out[f"person_route{i}"] = cpad.ObstaclePath(
+                p.route, radius=p.radius + 2.0 * p.noise + 0.2, speed=p.speed)
+    return out
+
+
+def planned_paths(scn: Scenario) -> dict[str, cpad.Path]:
+    """Each robot's waypoints as a drivable path: corners rounded to its turning radius
+    (car-like robots), so the coordination is computed on the path the vehicle follows."""
+    out = {}
+    for r in scn.robots:
+        p = cpad.Path(r.waypoints, name=f"robots[{r.id!r}].waypoints")
+        out[r.id] = p.rounded(r.min_turning_radius) if r.kind == "bicycle" else p
+    return out
+
+
+def build_coordination(scn: Scenario, *, obstacles: dict | None = None,
+                       paths: dict | None = None) -> Coordination:
+    """The CPAD for the scenario's planned paths (``paths`` overrides them)."""
+    paths = paths or planned_paths(scn)
+    return cpad.build(
+        paths, {r.id: cpad.Footprint(r.radius) for r in scn.robots},
+        margin=scn.margin,
+        stopping_distance={r.id: _stopping_distance(r, scn) for r in scn.robots},
+        speeds={r.id: r.speed for r in scn.robots},
+        hard=[cpad.HardPrecedence(h["before"], h["after"], s=h["s"]) for h in scn.hard],
+        convoys=[cpad.Convoy(c["leader"], c["follower"], c["gap"]) for c in scn.convoys],
+        obstacles=virtual_paths(scn) if obstacles is None else obstacles,
+        priorities=scn.priorities)
+
+
+def build_world(scn: Scenario, *, seed: int | None = None):
+    """The pymunk world: bounds, obstacles, robots at their starts, people."""
+    from .lidar import LidarSpec
+    from .world import World
+
+    seed = scn.seed if seed is None else seed
+    w = World(scn.bounds, dt=scn.dt, seed=seed)
+    if scn.boundary:
+        w.add_boundary()
+    for o in scn.obstacles:
+        w.add_obstacle(o["polygon"], name=o["name"])
+    for wall in scn.walls:
+        w.add_wall(wall["from"], wall["to"], wall["thickness"], name=wall["name"])
+    for r in scn.robots:
+        path = cpad.Path(r.waypoints)
+        lidar = LidarSpec.from_dict(r.lidar) if r.lidar else None
+        w.add_robot(r.id, (*path.start, path.heading_at(0.0)), r.radius, kind=r.kind,
+                    wheelbase=r.wheelbase, min_turning_radius=r.min_turning_radius,
+                    max_yaw_rate=r.max_yaw_rate, max_speed=r.speed, max_accel=r.max_accel,
+                    max_decel=r.max_decel, lidar=lidar)
+    rng = np.random.default_rng([seed, 7])
+    for p in scn.people:
+        if p.file is not None:
+            from .people import load_ucy
+
+            w.add_replay(load_ucy(p.file), offset=p.offset, rotation=p.rotation, radius=p.radius)
+        elif p.rate > 0:
+            w.add_spawner(p.route, p.rate, speed=p.speed, noise=p.noise, radius=p.radius,
+                          start_time=p.start_time, stop_time=p.stop_time, at_end=p.at_end)
+        else:
+            w.add_person(p.route, speed=p.speed, noise=p.noise, radius=p.radius,
+                         start_time=p.start_time, at_end=p.at_end,
+                         rng=np.random.default_rng(rng.integers(2**32)))
+    return w
+
+
+class Run:
+    """One scenario run, stepped by :meth:`step` (``run_scenario`` loops it to the end).
+
+    Each step: controllers report, the arbiter decides (with the people's positions on the
+    virtual paths), controllers command their vehicles, the world steps.
+    """
+
+    def __init__(self, scn: Scenario, *, seed: int | None = None, policy: str | None = None,
+                 coordination: Coordination | None = None, world=None,
+                 vehicles: dict | None = None):
+        self.scn = scn
+        self.seed = scn.seed if seed is None else seed
+        self.world = world if world is not None else build_world(scn, seed=self.seed)
+        self.coord = coordination if coordination is not None else build_coordination(scn)
+        self.arbiter = Arbiter(self.coord, policy=policy or scn.policy,
+                               report_timeout=max(1.0, 10 * scn.dt))
+        vehicles = vehicles or {}
+        self.controllers = {
+            r.id: MissionController(r.id, vehicles.get(r.id) or self.world.robot(r.id),
+                                    self.arbiter, speed=r.speed)
+            for r in scn.robots}
+        self.delay = {r.id: r.start_delay for r in scn.robots}
+        self.started: set = set()
+        self.monitor = RegionMonitor(self.coord)
+        self.last_progress_t = 0.0
+        self.last_s = {r.id: 0.0 for r in scn.robots}
+        self.deadlock = False
+        self.hooks: list[Callable[["Run"], None]] = []
+        self._vp = {k: v for k, v in self.coord.obstacles.items()}
+
+    @property
+    def t(self) -> float:
+        return self.world.t
+
+    def obstacle_states(self) -> dict[str, list[ObstacleState]]:
+        """Where people stand on the virtual paths (ground truth from the world)."""
+        out: dict[str, list[ObstacleState]] = {}
+        if not self._vp:
+            return out
+        people = self.world.people_states()
+        for oid, op in self._vp.items():
+            states = []
+            for p in people:
+                q = (p.x, p.y)
+                s = op.path.project(q)
+                foot = op.path.point_at(s)
+                if math.hypot(q[0] - foot[0], q[1] - foot[1]) <= op.radius + p.radius:
+                    h = op.path.heading_at(s)
+                    states.append(ObstacleState(s, p.vx * math.cos(h) + p.vy * math.sin(h)))
+            out[oid] = states
+        return out
+
+    def done(self) -> bool:
+        return all(c.stats.arrival_time is not None for c in self.controllers.values())
+
+    def step(self) -> None:
+        t = self.world.t
+        for rid, ctl in self.controllers.items():
+            if rid not in self.started and t + 1e-9 >= self.delay[rid]:
+                ctl.start()
+                self.started.add(rid)
+            if rid in self.started:
+                ctl.report(t)
+            else:
+                self.arbiter.report(cpad.runtime.RobotReport(rid, 0.0, 0.0, "stopped", t))
+        decisions = self.arbiter.update(t, obstacles=self.obstacle_states())
+        for rid in self.started:
+            self.controllers[rid].apply(t, decisions[rid])
+        for hook in self.hooks:
+            hook(self)
+        self.monitor.observe(t, self.arbiter)
+        moved = len(self.started) < len(self.controllers)
+        for rid, ctl in self.controllers.items():
+            s = ctl.vehicle.status().progress or 0.0
+            if s > self.last_s[rid] + 1e-3:
+                self.last_s[rid] = s
+                moved = True
+        if moved:
+            self.last_progress_t = t
+        elif t - self.last_progress_t > self.scn.deadlock_timeout and not self.done():
+            self.deadlock = True
+        self.world.step()
+
+    def result(self) -> dict:
+        stats = {r: c.stats for r, c in self.controllers.items()}
+        contacts = list(self.world.contacts)
+        events = [e.to_dict() for e in self.arbiter.events]
+        for c in contacts:
+            events.append({"t": round(c.t, 6), "robot": c.a, "kind": "contact",
+                           "other": c.b, "contact": c.kind, "where": [round(v, 3) for v in c.point]})
+        for r, st in stats.items():
+            if st.arrival_time is not None:
+                events.append({"t": round(st.arrival_time, 6), "robot": r, "kind": "arrive"})
+        events.sort(key=lambda e: (e["t"], str(e["robot"]), e["kind"]))
+        held: dict = {r: [[round(t, 3), sec, why] for t, sec, why in st.held_at]
+                      for r, st in stats.items()}
+        return {
+            "scenario": self.scn.name,
+            "seed": int(self.seed),
+            "sim_time": round(self.world.t, 6),
+            "collisions": len(contacts),
+            "collisions_by_kind": {k: sum(1 for c in contacts if c.kind == k)
+                                   for k in ("robot-robot", "robot-obstacle", "robot-person")},
+            "deadlock": bool(self.deadlock),
+            "robots": {r: {"arrived": st.arrival_time is not None,
+                           "arrival_time": None if st.arrival_time is None else round(st.arrival_time, 3),
+                           "waiting_time": round(st.waiting_time, 3),
+                           "replans": st.replans,
+                           "checkpoints_held": st.checkpoints_held}
+                       for r, st in stats.items()},
+            "entries": {str(k): v for k, v in sorted(self.monitor.entries.items())},
+            "held": held,
+            "region_violations": self.monitor.violations,
+            "problems": [p.to_dict() for p in self.coord.problems],
+            "events": events,
+        }
+
+
+def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = None,
+                 policy: str | None = None, record: str | pathlib.Path | None = None,
+                 keep_frames: float | None = None, progress: Callable[[float, float], None] | None = None,
+                 coordination: Coordination | None = None,
+                 setup: Callable[[Run], None] | None = None) -> RunOutcome:
+    """Run ``scenario`` to completion, deadlock or its duration.
+
+    ``record``: write an MCAP log there. ``keep_frames``: keep a snapshot every this many
+    seconds (for pictures). ``progress(t, duration)`` is called about once a simulated second.
+    ``setup(run)`` may add hooks (occupancy, motion structure) before the first step.
+    """
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    run = Run(scn, seed=seed, policy=policy, coordination=coordination)
+    if setup is not None:
+        setup(run)
+    rec = None
+    if record is not None:
+        from .recording import Recorder
+
+        rec = Recorder(record, foxglove=True, scene_period=0.2)
+        cd = run.coord.to_dict()
+        cd["paths"] = {r: p.to_list() for r, p in run.coord.paths.items()}
+        rec.write_coordination(cd)
+    frames = []
+    every = None if keep_frames is None else max(1, round(keep_frames / scn.dt))
+    t0 = time.perf_counter()
+    next_tick = 0.0
+    try:
+        while run.world.t < scn.duration and not run.done() and not run.deadlock:
+            run.step()
+            if rec is not None:
+                rec.record(run.world)
+            if every is not None and run.world.steps % every == 0:
+                frames.append(run.world.snapshot())
+            if progress is not None and run.world.t >= next_tick:
+                progress(run.world.t, scn.duration)
+                next_tick += 1.0
+        wall = time.perf_counter() - t0
+        result = run.result()
+        if every is not None:
+            frames.append(run.world.snapshot())
+        if rec is not None:
+            for e in result["events"]:
+                rec.write_event(e)
+            rec.write_summary({k: v for k, v in result.items() if k != "events"})
+    finally:
+        if rec is not None:
+            rec.close()
+    return RunOutcome(result, run.coord, frames, run.world.static(), wall)
+
+
+def plan_picture(scn: Scenario):
+    """The static world and a frame with every robot at its start, without the physics
+    engine (for ``cpad plan --png``)."""
+    import shapely
+
+    from .frames import Frame, RobotFrame, RobotInfo, WorldStatic
+
+    polys = [tuple(map(tuple, o["polygon"])) for o in scn.obstacles]
+    names = [o["name"] for o in scn.obstacles]
+    for w in scn.walls:
+        g = shapely.LineString([w["from"], w["to"]]).buffer(w["thickness"] / 2)
+        polys.append(tuple(g.exterior.coords)[:-1])
+        names.append(w["name"])
+    robots, frames = {}, []
+    paths = {}
+    for r in scn.robots:
+        p = cpad.Path(r.waypoints)
+        robots[r.id] = RobotInfo(r.radius, r.kind)
+        paths[f"{r.id}#1"] = tuple(map(tuple, p.to_list()))
+        x, y = p.start
+        frames.append(RobotFrame(r.id, float(x), float(y), float(p.heading_at(0.0)), 0.0, "idle",
+                                 0.0, f"{r.id}#1", None))
+    static = WorldStatic(scn.bounds, tuple(polys), robots, paths, tuple(names))
+    return static, Frame(0.0, 0, tuple(frames))
