@@ -15,7 +15,8 @@ does not reach the robot's path, the kernel's own axis, extended across the path
 ``cpad.build(..., obstacles=report.obstacle_map())``, which gives them top priority.
 
 Observations arrive by :meth:`MapWatchingAgent.observe` or over a :class:`cpad.Transport`
-(:meth:`MapWatchingAgent.attach`, payload: JSON list of ``Observation.to_dict()``). Batches of
+(:meth:`MapWatchingAgent.attach`, payload: JSON list of ``Observation.to_dict()``, or
+``{"t": t, "observations": [...]}``). Batches of
 the same time from several sources are joined; a batch is learned once a later one arrives (or
 on :meth:`MapWatchingAgent.flush`); batches older than the last learned one are dropped (and
 counted in :attr:`MapWatchingAgent.dropped`).
@@ -365,15 +366,20 @@ class MapWatchingAgent:
     # -- transport ------------------------------------------------------------------------
     def attach(self, transport: Any, key_expr: str = "fleet/*/observations", *,
                report_key: str | None = "fleet/{robot}/obstacle_report") -> Any:
-        """Subscribe to observation batches on ``transport`` (payload: JSON list of
-        ``Observation.to_dict()``) and publish reports to ``report_key`` (``{robot}`` is
-        filled in; None publishes nothing). Returns the subscription."""
+        """Subscribe to observation batches on ``transport`` and publish reports to
+        ``report_key`` (``{robot}`` is filled in; None publishes nothing). A payload is a JSON
+        list of ``Observation.to_dict()`` or ``{"t": t, "observations": [...]}`` (sim2d's
+        ObservationBatch; the only way to send an empty batch). Returns the subscription."""
         self._transport, self._report_key = transport, report_key
 
         def on_message(key: str, payload: bytes) -> None:
             try:
-                items = json.loads(payload.decode())
-                batch = [Observation.from_dict(d) for d in items]
+                msg = json.loads(payload.decode())
+                t_msg = None
+                if isinstance(msg, dict):      # {"t": t, "observations": [...]}: may be empty
+                    t_msg = float(msg["t"])
+                    msg = msg["observations"]
+                batch = [Observation.from_dict(d) for d in msg]
             except (ValueError, KeyError, TypeError, AttributeError) as e:
                 log.warning("dropped a malformed observation message on %s: %s", key, e)
                 self.dropped += 1
@@ -381,6 +387,8 @@ class MapWatchingAgent:
             by_t: dict[float, list[Observation]] = {}
             for o in batch:
                 by_t.setdefault(float(o.t), []).append(o)
+            if not by_t and t_msg is not None:
+                self.observe([], t=t_msg)
             for t in sorted(by_t):
                 self.observe(by_t[t])
 

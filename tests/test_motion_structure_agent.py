@@ -130,10 +130,13 @@ def test_over_a_transport(walks):
     for t, batch in walks.timed_batches():
         if batch:
             bus.publish("fleet/a3/observations", json.dumps([o.to_dict() for o in batch]).encode())
+        else:   # sim2d's ObservationBatch form carries the time of an empty frame
+            bus.publish("fleet/a3/observations", json.dumps({"t": t, "observations": []}).encode())
     bus.publish("fleet/a3/observations", b"not json")          # dropped, counted
     ag.flush()
     rep = ag.assess("a1")
     assert rep.stretches and ag.dropped == 1
+    assert ag.model.observed_time == pytest.approx(walks.frame_times()[-1] - walks.t[0], rel=0.01)
     assert seen and seen[0][0] == "fleet/a1/obstacle_report"
     last = ObstacleReport.from_dict(seen[-1][1])
     assert last.robot == "a1" and last.stretches
