@@ -131,7 +131,8 @@ def synthetic(rng, kind, n_seq, length=WINDOW):
     for s in range(n_seq):
         seed = int(rng.integers(2**31))
         for k in range(length):
-            r = np.random.default_rng([seed, k]) if kind != "vehicle" else np.random.default_rng(seed)
+            # foliage changes every frame; a car keeps its shape along its sequence
+            r = np.random.default_rng(seed if kind == "vehicle" else [seed, k])
             chips.append(normalise_silhouette(gen(r, k / length)))
             labels.append(kind)
             seqs.append(s)

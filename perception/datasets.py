@@ -107,7 +107,8 @@ def load_cvml(path: str | os.PathLike, *, scale: tuple[float, float] = (1.0, 1.0
                 oid = int(ob.attrib["id"])
             except (AttributeError, KeyError, ValueError) as e:
                 raise ValueError(f"{p}: frame {n}: object without id or box h/w/xc/yc") from e
-            boxes.append(GroundTruthBox(oid, ((xc - w / 2) * sx, (yc - h / 2) * sy, w * sx, h * sy)))
+            box = ((xc - w / 2) * sx, (yc - h / 2) * sy, w * sx, h * sy)
+            boxes.append(GroundTruthBox(oid, box))
         out[n] = boxes
     if not out:
         raise ValueError(f"{p}: no <frame> elements: not a CVML ground-truth file")

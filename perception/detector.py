@@ -201,11 +201,20 @@ class MultimodalBackground:
         # a value that no mode explains replaces the least probable mode
         new = ~matched
         if new.any():
+            fresh = np.zeros_like(self.rho, dtype=bool)
             for k in range(p.modes):
                 repl = new & (weakest == k)
+                fresh[k] = repl
                 np.copyto(self.mu[k], v, where=repl)
                 self.width[k][repl] = p.initial_width
                 self.rho[k][repl] = p.initial_probability
+            # the newcomer's probability comes out of the others' share: keep the sum <= 1
+            others = np.where(fresh, 0.0, self.rho).sum(axis=0)
+            over = new & (others + p.initial_probability > 1.0)
+            if over.any():
+                scale = np.where(over, (1.0 - p.initial_probability) / np.maximum(others, 1e-12),
+                                 1.0).astype(np.float32)
+                self.rho = np.where(fresh, self.rho, self.rho * scale)
         self.frames += 1
 
     def apply(self, frame: np.ndarray, rates: np.ndarray | float | None = None) -> np.ndarray:
@@ -248,7 +257,7 @@ class BlobParams:
     open_size: int = 3        # opening kernel (removes speckle) [px]; 0 disables
     close_size: tuple[int, int] = (5, 11)   # closing kernel (w, h) joins a body's pieces [px]
     min_area: int = 120       # drop components smaller than this [px]
-    merge_gap: int = 4        # merge boxes whose horizontal overlap is large and vertical gap <= this
+    merge_gap: int = 4        # [px] merge boxes overlapping horizontally with a vertical gap <= this
 
 
 def find_blobs(fg: np.ndarray, params: BlobParams | None = None) -> list[Blob]:

@@ -54,6 +54,7 @@ class PipelineParams:
     mosaic_threshold: float = 25.0   # [grey levels] foreground difference in mosaic mode
     feedback: bool = True            # classifier verdicts steer the detector's learning rates
     drop_rejected: bool = True       # rejected blobs are not reported as objects
+    sequence_confidence: float = 0.8  # a track's sequence class counts from this probability
     confident_gap: float = 0.3       # an accepted chip with top-two gap >= this is confident
     split_groups: bool = True        # split "people" blobs into their members
     moving_speed: float = 0.3        # [px/frame] a track this fast counts as moving
@@ -134,7 +135,8 @@ class CameraPipeline:
             float(np.hypot(*t.velocity)) >= self.params.moving_speed
         if label is None:
             return Verdict.DEFAULT
-        if t is not None and t.kind in CLASSES and t.confidence >= 0.8:
+        if t is not None and t.kind in CLASSES \
+                and t.confidence >= self.params.sequence_confidence:
             return Verdict.CONFIDENT if moving else Verdict.DEFAULT
         if label.rejected:
             return Verdict.REJECTED
@@ -187,7 +189,8 @@ class CameraPipeline:
                 continue
             if tr.label_counts is None:
                 tr.label_counts = np.zeros(n_cls + 1)
-            tr.label_counts[n_cls if lab.rejected else self.classifier.classes.index(lab.label)] += 1
+            slot = n_cls if lab.rejected else self.classifier.classes.index(lab.label)
+            tr.label_counts[slot] += 1
             if self.sequence is not None:
                 tr.kind, tr.confidence = self.sequence.predict(tr.label_counts)
         if self.background is not None:
@@ -201,7 +204,8 @@ class CameraPipeline:
         for b, lab, tid in zip(blobs, labels_full, ids):
             tr = self.tracker.track(tid)
             rejected = lab is not None and lab.rejected and not (
-                tr is not None and tr.kind in CLASSES and tr.confidence >= 0.8)
+                tr is not None and tr.kind in CLASSES
+                and tr.confidence >= p.sequence_confidence)
             ok = self.index >= p.warmup and not (p.drop_rejected and rejected)
             reported.append(ok)
             if ok and self.ground is not None and self.tracker.confirmed(tid):

@@ -149,3 +149,24 @@ def test_same_input_same_output():
         bg = MultimodalBackground(SHAPE)
         outs.append(np.stack([bg.apply(f) for f in frames]))
     assert np.array_equal(outs[0], outs[1])
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 30),
+       rate=st.sampled_from([None, 0.0, 0.05, 1.0]), bootstrap=st.sampled_from([0, 100]))
+def test_model_parameters_stay_in_range(seed, n, rate, bootstrap):
+    """Whatever the frames and rates: 0 <= rho <= 1, widths within their bounds, centres are
+    grey levels, and the probabilities of a pixel's modes never sum above 1."""
+    rng = np.random.default_rng(seed)
+    bg = MultimodalBackground((6, 7), DetectorParams(bootstrap_frames=bootstrap))
+    p = bg.params
+    for _ in range(n):
+        bg.apply(rng.integers(0, 256, (6, 7)).astype(np.uint8), rate)
+    assert np.all((bg.rho >= 0) & (bg.rho <= 1 + 1e-6))
+    assert np.all(bg.rho.sum(axis=0) <= 1 + 1e-5)
+    assert np.all((bg.width >= p.min_width - 1e-4) & (bg.width <= p.max_width + 1e-4))
+    assert np.all((bg.mu >= 0) & (bg.mu <= 255))
