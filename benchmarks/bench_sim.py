@@ -1,0 +1,63 @@
+"""Real-time factor of whole scenario runs (world + CPAD runtime + controllers).
+
+Targets on a 2-core machine: fig9_corridor at least 50x, warehouse_50 at least 5x. The baseline
+in the same run is the bare world stepping the same robots without the runtime (all robots told
+to drive), so the runtime's share is visible. Medians of --repeat runs; JSON on the last line.
+
+    python benchmarks/bench_sim.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import time
+
+from sim2d.runner import Run, run_scenario
+from sim2d.scenario import load_scenario
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+
+
+def bare_world_rtf(scn, sim_time: float) -> float:
+    """The same world and robots, controllers only following their paths (no arbiter)."""
+    run = Run(scn, policy="none")
+    for ctl in run.controllers.values():
+        ctl.start()
+        ctl.vehicle.resume()
+    steps = int(sim_time / scn.dt)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        run.world.step()
+    return sim_time / (time.perf_counter() - t0)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--scenarios", nargs="+", default=["fig9_corridor", "warehouse_50"])
+    args = ap.parse_args(argv)
+    targets = {"fig9_corridor": 50.0, "warehouse_50": 5.0}
+    out = {}
+    for name in args.scenarios:
+        scn = load_scenario(EXAMPLES / f"{name}.toml")
+        rtfs, sim = [], None
+        for _ in range(args.repeat):
+            o = run_scenario(scn)
+            rtfs.append(o.realtime_factor)
+            sim = o.result["sim_time"]
+            assert o.result["collisions"] == 0 and not o.result["deadlock"]
+        bare = statistics.median(bare_world_rtf(scn, sim) for _ in range(args.repeat))
+        out[name] = {"sim_time_s": sim, "realtime_factor": round(statistics.median(rtfs), 1),
+                     "bare_world_realtime_factor": round(bare, 1),
+                     "runtime_share": round(1 - statistics.median(rtfs) / bare, 3),
+                     "target": targets.get(name), "robots": len(scn.robots)}
+        print(name, out[name], flush=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
