@@ -1,0 +1,605 @@
+"""``cpad fleet SCENARIO --procs``: the CPAD runtime as a fleet of processes over Zenoh.
+
+One process per vehicle (a kinematic vehicle and its remote mission controller), one arbiter
+process, and this process: the Zenoh router (with user/password authentication and an
+access-control list) and the world clock. The clock steps the fleet in lockstep — every step:
+each vehicle advances and reports to the arbiter, the arbiter decides, each vehicle fetches
+its decision, acknowledges its grants and commands its vehicle — so the discrete outcomes
+(order of entries per region, who held where, grants, swaps) equal the in-process
+:class:`cpad.executor.Executor` run of the same coordination and seed, even with messages lost.
+
+>>> from sim2d.fleet import run_fleet                              # doctest: +SKIP
+>>> res = run_fleet(coord, seed=1, procs=True, loss=0.2)           # doctest: +SKIP
+>>> res.region_violations, res.all_arrived                          # doctest: +SKIP
+(0, True)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import pathlib
+import secrets
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from cpad.builder import Coordination
+from cpad.executor import Contact, Executor
+from cpad.fleet import (ArbiterService, FleetKeys, LossyTransport, MessageError, VehicleNode,
+                        decode, encode, fleet_access_control)
+from cpad.transport import InProcessTransport
+from cpad.types import RobotId
+
+__all__ = ["run_fleet", "FleetResult", "discrete_outcome", "main", "free_port"]
+
+log = logging.getLogger(__name__)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class FleetResult:
+    """The outcome of a fleet run; the same fields as :class:`cpad.executor.RunResult` where
+    they exist, plus what the network did."""
+
+    sim_time: float
+    arrived: dict
+    arrival_time: dict
+    waiting_time: dict
+    checkpoints_held: dict
+    replans: dict
+    contacts: list
+    region_violations: int
+    violation_log: list
+    deadlock: bool
+    events: list
+    min_clearance: float
+    entries: dict = field(default_factory=dict)
+    occupancy: dict = field(default_factory=dict)
+    dead: list = field(default_factory=list)          # vehicle processes that died or were killed
+    steps: int = 0
+    wall_time: float = 0.0                            # [s]
+    retries: int = 0                                   # clock requests repeated
+    arbiter_restarts: int = 0
+    timed_out: bool = False                            # the wall-clock budget ran out
+
+    @property
+    def all_arrived(self) -> bool:
+        return all(self.arrived.values())
+
+    @property
+    def collisions(self) -> int:
+        return len(self.contacts)
+
+
+def discrete_outcome(res: Any) -> dict:
+    """What must be equal between a fleet run and an in-process run: entries per region,
+    the arbiter's events, arrivals (rounded), holds and the final time."""
+    return {
+        "entries": {int(k): list(v) for k, v in res.entries.items()},
+        "events": [dict(e) for e in res.events],
+        "arrived": dict(res.arrived),
+        "arrival_time": {r: None if t is None else round(t, 6) for r, t in res.arrival_time.items()},
+        "checkpoints_held": dict(res.checkpoints_held),
+        "waiting_time": {r: round(w, 3) for r, w in res.waiting_time.items()},
+        "sim_time": round(res.sim_time, 6),
+        "collisions": res.collisions,
+        "region_violations": res.region_violations,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# nodes: in this process or as processes
+# ---------------------------------------------------------------------------------------------
+
+class _Hub:
+    """The transport of the clock, and the nodes it started."""
+
+    def __init__(self, coord: Coordination, plan: dict, *, procs: bool, fleet: str,
+                 loss: float, delay: float, duplicate: float, seed: int, auth: bool,
+                 report_timeout: float, lease: float, log_level: str):
+        self.coord, self.plan, self.procs, self.fleet = coord, plan, procs, fleet
+        self.fault = dict(loss=loss, delay=delay, duplicate=duplicate)
+        self.seed, self.auth = seed, auth
+        self.report_timeout, self.lease, self.log_level = report_timeout, lease, log_level
+        self.robots = list(coord.paths)
+        self.procs_by_name: dict[str, subprocess.Popen] = {}
+        self.arbiter_restarts = 0
+        self._tmp = tempfile.TemporaryDirectory(prefix="cpad-fleet-")
+        self.dir = pathlib.Path(self._tmp.name)
+        self._inproc: dict[str, Any] = {}
+        if procs:
+            self._start_router()
+            for r in self.robots:
+                self.start_vehicle(r)
+            self.start_arbiter()
+        else:
+            self.base = InProcessTransport()
+            self.transport = self._lossy(self.base, seed)
+            for k, r in enumerate(self.robots):
+                self._inproc[f"vehicle-{r}"] = VehicleNode(
+                    r, coord, self._lossy(self.base, seed + 1 + k), fleet=fleet, **self._vkw(r))
+            self.start_arbiter()
+
+    def _vkw(self, r: RobotId) -> dict:
+        rp = self.plan["robots"][str(r)]
+        return dict(dt=self.plan["dt"], cruise=rp["cruise"], delay=rp["delay"],
+                    pauses=rp["pauses"], accel=self.plan["accel"], decel=self.plan["decel"],
+                    timeout=self.plan["timeout"], attempts=self.plan["attempts"])
+
+    def _lossy(self, tr: Any, seed: int) -> Any:
+        if any(self.fault.values()):
+            return LossyTransport(tr, seed=seed, **self.fault)
+        return tr
+
+    # -- processes -------------------------------------------------------------------------
+    def _start_router(self) -> None:
+        from cpad.zenoh_transport import ZenohTransport, zenoh_config
+
+        self.coord_file = self.dir / "coord.json"
+        self.coord_file.write_text(self.coord.to_json())
+        self.plan_file = self.dir / "plan.json"
+        self.plan_file.write_text(json.dumps(self.plan))
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.passwords = {u: secrets.token_hex(12)
+                          for u in [*map(str, self.robots), "arbiter", "clock"]}
+        kw: dict[str, Any] = {}
+        if self.auth:
+            creds = self.dir / "credentials.txt"
+            creds.write_text("".join(f"{u}:{p}\n" for u, p in self.passwords.items()))
+            os.chmod(creds, 0o600)
+            for u, p in self.passwords.items():
+                pf = self.dir / f"{u}.pw"
+                pf.write_text(p)
+                os.chmod(pf, 0o600)
+            kw = dict(user="router", password=secrets.token_hex(12), dictionary_file=creds,
+                      access_control=fleet_access_control(self.robots, fleet=self.fleet))
+        self.base = ZenohTransport(zenoh_config(mode="router", listen=[self.endpoint], **kw))
+        self.transport = self._lossy(self.base, self.seed)
+
+    def _spawn(self, name: str, args: list[str], user: str, seed: int) -> None:
+        cmd = [sys.executable, "-m", "cpad.fleet", *args, "--coord", str(self.coord_file),
+               "--connect", self.endpoint, "--fleet", self.fleet, "--seed", str(seed),
+               "--log", self.log_level]
+        if self.auth:
+            cmd += ["--user", user, "--password-file", str(self.dir / f"{user}.pw")]
+        for k, v in self.fault.items():
+            if v:
+                cmd += [f"--{k}", repr(v)]
+        err = open(self.dir / f"{name}.log", "ab")
+        self.procs_by_name[name] = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        err.close()
+
+    def start_vehicle(self, r: RobotId) -> None:
+        k = self.robots.index(r)
+        self._spawn(f"vehicle-{r}", ["vehicle", "--robot", str(r), "--plan", str(self.plan_file)],
+                    str(r), self.seed + 1 + k)
+
+    def start_arbiter(self) -> None:
+        if self.procs:
+            self._spawn("arbiter", ["arbiter", "--report-timeout", repr(self.report_timeout),
+                                    "--lease", repr(self.lease)], "arbiter",
+                        self.seed + 1000 + self.arbiter_restarts)
+        else:
+            self._inproc["arbiter"] = ArbiterService(
+                self.coord, self._lossy(self.base, self.seed + 1000 + self.arbiter_restarts),
+                fleet=self.fleet, report_timeout=self.report_timeout, lease=self.lease,
+                epoch=f"inproc-{self.arbiter_restarts}")
+
+    def kill(self, name: str) -> None:
+        """Kill a node abruptly (SIGKILL for a process; in process: it stops answering)."""
+        if self.procs:
+            p = self.procs_by_name.get(name)
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait(timeout=5)
+        else:
+            node = self._inproc.pop(name, None)
+            if node is not None:
+                node.close()
+
+    def restart_arbiter(self) -> None:
+        self.kill("arbiter")
+        self.arbiter_restarts += 1
+        self.start_arbiter()
+
+    def alive(self, name: str) -> bool:
+        if self.procs:
+            p = self.procs_by_name.get(name)
+            return p is not None and p.poll() is None
+        return name in self._inproc
+
+    def logs(self) -> str:
+        out = []
+        for f in sorted(self.dir.glob("*.log")):
+            txt = f.read_text(errors="replace").strip()
+            if txt:
+                out.append(f"--- {f.name}\n{txt[-3000:]}")
+        return "\n".join(out)
+
+    def close(self) -> None:
+        for name, p in self.procs_by_name.items():
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs_by_name.values():
+            try:
+                p.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=3)
+        for node in self._inproc.values():
+            node.close()
+        self._inproc.clear()
+        try:
+            self.base.close()
+        finally:
+            self._tmp.cleanup()
+
+
+# ---------------------------------------------------------------------------------------------
+# the lockstep clock
+# ---------------------------------------------------------------------------------------------
+
+def _plan(ex: Executor, *, timeout: float, attempts: int, accel: float, decel: float) -> dict:
+    return {"dt": ex.dt, "accel": accel, "decel": decel, "timeout": timeout, "attempts": attempts,
+            "robots": {str(r): {"cruise": ex.cruise[r], "delay": ex.delay[r],
+                                "pauses": [list(p) for p in ex.pauses[r]]} for r in ex.robots}}
+
+
+def run_fleet(coord: Coordination, *, seed: int = 0, dt: float = 0.1, procs: bool = True,
+              loss: float = 0.0, delay: float = 0.0, duplicate: float = 0.0,
+              kill: Mapping[RobotId, float] | None = None,
+              restart_arbiter: Sequence[float] = (), auth: bool = True,
+              fleet: str | None = None, t_max: float | None = None, wall_timeout: float = 120.0,
+              vehicle_timeout: float = 3.0, arbiter_timeout: float = 30.0,
+              report_timeout: float | None = None, lease: float = 2.0,
+              request_timeout: float = 0.25, attempts: int = 5, accel: float = 1.0,
+              decel: float = 2.0, log_level: str = "WARNING", **executor_kw: Any) -> FleetResult:
+    """Run ``coord`` as a fleet in lockstep; see the module docstring.
+
+    Parameters
+    ----------
+    coord : the coordination; cruise speeds, start delays and pauses are drawn exactly as
+        ``Executor(coord, seed=seed, dt=dt, **executor_kw)`` draws them
+    procs : one OS process per vehicle and for the arbiter, over Zenoh on 127.0.0.1 (False:
+        the same nodes in this process over :class:`~cpad.transport.InProcessTransport`)
+    loss, delay, duplicate : injected faults on every node's requests (see
+        :class:`~cpad.fleet.LossyTransport`)
+    kill : robot -> sim time [s] at which its vehicle process is killed (SIGKILL)
+    restart_arbiter : sim times [s] at which the arbiter process is killed and started again
+    auth : user/password authentication and the access-control list on the router
+    wall_timeout : [s] the run stops (``timed_out``) after this much wall-clock time
+    vehicle_timeout : [s] wall time a vehicle may not answer before it counts as dead
+    report_timeout : [s] sim time after which the arbiter fails a silent robot (default 5 dt)
+    """
+    ex = Executor(coord, seed=seed, dt=dt, accel=accel, decel=decel, **executor_kw)
+    plan = _plan(ex, timeout=request_timeout, attempts=attempts, accel=accel, decel=decel)
+    fleet = fleet or f"run{os.getpid()}x{secrets.token_hex(3)}"
+    report_timeout = 5 * dt if report_timeout is None else report_timeout
+    t_max = ex.bound() * 1.5 if t_max is None else t_max
+    kill = dict(kill or {})
+    restarts = sorted(restart_arbiter)
+    hub = _Hub(coord, plan, procs=procs, fleet=fleet, loss=loss, delay=delay,
+               duplicate=duplicate, seed=seed, auth=auth, report_timeout=report_timeout,
+               lease=lease, log_level=log_level)
+    try:
+        return _Clock(hub, ex, dt, t_max, wall_timeout, vehicle_timeout, arbiter_timeout,
+                      request_timeout, kill, restarts).run()
+    except Exception as e:
+        raise RuntimeError(f"fleet run failed: {e}\n{hub.logs()}") from e
+    finally:
+        hub.close()
+
+
+class _Clock:
+    def __init__(self, hub: _Hub, ex: Executor, dt: float, t_max: float, wall_timeout: float,
+                 vehicle_timeout: float, arbiter_timeout: float, request_timeout: float,
+                 kill: dict, restarts: list):
+        self.hub, self.ex, self.dt, self.t_max = hub, ex, dt, t_max
+        self.coord = hub.coord
+        self.keys = FleetKeys(hub.fleet)
+        self.robots = hub.robots
+        self.wall_deadline = time.monotonic() + wall_timeout
+        self.vehicle_timeout, self.arbiter_timeout = vehicle_timeout, arbiter_timeout
+        self.request_timeout = request_timeout
+        self.kill, self.restarts = kill, restarts
+        self.dead: list = []
+        self.retries = 0
+        self.status: dict[RobotId, dict] = {}
+        self.pool = ThreadPoolExecutor(max_workers=min(32, max(2, len(self.robots))))
+        self._radius = np.array([self.coord.footprints[r].radius for r in self.robots])
+
+    # -- requests --------------------------------------------------------------------------
+    def _ask(self, key: str, payload: bytes) -> bytes | None:
+        try:
+            return self.hub.transport.request(key, payload, timeout=self.request_timeout)
+        except (TimeoutError, RuntimeError) as e:
+            log.debug("clock: %s: %s", key, e)
+            return None
+
+    def _wait_ready(self) -> None:
+        """Until the arbiter and every vehicle answer (processes take a moment to start)."""
+        deadline = time.monotonic() + 60.0
+        pending = set(self.robots)
+        ping = encode("tick", step=-1, t=0.0, phase="ping")
+        while time.monotonic() < deadline:
+            for r in list(pending):
+                if self._ask(self.keys.tick(r), ping) is not None:
+                    pending.discard(r)
+            arb = self._ask(self.keys.control, encode("status"))
+            if not pending and arb is not None:
+                return
+            for name, p in self.hub.procs_by_name.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {p.returncode} while starting")
+            time.sleep(0.05)
+        raise TimeoutError(f"fleet nodes not answering after 60 s: {sorted(map(str, pending))}")
+
+    def _phase(self, step: int, t: float, phase: str) -> dict[RobotId, dict]:
+        """Tick every live vehicle until each answered ok; vehicles silent for
+        ``vehicle_timeout`` are dead. Returns the not-ok answers that name a stale decision."""
+        payload = encode("tick", step=step, t=t, phase=phase)
+        todo = [r for r in self.robots if r not in self.dead]
+        started = time.monotonic()
+        last_ok = {r: started for r in todo}
+        stale: dict[RobotId, dict] = {}
+        first = True
+        while todo:
+            if time.monotonic() > self.wall_deadline:
+                raise _WallTimeout()
+            if not first:
+                self.retries += len(todo)
+            first = False
+            answers = list(self.pool.map(lambda r: (r, self._ask(self.keys.tick(r), payload)),
+                                         todo))
+            nxt = []
+            for r, raw in answers:
+                msg = None
+                if raw is not None:
+                    try:
+                        msg = decode(raw, "vstatus")
+                    except MessageError as e:
+                        log.warning("clock: bad answer from %s dropped: %s", r, e)
+                if msg is not None and msg["step"] == step and msg["phase"] == phase:
+                    last_ok[r] = time.monotonic()
+                    self.status[r] = msg
+                    if msg["ok"]:
+                        continue
+                    if phase == "apply" and msg.get("why", "").startswith("decision of step"):
+                        stale[r] = msg
+                        continue
+                # No answer, or the vehicle could not reach the arbiter.
+                limit = self.arbiter_timeout if msg is not None else self.vehicle_timeout
+                name = f"vehicle-{r}"
+                if not self.hub.alive(name) or time.monotonic() - last_ok[r] > limit:
+                    log.warning("clock: vehicle %s is dead (step %d)", r, step)
+                    self.dead.append(r)
+                    continue
+                nxt.append(r)
+            todo = nxt
+        return stale
+
+    def _decide(self, step: int, t: float) -> list[dict]:
+        payload = encode("decide", step=step, t=t)
+        t0 = time.monotonic()
+        while True:
+            if time.monotonic() > self.wall_deadline:
+                raise _WallTimeout()
+            raw = self._ask(self.keys.control, payload)
+            if raw is not None:
+                try:
+                    msg = decode(raw, "decided")
+                    if msg["step"] == step:
+                        return msg["events"]
+                except MessageError as e:
+                    log.warning("clock: bad decision reply dropped: %s", e)
+            self.retries += 1
+            if time.monotonic() - t0 > self.arbiter_timeout:
+                raise TimeoutError(f"the arbiter did not decide step {step} within "
+                                   f"{self.arbiter_timeout} s")
+
+    # -- the loop (mirrors cpad.executor.Executor.run) --------------------------------------
+    def run(self) -> FleetResult:
+        wall0 = time.monotonic()
+        self._wait_ready()
+        coord, dt, robots, n = self.coord, self.dt, self.robots, len(self.robots)
+        events: list[dict] = []
+        contacts: list[Contact] = []
+        touching: set = set()
+        violations: list[tuple] = []
+        entries: dict[int, list] = {}
+        occupancy: dict[int, list] = {}
+        inside_prev: dict[int, set] = {}
+        min_clear = math.inf
+        last_progress_t = 0.0
+        last_s = {r: 0.0 for r in robots}
+        deadlock = timed_out = False
+        t, step = 0.0, 0
+        try:
+            while t <= self.t_max:
+                for r, tk in list(self.kill.items()):
+                    if t >= tk:
+                        self.hub.kill(f"vehicle-{r}")
+                        del self.kill[r]
+                while self.restarts and t >= self.restarts[0]:
+                    self.restarts.pop(0)
+                    self.hub.restart_arbiter()
+                self._phase(step, t, "report")
+                while True:
+                    step_events = self._decide(step, t)
+                    stale = self._phase(step, t, "apply")
+                    if not stale:
+                        break
+                    log.info("clock: arbiter lost step %d; deciding again", step)
+                events.extend(step_events)
+                st = self.status
+                pos = np.array([[st[r]["x"], st[r]["y"]] for r in robots])
+                if n > 1:
+                    d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
+                    gap = d - self._radius[:, None] - self._radius[None, :]
+                    iu = np.triu_indices(n, 1)
+                    g = gap[iu]
+                    min_clear = min(min_clear, float(g.min()))
+                    pairs = {(int(iu[0][k]), int(iu[1][k])) for k in np.flatnonzero(g < -1e-9)}
+                    for a, b in pairs - touching:
+                        contacts.append(Contact(t, robots[a], robots[b],
+                                                float(np.hypot(*(pos[a] - pos[b])))))
+                    touching = pairs
+                for reg in coord.regions:
+                    if reg.obstacle:
+                        continue
+                    ins = set()
+                    for w in (reg.a, reg.b):
+                        iv = reg.interval(w)
+                        if iv.lo + 1e-9 < st[w]["s"] < iv.hi - 1e-9:
+                            ins.add(w)
+                    prev = inside_prev.get(reg.id, set())
+                    for w in sorted(ins - prev, key=robots.index):
+                        entries.setdefault(reg.id, []).append(w)
+                        occupancy.setdefault(reg.id, []).append([w, t, None])
+                    for w in prev - ins:
+                        for row in reversed(occupancy[reg.id]):
+                            if row[0] == w and row[2] is None:
+                                row[2] = t
+                                break
+                    inside_prev[reg.id] = ins
+                    if len(ins) == 2 and coord.convoy(reg.a, reg.b) is None:
+                        violations.append((t, reg.id, reg.a, reg.b))
+                if all(st[r]["state"] == "arrived" or r in self.dead for r in robots):
+                    break
+                busy = False
+                for r in robots:
+                    if st[r]["s"] > last_s[r] + 1e-6:
+                        last_progress_t = t
+                        last_s[r] = st[r]["s"]
+                    busy = busy or (st[r]["busy"] and r not in self.dead)
+                if busy:
+                    last_progress_t = t
+                if t - last_progress_t > self.ex.deadlock_timeout:
+                    deadlock = True
+                    break
+                t = round(t + dt, 9)
+                step += 1
+        except _WallTimeout:
+            timed_out = True
+        finally:
+            self.pool.shutdown(wait=False)
+        st = self.status
+        return FleetResult(
+            sim_time=t,
+            arrived={r: st[r]["state"] == "arrived" for r in robots},
+            arrival_time={r: st[r]["arrival_time"] for r in robots},
+            waiting_time={r: round(st[r]["waiting_time"], 6) for r in robots},
+            checkpoints_held={r: st[r]["checkpoints_held"] for r in robots},
+            replans={r: st[r]["replans"] for r in robots},
+            contacts=contacts, region_violations=len(violations), violation_log=violations,
+            deadlock=deadlock, events=events, min_clearance=min_clear, entries=entries,
+            occupancy=occupancy, dead=list(self.dead), steps=step + 1,
+            wall_time=time.monotonic() - wall0, retries=self.retries,
+            arbiter_restarts=self.hub.arbiter_restarts, timed_out=timed_out)
+
+
+class _WallTimeout(Exception):
+    pass
+
+
+# ---------------------------------------------------------------------------------------------
+# the CLI
+# ---------------------------------------------------------------------------------------------
+
+def _load(path: str) -> tuple[Coordination, dict, str]:
+    """A scenario TOML (sim2d.scenario) or a Coordination JSON file -> (coord, executor kw, name)."""
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"{path}: no such scenario file")
+    if p.suffix == ".json":
+        try:
+            return Coordination.from_json(p.read_text()), {}, p.stem
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: not a Coordination JSON: {e}") from None
+    from .runner import build_coordination
+    from .scenario import load_scenario
+
+    scn = load_scenario(p)
+    coord = build_coordination(scn)
+    kw = {"dt": scn.dt, "start_delay": {r.id: r.start_delay for r in scn.robots},
+          "deadlock_timeout": scn.deadlock_timeout, "policy": scn.policy}
+    return coord, kw, scn.name
+
+
+def _summary(res: Any) -> dict:
+    d = discrete_outcome(res)
+    d["events"] = len(res.events)
+    d["deadlock"] = res.deadlock
+    for k in ("dead", "wall_time", "retries", "arbiter_restarts", "timed_out"):
+        if hasattr(res, k):
+            d[k] = getattr(res, k)
+    return d
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``cpad fleet SCENARIO [--procs] ...``; returns 0 when the run was safe and complete
+    (and, with ``--compare``, equal to the in-process run)."""
+    ap = argparse.ArgumentParser(prog="cpad fleet", description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario", help="scenario TOML, or a Coordination JSON")
+    ap.add_argument("--procs", action="store_true",
+                    help="one process per vehicle and for the arbiter, over Zenoh on loopback")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--loss", type=float, default=0.0, help="injected message loss (0..1)")
+    ap.add_argument("--delay", type=float, default=0.0, help="injected delay, max [s]")
+    ap.add_argument("--no-auth", action="store_true", help="no user/password or ACL")
+    ap.add_argument("--compare", action="store_true",
+                    help="also run in process and compare the discrete outcomes")
+    ap.add_argument("--json", help="write the outcome as JSON")
+    ap.add_argument("--wall-timeout", type=float, default=600.0)
+    a = ap.parse_args(argv)
+    try:
+        coord, kw, name = _load(a.scenario)
+    except (OSError, ValueError) as e:
+        print(f"cpad fleet: {e}", file=sys.stderr)
+        return 2
+    if kw.get("policy") not in (None, "cpad"):
+        print(f"cpad fleet: {a.scenario}: policy {kw['policy']!r}: only 'cpad' runs as a fleet",
+              file=sys.stderr)
+        return 2
+    kw.pop("policy", None)
+    dt = kw.pop("dt", 0.1)
+    res = run_fleet(coord, seed=a.seed, dt=dt, procs=a.procs, loss=a.loss, delay=a.delay,
+                    auth=not a.no_auth, wall_timeout=a.wall_timeout, **kw)
+    out = {"scenario": name, "seed": a.seed, "procs": a.procs, "fleet": _summary(res)}
+    ok = (res.all_arrived and not res.deadlock and res.region_violations == 0
+          and res.collisions == 0 and not res.timed_out)
+    if a.compare:
+        ref = Executor(coord, seed=a.seed, dt=dt, **kw).run()
+        same = discrete_outcome(ref) == discrete_outcome(res)
+        out["in_process"] = _summary(ref)
+        out["equal"] = same
+        ok = ok and same
+    print(f"{name}: {len(coord.paths)} vehicles, sim {res.sim_time:.1f} s in "
+          f"{res.wall_time:.1f} s wall, arrived {sum(res.arrived.values())}/{len(res.arrived)}, "
+          f"collisions {res.collisions}, region violations {res.region_violations}, "
+          f"deadlock {res.deadlock}" + (f", equal to in-process: {out['equal']}"
+                                         if a.compare else ""))
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(out, indent=1, default=str))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
