@@ -819,7 +819,9 @@ class VehicleNode:
                       x=st.pose.x, y=st.pose.y, s=self.vehicle.progress, speed=st.speed,
                       state=st.state.value, busy=busy, held=sorted(self.ctl.held),
                       waiting_time=stats.waiting_time, checkpoints_held=stats.checkpoints_held,
-                      arrival_time=stats.arrival_time, replans=stats.replans)
+                      arrival_time=stats.arrival_time, replans=stats.replans,
+                      reason=(self.ctl.decision or {}).get("reason", ""),
+                      replan=bool((self.ctl.decision or {}).get("replan", False)))
 
     def close(self) -> None:
         if self._sub is not None:
