@@ -1,0 +1,179 @@
+"""The fleet over Zenoh on 127.0.0.1: the transport, authentication and access control, and
+multi-process fleets (lockstep equality, injected loss, a killed vehicle, arbiter restarts).
+
+Every test picks free ports, has a wall-clock deadline and closes what it opened."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+import cpad
+from cpad import Footprint
+from cpad.executor import Executor
+from cpad.fleet import (ArbiterService, FleetKeys, RemoteController, decode, encode,
+                        fleet_access_control)
+from cpad.kinematic import KinematicVehicle
+from sim2d.fleet import discrete_outcome, free_port, run_fleet
+
+zenoh = pytest.importorskip("zenoh")
+
+from cpad.zenoh_transport import RemoteError, ZenohTransport, zenoh_config  # noqa: E402
+
+MARGIN = 0.2
+
+
+def fp(ids, r=0.5):
+    return {i: Footprint(r) for i in ids}
+
+
+def four_way():
+    from test_runtime import four_way as fw
+
+    paths = fw()
+    return cpad.build(paths, fp(paths), margin=MARGIN)
+
+
+def wait_for(fn, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if fn():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def hub_and_clients():
+    opened = []
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    def make(**kw):
+        t = ZenohTransport(zenoh_config(**kw))
+        opened.append(t)
+        return t
+
+    try:
+        yield ep, make
+    finally:
+        for t in opened:
+            t.close()
+
+
+def test_zenoh_transport_pubsub_request_errors_and_close(hub_and_clients):
+    ep, make = hub_and_clients
+    hub = make(mode="router", listen=[ep])
+    a = make(mode="client", connect=[ep])
+    got = []
+    hub.subscribe("t/pub/*", lambda k, d: got.append((k, d)))
+    hub.serve("t/echo", lambda k, d: b"echo:" + d)
+    a.serve("t/nested", lambda k, d: a.request("t/echo", d))  # a handler may block on a request
+    hub.serve("t/bad", lambda k, d: 1 / 0)
+    assert wait_for(lambda: _ok(a, "t/echo"))
+    assert a.request("t/nested", b"x") == b"echo:x"
+    with pytest.raises(RemoteError, match="ZeroDivisionError"):
+        a.request("t/bad", b"")
+    with pytest.raises(TimeoutError):
+        a.request("t/nobody", b"", timeout=0.2)
+    assert wait_for(lambda: (a.publish("t/pub/1", b"p"), got)[1])
+    assert got[0] == ("t/pub/1", b"p")
+    a.close()
+    a.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        a.publish("t/pub/1", b"")
+
+
+def _ok(t, key):
+    try:
+        t.request(key, b"", timeout=0.2)
+        return True
+    except (TimeoutError, RemoteError):
+        return False
+
+
+def test_without_credentials_no_claim_and_no_move(hub_and_clients, tmp_path):
+    """The router takes user/password and the fleet's ACL: a node without credentials cannot
+    connect; robot a's credentials cannot claim for b nor tick b's vehicle; an unknown robot
+    id is refused by the arbiter."""
+    ep, make = hub_and_clients
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}, fp("ab"), margin=MARGIN)
+    creds = tmp_path / "creds.txt"
+    creds.write_text("a:pa\nb:pb\narbiter:px\nclock:pc\n")
+    make(mode="router", listen=[ep], user="router", password="pr", dictionary_file=creds,
+         access_control=fleet_access_control(["a", "b"], fleet="sec"))
+    arb_tr = make(mode="client", connect=[ep], user="arbiter", password="px")
+    svc = ArbiterService(c, arb_tr, fleet="sec")
+    keys = FleetKeys("sec")
+    ticked = []
+    veh_b = make(mode="client", connect=[ep], user="b", password="pb")
+    veh_b.serve(keys.tick("b"), lambda k, d: (ticked.append(d), b"moved")[1])
+    a = make(mode="client", connect=[ep], user="a", password="pa")
+    assert wait_for(lambda: _ok(a, keys.arbiter("a")))
+    # no credentials, or wrong ones: no session at all
+    for kw in ({}, {"user": "a", "password": "wrong"}):
+        with pytest.raises(zenoh.ZError):
+            make(mode="client", connect=[ep], **kw)
+    # a's credentials: its own requests pass, b's key is not reachable
+    ctl = RemoteController("a", KinematicVehicle(c.paths["a"]), c, a, fleet="sec", attempts=1,
+                           timeout=0.3)
+    ctl.report(0.0)
+    assert ctl.decision is not None
+    with pytest.raises(TimeoutError):
+        a.request(keys.arbiter("b"), encode("report", robot="b", seq=1, t=0.0, s=3.0, speed=0.0,
+                                            mode="holding", held=[], epoch=None), timeout=0.3)
+    with pytest.raises(TimeoutError):
+        a.request(keys.tick("b"), encode("tick", step=0, t=0.0, phase="apply"), timeout=0.3)
+    assert ticked == []
+    assert svc._peers["b"].report is None and not svc._peers["b"].reported
+    # the clock may tick b
+    clock = make(mode="client", connect=[ep], user="clock", password="pc")
+    assert wait_for(lambda: _ok(clock, keys.tick("b")))
+    # an unknown robot id, on its own key: refused by the arbiter (the ACL lets nobody in)
+    raw = arb_tr.request(keys.arbiter("zz"), encode("poll", robot="zz", seq=1, t=0.0))
+    assert decode(raw, "refused")["why"].startswith("unknown")
+    svc.close()
+
+
+def test_processes_equal_the_in_process_run():
+    c = four_way()
+    ref = Executor(c, seed=1).run()
+    res = run_fleet(c, seed=1, procs=True, wall_timeout=90)
+    assert not res.timed_out and res.dead == []
+    assert discrete_outcome(res) == discrete_outcome(ref)
+
+
+def test_processes_with_20_percent_loss_and_delay_stay_safe_and_live():
+    c = four_way()
+    res = run_fleet(c, seed=4, procs=True, loss=0.2, delay=0.002, duplicate=0.05,
+                    speed_range=(0.6, 1.0), wall_timeout=110, request_timeout=0.1)
+    assert not res.timed_out and res.retries > 0
+    assert res.region_violations == 0 and res.collisions == 0
+    assert res.min_clearance >= c.margin - 1e-6
+    assert res.all_arrived and not res.deadlock
+    ref = Executor(c, seed=4, speed_range=(0.6, 1.0)).run()
+    assert discrete_outcome(res) == discrete_outcome(ref)
+
+
+def test_process_killed_inside_a_region_blocks_it():
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}, fp("ab"), margin=MARGIN,
+                   priorities=["b", "a"])
+    rid = c.regions[0].id
+    res = run_fleet(c, seed=0, procs=True, kill={"b": 8.5}, start_delay={"a": 3.0},
+                    deadlock_timeout=4.0, vehicle_timeout=1.0, wall_timeout=60)
+    assert res.dead == ["b"] and not res.timed_out
+    assert [row[0] for row in res.occupancy[rid] if row[2] is None] == ["b"]  # inside, for good
+    assert "a" not in res.entries[rid] and not res.arrived["a"]
+    assert res.region_violations == 0 and res.collisions == 0
+    assert any(e["kind"] == "failed" and e["robot"] == "b" for e in res.events)
+
+
+def test_arbiter_process_restarted_mid_run_recovers_without_double_grant():
+    c = four_way()
+    res = run_fleet(c, seed=3, procs=True, restart_arbiter=[3.0], wall_timeout=90)
+    assert res.arbiter_restarts == 1 and not res.timed_out
+    assert res.region_violations == 0 and res.collisions == 0 and res.all_arrived
+    for rid, rows in res.occupancy.items():
+        rows = sorted(rows, key=lambda x: x[1])
+        for prev, nxt in zip(rows, rows[1:]):
+            assert prev[2] is not None and nxt[1] >= prev[2], (rid, prev, nxt)
