@@ -249,3 +249,28 @@ def test_inprocess_arbiter_restart_recovers_without_double_grant():
         rows = sorted(rows, key=lambda x: x[1])
         for prev, nxt in zip(rows, rows[1:]):
             assert prev[2] is not None and nxt[1] >= prev[2], (rid, prev, nxt)
+
+
+def test_inprocess_arbiter_restart_while_one_robot_waits_for_another_inside():
+    """b is inside the crossing and a waits for it when the arbiter restarts: the new arbiter
+    learns from b's report that b holds the section, so a keeps waiting (without the
+    restore, a would be let in: see the regression check below)."""
+    c = crossing(priorities=["b", "a"])
+    rid = c.regions[0].id
+    res = run_fleet(c, seed=0, procs=False, restart_arbiter=[8.0], start_delay={"a": 3.0})
+    assert res.region_violations == 0 and res.all_arrived
+    assert [row[0] for row in res.occupancy[rid]] == ["b", "a"]
+    holds = [e for e in res.events if e["kind"] == "hold" and e["robot"] == "a"]
+    assert any(e["t"] >= 8.0 and "owned by b" in e["detail"] for e in holds)
+
+
+def test_regress_restart_without_restored_grants_would_double_grant(monkeypatch):
+    """The restart check above can fail: an arbiter that ignores what controllers hold
+    lets a into the crossing while b is inside."""
+    c = crossing(priorities=["b", "a"])
+    orig = ArbiterService._restore
+    monkeypatch.setattr(ArbiterService, "_restore",
+                        lambda self, r, report, held: orig(self, r, report, []))
+    res = run_fleet(c, seed=0, procs=False, restart_arbiter=[8.0], start_delay={"a": 3.0})
+    assert res.region_violations > 0
+

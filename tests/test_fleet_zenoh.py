@@ -177,3 +177,15 @@ def test_arbiter_process_restarted_mid_run_recovers_without_double_grant():
         rows = sorted(rows, key=lambda x: x[1])
         for prev, nxt in zip(rows, rows[1:]):
             assert prev[2] is not None and nxt[1] >= prev[2], (rid, prev, nxt)
+
+
+def test_arbiter_process_restarted_while_a_robot_waits_for_one_inside():
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}, fp("ab"), margin=MARGIN,
+                   priorities=["b", "a"])
+    rid = c.regions[0].id
+    res = run_fleet(c, seed=0, procs=True, restart_arbiter=[8.0], start_delay={"a": 3.0},
+                    wall_timeout=60)
+    assert res.arbiter_restarts == 1 and not res.timed_out
+    assert res.region_violations == 0 and res.collisions == 0 and res.all_arrived
+    assert [row[0] for row in res.occupancy[rid]] == ["b", "a"]
+
