@@ -5,6 +5,7 @@ Units are SI throughout: metres, seconds, radians.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
@@ -32,7 +33,7 @@ class Path:
     [3.0, 2.0]
     """
 
-    __slots__ = ("_pts", "_s", "_seg_len", "_dirs")
+    __slots__ = ("_pts", "_s", "_seg_len", "_dirs", "_s_list", "_headings")
 
     def __init__(self, waypoints: Iterable[Sequence[float]] | np.ndarray, *, name: str = "path"):
         try:
@@ -57,6 +58,8 @@ class Path:
         self._seg_len = _readonly(seg)
         self._s = _readonly(np.concatenate([[0.0], np.cumsum(seg)]))
         self._dirs = _readonly(d / seg[:, None])
+        self._s_list = self._s.tolist()
+        self._headings = np.arctan2(self._dirs[:, 1], self._dirs[:, 0]).tolist()
 
     # -- basic properties -------------------------------------------------------------
     @property
@@ -101,8 +104,18 @@ class Path:
         i = np.searchsorted(self._s, s, side="right") - 1
         return np.clip(i, 0, len(self._seg_len) - 1)
 
+    def _scalar_segment(self, s: float) -> tuple[int, float]:
+        """Segment index and clamped arc length for one float (no numpy overhead)."""
+        L = self._s[-1]
+        s = 0.0 if s < 0.0 else (L if s > L else s)
+        i = bisect.bisect_right(self._s_list, s) - 1
+        return (0 if i < 0 else min(i, len(self._seg_len) - 1)), s
+
     def point_at(self, s: float | np.ndarray) -> np.ndarray:
         """Point(s) at arc length ``s`` (clamped to ``[0, length]``): (2,) or (M, 2) [m]."""
+        if isinstance(s, (float, int)):
+            i, s = self._scalar_segment(float(s))
+            return self._pts[i] + self._dirs[i] * (s - self._s_list[i])
         sa = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
         i = self._segment(sa)
         p = self._pts[i] + self._dirs[i] * (sa - self._s[i])[..., None]
@@ -110,6 +123,9 @@ class Path:
 
     def heading_at(self, s: float | np.ndarray) -> np.ndarray | float:
         """Heading [rad] (atan2 of the travel direction) at arc length ``s``."""
+        if isinstance(s, (float, int)):
+            i, _ = self._scalar_segment(float(s))
+            return self._headings[i]
         sa = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
         d = self._dirs[self._segment(sa)]
         h = np.arctan2(d[..., 1], d[..., 0])

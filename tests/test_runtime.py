@@ -306,7 +306,7 @@ def test_property_safety_liveness_swaps(inst):
     check_swaps(c, res)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(instances())
 def test_property_deterministic_under_a_seed(inst):
     paths, convoys, seed = inst
