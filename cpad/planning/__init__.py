@@ -1,0 +1,36 @@
+"""cpad.planning — single-robot path planning over an occupancy map, with motion-aware costs,
+and replanning of a coordination.
+
+- :class:`Planner` protocol: ``plan(start, goal, map, cost=None, *, time_budget, seed) ->
+  PlanResult(status, path, cost, time)``; :class:`PlanStatus` is truthy only for solutions.
+- :class:`GridAStar`: deterministic 8-connected A* (tests, fallback).
+- :class:`OmplPlanner`: OMPL 2.x (RealVector 2D, Dubins or Reeds-Shepp SE2), RRT*/BIT*/PRM*,
+  seeded, simplified and smoothed. OMPL is imported only when it plans.
+- :class:`CostModel`, :class:`Penalty`: length + weight x density integral + region penalties.
+- :func:`plan_around`, :func:`improve`: a mission controller's replan, and the builder's
+  conflict-reducing replanning of a :class:`~cpad.builder.Coordination`.
+
+``import cpad.planning`` loads neither OMPL nor the builder.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from .costs import CostModel, Penalty, penalties_along
+from .grid_astar import GridAStar
+from .protocol import MapLike, PlanResult, PlanStatus, Planner, Raster, map_frame
+
+__all__ = ["Planner", "PlanResult", "PlanStatus", "MapLike", "Raster", "map_frame", "CostModel",
+           "Penalty", "penalties_along", "GridAStar", "OmplPlanner", "plan_around", "improve",
+           "Change", "ImproveReport", "expected_times"]
+
+_LAZY = {"OmplPlanner": "ompl_backend", "plan_around": "replan", "improve": "replan",
+         "Change": "replan", "ImproveReport": "replan", "expected_times": "replan"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'cpad.planning' has no attribute {name!r}")

@@ -1,0 +1,184 @@
+"""A deterministic 8-connected A* over the map's inflated free space: the tests' reference
+planner and the fallback when OMPL is absent or fails."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..geometry import Path
+from .costs import CostModel
+from .protocol import PlanResult, PlanStatus, Raster, check_budget, check_point
+
+__all__ = ["GridAStar"]
+
+_SQRT2 = math.sqrt(2.0)
+
+
+class GridAStar:
+    """Optimal 8-connected grid search (no corner cutting) with line-of-sight shortening.
+
+    Parameters
+    ----------
+    radius : float
+        Footprint radius [m]: cells are free when a disc of this radius fits there.
+    resolution : float or None
+        Search grid cell [m] (default: the map's own).
+    shorten : bool
+        Replace runs of cells by straight segments where the segment is free and costs no more
+        than the cells it replaces.
+    unknown_is_free : bool or None
+        Passed to ``map.is_free`` when not None.
+
+    The edge cost between neighbouring cells is their distance times ``1 + mean extra cost``
+    of the two cells (see :meth:`CostModel.extra`); the heuristic is the octile distance, which
+    is admissible because the extra cost is non-negative. ``seed`` is accepted for the protocol
+    and not used: the search is deterministic.
+    """
+
+    name = "grid_astar"
+
+    def __init__(self, radius: float = 0.0, *, resolution: float | None = None,
+                 shorten: bool = True, unknown_is_free: bool | None = None) -> None:
+        if not (math.isfinite(radius) and radius >= 0):
+            raise ValueError(f"radius must be a non-negative number [m], got {radius!r}")
+        self.radius = float(radius)
+        self.resolution = resolution
+        self.shorten = shorten
+        self.unknown_is_free = unknown_is_free
+
+    def raster(self, map: Any) -> Raster:
+        return Raster(map, self.radius, resolution=self.resolution,
+                      unknown_is_free=self.unknown_is_free)
+
+    def plan(self, start: Sequence[float], goal: Sequence[float], map: Any,
+             cost: CostModel | None = None, *, time_budget: float = 5.0, seed: int = 0,
+             raster: Raster | None = None) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (x, y) [m]; see :class:`~cpad.planning.Planner`.
+
+        ``raster`` reuses a :class:`Raster` of the same map and radius across queries.
+        """
+        t0 = time.perf_counter()
+        budget = check_budget(time_budget)
+        s = check_point("start", start)[:2]
+        g = check_point("goal", goal)[:2]
+        if np.allclose(s, g):
+            raise ValueError(f"start and goal coincide at {s.tolist()}")
+        cost = cost or CostModel()
+        R = raster if raster is not None else self.raster(map)
+        done = lambda st, path=None, c=math.inf: PlanResult(st, path, c, time.perf_counter() - t0)
+        if not (R.valid(s)[0] and R.exact_valid(s)):
+            return done(PlanStatus.INVALID_START)
+        if not (R.valid(g)[0] and R.exact_valid(g)):
+            return done(PlanStatus.INVALID_GOAL)
+        W, H = R.width, R.height
+        sc, gc = R.cell_of(s)[0], R.cell_of(g)[0]
+        start_id, goal_id = int(sc[1] * W + sc[0]), int(gc[1] * W + gc[0])
+        if cost.is_length:
+            extra = None
+        else:
+            extra_arr = cost.extra(R.centres(np.column_stack(
+                [np.tile(np.arange(W), H), np.repeat(np.arange(H), W)])))
+            extra = True
+        ids = _search(R, start_id, goal_id, extra_arr if extra is not None else None)
+        if time.perf_counter() - t0 > budget:
+            return done(PlanStatus.TIMEOUT)
+        if ids is None:
+            return done(PlanStatus.INFEASIBLE)
+        cells = np.column_stack([ids % W, ids // W])
+        pts = R.centres(cells)
+        pts = np.vstack([s, pts[1:-1], g]) if len(pts) > 2 else np.vstack([s, g])
+        if self.shorten:
+            pts = shorten(pts, R, None if extra is None else extra_arr.reshape(H, W))
+        path = Path(pts, name="grid_astar path")
+        return done(PlanStatus.EXACT, path, cost.path_cost(path.points))
+
+
+def _search(R: Raster, start_id: int, goal_id: int, extra: np.ndarray | None) -> np.ndarray | None:
+    """Cheapest 8-connected cell sequence (flat ids) from start to goal, or None.
+
+    The graph (free cells; diagonal steps only where both side cells are free) is built with
+    numpy and searched with scipy's compiled Dijkstra, stopped at the goal: the same optimum an
+    A* with an admissible heuristic finds, without a Python loop per cell.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    H, W = R.free.shape
+    free = R.free
+    n = H * W
+    ids = np.arange(n).reshape(H, W)
+    e = None if extra is None else np.asarray(extra, dtype=float).reshape(H, W)
+    rows, cols, wts = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        ys0, ys1 = max(0, -dy), H - max(0, dy)
+        xs0, xs1 = max(0, -dx), W - max(0, dx)
+        a = (slice(ys0, ys1), slice(xs0, xs1))
+        b = (slice(ys0 + dy, ys1 + dy), slice(xs0 + dx, xs1 + dx))
+        ok = free[a] & free[b]
+        if dx and dy:  # no corner cutting: both side cells free
+            ok &= free[ys0:ys1, xs0 + dx:xs1 + dx] & free[ys0 + dy:ys1 + dy, xs0:xs1]
+        w = (math.sqrt(2.0) if dx and dy else 1.0) * R.resolution
+        ww = np.full(ok.shape, w) if e is None else w * (1.0 + 0.5 * (e[a] + e[b]))
+        rows.append(ids[a][ok])
+        cols.append(ids[b][ok])
+        wts.append(ww[ok])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    w = np.concatenate(wts)
+    G = coo_matrix((np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
+                   shape=(n, n)).tocsr()
+    dist, pred = dijkstra(G, directed=True, indices=start_id, return_predecessors=True,
+                          min_only=False)
+    if not np.isfinite(dist[goal_id]):
+        return None
+    out = [goal_id]
+    u = goal_id
+    while u != start_id:
+        u = int(pred[u])
+        out.append(u)
+    return np.array(out[::-1])
+
+
+def field_cost(pts: np.ndarray, R: Raster, extra: np.ndarray | None) -> float:
+    """Length of a polyline plus the integral of a per-cell extra cost (H, W) looked up at
+    quarter-cell steps."""
+    pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    length = float(seg.sum())
+    if extra is None or length == 0:
+        return length
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.linspace(0.0, length, max(2, int(math.ceil(length / (0.25 * R.resolution))) + 1))
+    p = np.column_stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])])
+    c = R.cell_of(p)
+    c[:, 0] = np.clip(c[:, 0], 0, R.width - 1)
+    c[:, 1] = np.clip(c[:, 1], 0, R.height - 1)
+    e = extra[c[:, 1], c[:, 0]]
+    return length + float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(q)))
+
+
+def shorten(pts: np.ndarray, R: Raster, extra: np.ndarray | None = None) -> np.ndarray:
+    """Line-of-sight shortening: from each kept waypoint, extend a straight segment as far along
+    the polyline as it stays free and (with a per-cell ``extra`` cost (H, W)) costs no more than
+    the stretch it replaces."""
+    if len(pts) <= 2:
+        return pts
+    out = [pts[0]]
+    i = 0
+    while i < len(pts) - 1:
+        j = i + 1
+        while j + 1 < len(pts):
+            a, b = pts[i], pts[j + 1]
+            if not R.segment_valid(a, b):
+                break
+            if extra is not None and (field_cost(np.vstack([a, b]), R, extra)
+                                      > field_cost(pts[i:j + 2], R, extra) + 1e-9):
+                break
+            j += 1
+        out.append(pts[j])
+        i = j
+    return np.array(out)
