@@ -20,7 +20,7 @@ vertices one by one as position targets (next one within 1 m). The route is an L
 20 m north) with a 4 m-radius rounded corner, or any route given with ``--waypoints FILE.json``
 (``[[x, y], ...]`` in metres): :func:`measure_tracking` takes any :class:`cpad.Path`.
 
-Run: ``python benchmarks/bench_vehicles_mavlink.py [--reps 7] [--speed 2.0] [--quick]``;
+Run: ``python benchmarks/bench_vehicles_mavlink.py [--reps 12] [--speed 2.0] [--quick]``;
 the last stdout line is one JSON object.
 """
 
@@ -285,7 +285,7 @@ def _median_ms(xs: list[float]) -> float | None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--reps", type=int, default=7, help="latency repetitions (median)")
+    ap.add_argument("--reps", type=int, default=12, help="latency repetitions (median)")
     ap.add_argument("--speed", type=float, default=2.0, help="[m/s] route speed")
     ap.add_argument("--lookaheads", type=float, nargs="+", default=[1.0, 2.0, 3.0])
     ap.add_argument("--waypoints", type=pathlib.Path, help="route as JSON [[x, y], ...] [m]")
