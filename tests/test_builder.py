@@ -364,7 +364,9 @@ def test_property_translation_invariant(case, dx, dy):
     # translation changes floating point rounding only: regions touching within 1e-6 may differ
     if k1 != k2:
         pytest.skip("rounding at a tangency")
-    for r1, r2 in zip(sorted(c1.regions, key=lambda r: (r.a, r.b, r.on_a.lo)),
-                      sorted(c2.regions, key=lambda r: (r.a, r.b, r.on_a.lo))):
+    def key(r):
+        return (r.a, r.b, round(r.on_a.lo, 4), round(r.on_b.lo, 4))
+
+    for r1, r2 in zip(sorted(c1.regions, key=key), sorted(c2.regions, key=key)):
         assert r1.on_a.lo == pytest.approx(r2.on_a.lo, abs=1e-6)
         assert r1.on_b.hi == pytest.approx(r2.on_b.hi, abs=1e-6)
