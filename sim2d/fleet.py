@@ -74,7 +74,8 @@ class FleetResult:
     occupancy: dict = field(default_factory=dict)
     dead: list = field(default_factory=list)          # vehicle processes that died or were killed
     steps: int = 0
-    wall_time: float = 0.0                            # [s]
+    wall_time: float = 0.0                            # [s] of the run, after startup
+    startup_time: float = 0.0                         # [s] until every node answered
     retries: int = 0                                   # clock requests repeated
     arbiter_restarts: int = 0
     timed_out: bool = False                            # the wall-clock budget ran out
@@ -366,8 +367,7 @@ class _Clock:
             if not first:
                 self.retries += len(todo)
             first = False
-            answers = list(self.pool.map(lambda r: (r, self._ask(self.keys.tick(r), payload)),
-                                         todo))
+            answers = self._tick_all(todo, payload, first)
             nxt = []
             for r, raw in answers:
                 msg = None
@@ -395,6 +395,23 @@ class _Clock:
             todo = nxt
         return stale
 
+    def _tick_all(self, todo: list, payload: bytes, first: bool) -> list[tuple]:
+        """One wildcard query reaching every vehicle when the transport can (Zenoh), else one
+        request per vehicle on a thread pool; missing answers come back as None."""
+        tr = self.hub.transport
+        if first and hasattr(tr, "request_all"):
+            by_key = {self.keys.tick(r): r for r in todo}
+            got: dict = {}
+            try:
+                for key, raw in tr.request_all(f"{self.keys.root}/vehicle/*/tick", payload,
+                                               timeout=self.request_timeout):
+                    if key in by_key:
+                        got[by_key[key]] = raw
+            except (TimeoutError, RuntimeError) as e:
+                log.debug("clock: wildcard tick: %s", e)
+            return [(r, got.get(r)) for r in todo]
+        return list(self.pool.map(lambda r: (r, self._ask(self.keys.tick(r), payload)), todo))
+
     def _decide(self, step: int, t: float) -> list[dict]:
         payload = encode("decide", step=step, t=t)
         t0 = time.monotonic()
@@ -418,6 +435,8 @@ class _Clock:
     def run(self) -> FleetResult:
         wall0 = time.monotonic()
         self._wait_ready()
+        self.startup_time = time.monotonic() - wall0
+        wall0 = time.monotonic()
         coord, dt, robots, n = self.coord, self.dt, self.robots, len(self.robots)
         events: list[dict] = []
         contacts: list[Contact] = []
@@ -511,7 +530,8 @@ class _Clock:
             contacts=contacts, region_violations=len(violations), violation_log=violations,
             deadlock=deadlock, events=events, min_clearance=min_clear, entries=entries,
             occupancy=occupancy, dead=list(self.dead), steps=step + 1,
-            wall_time=time.monotonic() - wall0, retries=self.retries,
+            wall_time=time.monotonic() - wall0, startup_time=self.startup_time,
+            retries=self.retries,
             arbiter_restarts=self.hub.arbiter_restarts, timed_out=timed_out)
 
 
@@ -547,7 +567,7 @@ def _summary(res: Any) -> dict:
     d = discrete_outcome(res)
     d["events"] = len(res.events)
     d["deadlock"] = res.deadlock
-    for k in ("dead", "wall_time", "retries", "arbiter_restarts", "timed_out"):
+    for k in ("dead", "wall_time", "startup_time", "retries", "arbiter_restarts", "timed_out"):
         if hasattr(res, k):
             d[k] = getattr(res, k)
     return d
