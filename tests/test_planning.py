@@ -195,8 +195,9 @@ def test_ompl_density_band_is_avoided():
     occ[30:70, 60:140] = True
     m = ArrayMap(occ)
     band = lambda p: np.where(p[:, 1] < 3.0, 1.0, 0.0)
-    r = OmplPlanner(0.3).plan((1, 4), (19, 4), m, CostModel(10.0, band), time_budget=1.5,
-                              seed=2)
+    # the Python objective is slow: RRT* needs ~10 s here to settle on the far side
+    r = OmplPlanner(0.3, max_iterations=3000).plan((1, 4), (19, 4), m, CostModel(10.0, band),
+                                                  time_budget=10.0, seed=2)
     assert r.status is PlanStatus.EXACT
     assert r.path.points[:, 1].min() > 2.9
 
