@@ -32,7 +32,7 @@ _DEFAULT_PLANNER = {"realvector": "rrtstar", "dubins": "bitstar", "reedsshepp": 
 
 
 def _ompl():
-    ompl = require("ompl", "planning")
+    ompl = require("ompl", "plan")
     from ompl import base as ob, geometric as og, util as ou
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
