@@ -274,3 +274,35 @@ def test_regress_restart_without_restored_grants_would_double_grant(monkeypatch)
     res = run_fleet(c, seed=0, procs=False, restart_arbiter=[8.0], start_delay={"a": 3.0})
     assert res.region_violations > 0
 
+
+
+# -- the CLI -----------------------------------------------------------------------------------
+
+def test_cpad_fleet_cli_compares_with_the_in_process_run(tmp_path):
+    import pathlib
+
+    from sim2d.cli import main
+
+    ex = pathlib.Path(__file__).resolve().parents[1] / "examples" / "fig9_corridor.toml"
+    if not ex.exists():
+        pytest.skip("examples/fig9_corridor.toml is not in this checkout")
+    out = tmp_path / "fleet.json"
+    assert main(["fleet", str(ex), "--compare", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["equal"] is True and d["fleet"]["region_violations"] == 0
+    assert main(["fleet", str(tmp_path / "nope.toml")]) == 2
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert main(["fleet", str(bad)]) == 2
+
+
+def test_zenoh_config_refuses_bad_settings():
+    from cpad.zenoh_transport import zenoh_config
+
+    with pytest.raises(ValueError, match="mode"):
+        zenoh_config(mode="broker")
+    with pytest.raises(ValueError, match="password needs a user"):
+        zenoh_config(password="x")
+    cfg = zenoh_config(mode="client", connect=["tcp/127.0.0.1:1"], user="a", password="p")
+    assert cfg["scouting"]["multicast"]["enabled"] is False
+    assert cfg["transport"]["auth"]["usrpwd"] == {"user": "a", "password": "p"}
