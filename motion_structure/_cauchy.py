@@ -51,13 +51,14 @@ def inverse_shape(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return inv, det
 
 
-def _quad(q: np.ndarray, inv: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+def _quad(inv: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance of offsets (dx, dy) under inverse shapes ``inv``."""
     return inv[..., 0] * dx * dx + 2.0 * inv[..., 1] * dx * dy + inv[..., 2] * dy * dy
 
 
 def _profile(dx: np.ndarray, dy: np.ndarray, inv: np.ndarray) -> np.ndarray:
     """The kernel profile ``(1 + d2) ** -1.5``."""
-    q = _quad(None, inv, dx, dy)
+    q = _quad(inv, dx, dy)
     q += 1.0
     return 1.0 / (q * np.sqrt(q))
 
