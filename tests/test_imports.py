@@ -25,6 +25,10 @@ def test_light_imports(stmt):
 
 
 def test_pymavlink_dialect_env_untouched_by_vehicles_import():
+    import os
+
     code = "import os, vehicles; vehicles.available(); print(os.environ.get('MAVLINK_DIALECT', ''))"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    env = {k: v for k, v in os.environ.items() if k != "MAVLINK_DIALECT"}  # set by other tests
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       env=env)
     assert r.returncode == 0 and r.stdout.strip() == ""
