@@ -107,7 +107,7 @@ def latency(samples: int) -> dict:
         def call(kind, **kw):
             seq[0] += 1
             return decode(a.request(keys.arbiter("a"),
-                                    encode(kind, robot="a", seq=seq[0], **kw), timeout=1.0))
+                                    encode(kind, robot="a", session=1, seq=seq[0], **kw), timeout=1.0))
 
         def report(held):
             return call("report", t=0.0, s=sec_a.hold_s, speed=0.0, mode="holding", held=held,
@@ -117,10 +117,10 @@ def latency(samples: int) -> dict:
             step[0] += 1
             clock.request(keys.control, encode("decide", step=step[0], t=0.0), timeout=1.0)
 
-        _ask(a, keys.arbiter("a"), encode("poll", robot="a", seq=0, t=0.0))
+        _ask(a, keys.arbiter("a"), encode("poll", robot="a", session=1, seq=0, t=0.0))
         # b reports once, far away and stopped: never in a's way
         b = ZenohTransport(zenoh_config(mode="client", connect=[ep], user="b", password=pw["b"]))
-        b.request(keys.arbiter("b"), encode("report", robot="b", seq=1, t=0.0, s=0.0, speed=0.0,
+        b.request(keys.arbiter("b"), encode("report", robot="b", session=1, seq=1, t=0.0, s=0.0, speed=0.0,
                                             mode="stopped", held=[], epoch=None), timeout=1.0)
         b.close()
         report([])

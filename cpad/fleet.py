@@ -46,6 +46,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -80,10 +81,11 @@ class MessageError(ValueError):
 _NUM = (int, float)
 # type -> {field: accepted python types}; every message also has "v" and "type".
 _SCHEMAS: dict[str, dict[str, tuple]] = {
-    "report": {"robot": (str,), "seq": (int,), "t": _NUM, "s": _NUM, "speed": _NUM,
+    "report": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM, "s": _NUM, "speed": _NUM,
                "mode": (str,), "held": (list,), "epoch": (str, type(None))},
-    "ack": {"robot": (str,), "seq": (int,), "t": _NUM, "sid": (int,), "gid": (str,)},
-    "poll": {"robot": (str,), "seq": (int,), "t": _NUM},
+    "ack": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM, "sid": (int,),
+            "gid": (str,)},
+    "poll": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM},
     "decide": {"step": (int,), "t": _NUM},
     "status": {},
     "decision": {"robot": (str,), "seq": (int,), "epoch": (str,), "step": (int, type(None)),
@@ -201,13 +203,13 @@ class Grant:
     gid: str
     t_offer: float                # [s] arbiter time
     confirmed: bool = False
-    confirm_seq: int = -1         # the controller's sequence number of the ack
+    confirm_seq: tuple = (-1, -1)  # the controller's (session, seq) of the ack
     lease_until: float = -math.inf  # [s] arbiter time
 
 
 @dataclass
 class _Peer:
-    last_seq: int = -1
+    last_seq: tuple = (-1, -1)       # (session, seq)
     cached: bytes | None = None
     report: dict | None = None     # latest report not yet fed to the arbiter
     reported: bool = False         # since this service started
@@ -283,13 +285,15 @@ class ArbiterService:
             return self._drop("spoofed", f"{name!r} wrote on {key}", refuse=True)
         with self._lock:
             peer = self._peers[robot]
-            seq = msg["seq"]
+            # A restarted controller starts a new session (its start time): (session, seq)
+            # orders every message of a robot.
+            seq = (msg["session"], msg["seq"])
             if seq < peer.last_seq or (seq == peer.last_seq and peer.cached is None):
                 return self._drop("out_of_order",
                                   f"{name}: seq {seq} after {peer.last_seq} (dropped)")
             if seq == peer.last_seq:
                 self.dropped["duplicate"] = self.dropped.get("duplicate", 0) + 1
-                log.debug("%s: duplicate seq %d answered from cache", name, seq)
+                log.info("%s: duplicate seq %s dropped (answered from cache)", name, seq)
                 return peer.cached
             kind = msg["type"]
             try:
@@ -298,7 +302,7 @@ class ArbiterService:
                 elif kind == "ack":
                     out = self._on_ack(robot, msg)
                 else:
-                    out = self._decision_reply(robot, seq)
+                    out = self._decision_reply(robot, msg["seq"])
             except (ValueError, KeyError) as e:
                 return self._drop("malformed", f"{name}: {e}", refuse=True)
             peer.last_seq, peer.cached = seq, out
@@ -337,7 +341,7 @@ class ArbiterService:
         if ok:
             if not g.confirmed:
                 g.confirmed = True
-                g.confirm_seq = msg["seq"]
+                g.confirm_seq = (msg["session"], msg["seq"])
             g.lease_until = self.t + self.lease
         else:
             log.info("%s: ack of %s for section %d refused (not live)", robot, msg["gid"],
@@ -429,7 +433,7 @@ class ArbiterService:
         for (rr, sid), g in list(self._grants.items()):
             if rr != r or g.gid in held:
                 continue
-            dropped = g.confirmed and rep["seq"] > g.confirm_seq
+            dropped = g.confirmed and (rep["session"], rep["seq"]) > g.confirm_seq
             stale = not g.confirmed and self.t - g.t_offer > self.offer_timeout
             if not (dropped or stale):
                 continue
@@ -553,7 +557,7 @@ class _ArbiterLink:
     def state(self, robot: RobotId) -> Any:
         owned = {rid for h in self._o.held.values()
                  for rid in self.coord.section(h.sid).regions}
-        return type("RemoteState", (), {"owned": owned})()
+        return SimpleNamespace(owned=owned)
 
     def replace_path(self, robot: RobotId, path: Any) -> None:
         raise NotImplementedError("replanning over the fleet transport is not supported yet")
@@ -594,6 +598,7 @@ class RemoteController:
         self.decision: dict | None = None
         self.refused: list[str] = []
         self._seq = 0
+        self.session = time.time_ns()   # orders our messages after a controller restart
         self.mission = MissionController(robot, vehicle, _ArbiterLink(self), speed=speed)
         self._sections = {s.id: s for s in coord.sections_of(robot)}
 
@@ -607,7 +612,8 @@ class RemoteController:
     # -- messaging -------------------------------------------------------------------------
     def _call(self, kind: str, **fields: Any) -> dict:
         self._seq += 1
-        payload = encode(kind, robot=str(self.robot), seq=self._seq, **fields)
+        payload = encode(kind, robot=str(self.robot), session=self.session, seq=self._seq,
+                         **fields)
         key = self.keys.arbiter(self.robot)
         last: Exception | None = None
         for _ in range(self.attempts):
@@ -991,31 +997,34 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
     q = ["query", "reply"]
     rules, subjects, policies = [], [], []
 
-    def add(user: str, items: list[tuple[list[str], list[str]]]) -> None:
+    def add(user: str, items: list[tuple]) -> None:
         ids = []
-        for n, (messages, keys) in enumerate(items):
+        for n, (messages, keys, *flows) in enumerate(items):
             rid = f"{user}#{n}"
-            rules.append({"id": rid, "permission": "allow", "flows": ["ingress", "egress"],
+            rules.append({"id": rid, "permission": "allow",
+                          "flows": flows[0] if flows else ["ingress", "egress"],
                           "messages": messages, "key_exprs": keys})
             ids.append(rid)
         subjects.append({"id": f"user:{user}", "usernames": [user]})
         policies.append({"rules": ids, "subjects": [f"user:{user}"]})
 
     shared = [f"{root}/state/*", f"{root}/observations/*", f"{root}/virtual_paths/*"]
+    # Receiving a publication is an egress "put" towards the subscriber; publishing is an
+    # ingress "put" from the publisher, allowed on its own keys only.
+    listen = (["declare_subscriber", "put"], shared, ["egress"])
+    listen_in = (["declare_subscriber"], shared, ["ingress"])
     for r in robots:
         add(str(r), [
             (q, [f"{root}/arbiter/req/{r}"]),
             (["declare_queryable", *q], [f"{root}/vehicle/{r}/**"]),
             (["put"], [f"{root}/state/{r}", f"{root}/observations/{r}",
-                       f"{root}/virtual_paths/{r}"]),
-            (["declare_subscriber", "put"], shared[1:]),
+                       f"{root}/virtual_paths/{r}"], ["ingress"]),
+            listen, listen_in,
         ])
-    add(arbiter_user, [(["declare_queryable", *q], [f"{root}/arbiter/**"]),
-                       (["declare_subscriber", "put"], shared)])
-    add(clock_user, [(q, [f"{root}/vehicle/*/tick", f"{root}/arbiter/ctl"]),
-                     (["declare_subscriber", "put"], shared)])
+    add(arbiter_user, [(["declare_queryable", *q], [f"{root}/arbiter/**"]), listen, listen_in])
+    add(clock_user, [(q, [f"{root}/vehicle/*/tick", f"{root}/arbiter/ctl"]), listen, listen_in])
     for o in observers:
-        add(o, [(["declare_subscriber", "put"], shared)])
+        add(o, [listen, listen_in])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

@@ -37,7 +37,7 @@ def four_way():
 
 
 def report(robot, seq, s, *, held=(), mode="moving", t=0.0, speed=1.0, epoch=None):
-    return encode("report", robot=robot, seq=seq, t=t, s=s, speed=speed, mode=mode,
+    return encode("report", robot=robot, session=1, seq=seq, t=t, s=s, speed=speed, mode=mode,
                   held=list(held), epoch=epoch)
 
 
@@ -98,6 +98,11 @@ def test_unknown_spoofed_duplicate_and_out_of_order_are_dropped():
     assert svc.handle(k.arbiter("a"), report("a", 4, 9.0)) is None       # older: dropped
     assert svc.dropped["duplicate"] == 1 and svc.dropped["out_of_order"] == 1
     assert svc.dropped["unknown"] == 1 and svc.dropped["spoofed"] == 1
+    # a restarted controller (a later session) starts its numbers again: accepted
+    assert decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", session=2, seq=1, t=0.0)),
+                  "decision")
+    # ... and a late message of its earlier session is dropped
+    assert svc.handle(k.arbiter("a"), report("a", 6, 1.0)) is None
 
 
 def _to_hold(svc, c, robot, seq, t=0.0):
@@ -114,13 +119,13 @@ def test_grant_needs_ack_and_a_lost_ack_never_double_grants():
     sa = _to_hold(svc, c, "a", 1)
     sb = _to_hold(svc, c, "b", 1)
     decide(svc, 0, 0.0)
-    d = decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", seq=2, t=0.0)), "decision")
+    d = decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", session=1, seq=2, t=0.0)), "decision")
     assert [o["sid"] for o in d["offers"]] == [sa.id]
     # b is held: the region counts as a's from the moment of the offer, acked or not
-    db = decode(svc.handle(k.arbiter("b"), encode("poll", robot="b", seq=2, t=0.0)), "decision")
+    db = decode(svc.handle(k.arbiter("b"), encode("poll", robot="b", session=1, seq=2, t=0.0)), "decision")
     assert db["offers"] == [] and db["limit"] == pytest.approx(sb.hold_s)
     # a wrong or stale gid is refused
-    bad = decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", seq=3, t=0.0, sid=sa.id,
+    bad = decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", session=1, seq=3, t=0.0, sid=sa.id,
                                                     gid="old:1")), "confirm")
     assert not bad["ok"]
     # a never acknowledges (ack lost); after the offer timeout the section goes back ...
@@ -131,7 +136,7 @@ def test_grant_needs_ack_and_a_lost_ack_never_double_grants():
         decide(svc, step, t)
     assert all(g.robot == "b" for g in svc.grants())
     # ... and a's late ack of the old grant is refused: only b may enter now
-    late = decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", seq=99, t=2.0, sid=sa.id,
+    late = decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", session=1, seq=99, t=2.0, sid=sa.id,
                                                      gid=d["offers"][0]["gid"])), "confirm")
     assert not late["ok"]
 
@@ -143,9 +148,9 @@ def test_a_lease_dropped_before_the_hold_point_returns_the_section():
     sa = _to_hold(svc, c, "a", 1)
     _to_hold(svc, c, "b", 1)
     decide(svc, 0, 0.0)
-    gid = decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", seq=2, t=0.0)),
+    gid = decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", session=1, seq=2, t=0.0)),
                  "decision")["offers"][0]["gid"]
-    assert decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", seq=3, t=0.0, sid=sa.id,
+    assert decode(svc.handle(k.arbiter("a"), encode("ack", robot="a", session=1, seq=3, t=0.0, sid=sa.id,
                                                      gid=gid)), "confirm")["ok"]
     # still held in the next report: kept
     svc.handle(k.arbiter("a"), report("a", 4, sa.hold_s, held=[{"sid": sa.id, "gid": gid}],
@@ -306,3 +311,51 @@ def test_zenoh_config_refuses_bad_settings():
     cfg = zenoh_config(mode="client", connect=["tcp/127.0.0.1:1"], user="a", password="p")
     assert cfg["scouting"]["multicast"]["enabled"] is False
     assert cfg["transport"]["auth"]["usrpwd"] == {"user": "a", "password": "p"}
+
+
+# -- free-running ------------------------------------------------------------------------------
+
+def test_free_running_controllers_and_a_ticking_arbiter_stay_safe():
+    """No lockstep: the arbiter decides on its own timer, controllers report and apply at their
+    own pace through a lossy transport; time runs 10x faster than the wall clock."""
+    import threading
+    import time
+
+    c = crossing()
+    base = InProcessTransport()
+    t0 = time.monotonic()
+
+    def clock():
+        return 10.0 * (time.monotonic() - t0)
+
+    svc = ArbiterService(c, LossyTransport(base, loss=0.2, seed=1), report_timeout=5.0)
+    svc.run_every(0.005, clock)
+    vehicles = {r: KinematicVehicle(c.paths[r], max_speed=1.0) for r in c.paths}
+    ctls = {r: RemoteController(r, vehicles[r], c, LossyTransport(base, loss=0.2, seed=2 + k),
+                                attempts=20, timeout=0.05)
+            for k, r in enumerate(c.paths)}
+    reg = c.regions[0]
+    both_inside = 0
+    try:
+        for ctl in ctls.values():
+            ctl.start()
+        last = clock()
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            t = clock()
+            for r, ctl in ctls.items():
+                ctl.cycle(t)
+            for v in vehicles.values():
+                v.step(t - last)
+            last = t
+            ins = [r for r in c.paths if reg.interval(r).lo < vehicles[r].progress
+                   < reg.interval(r).hi]
+            both_inside += len(ins) == 2
+            if all(v.status().state.value == "arrived" for v in vehicles.values()):
+                break
+            time.sleep(0.002)
+    finally:
+        svc.close()
+        threading.Event().wait(0.01)
+    assert both_inside == 0
+    assert all(v.status().state.value == "arrived" for v in vehicles.values())

@@ -120,7 +120,7 @@ def test_without_credentials_no_claim_and_no_move(hub_and_clients, tmp_path):
     ctl.report(0.0)
     assert ctl.decision is not None
     with pytest.raises(TimeoutError):
-        a.request(keys.arbiter("b"), encode("report", robot="b", seq=1, t=0.0, s=3.0, speed=0.0,
+        a.request(keys.arbiter("b"), encode("report", robot="b", session=1, seq=1, t=0.0, s=3.0, speed=0.0,
                                             mode="holding", held=[], epoch=None), timeout=0.3)
     with pytest.raises(TimeoutError):
         a.request(keys.tick("b"), encode("tick", step=0, t=0.0, phase="apply"), timeout=0.3)
@@ -130,7 +130,7 @@ def test_without_credentials_no_claim_and_no_move(hub_and_clients, tmp_path):
     clock = make(mode="client", connect=[ep], user="clock", password="pc")
     assert wait_for(lambda: _ok(clock, keys.tick("b")))
     # an unknown robot id, on its own key: refused by the arbiter (the ACL lets nobody in)
-    raw = arb_tr.request(keys.arbiter("zz"), encode("poll", robot="zz", seq=1, t=0.0))
+    raw = arb_tr.request(keys.arbiter("zz"), encode("poll", robot="zz", session=1, seq=1, t=0.0))
     assert decode(raw, "refused")["why"].startswith("unknown")
     svc.close()
 
