@@ -12,7 +12,7 @@ import pytest
 import cpad
 from cpad import Footprint
 from cpad.executor import Executor
-from cpad.fleet import (ArbiterService, FleetKeys, RemoteController, decode, encode,
+from cpad.fleet import (ArbiterService, FleetBus, FleetKeys, RemoteController, decode, encode,
                         fleet_access_control)
 from cpad.kinematic import KinematicVehicle
 from sim2d.fleet import discrete_outcome, free_port, run_fleet
@@ -129,6 +129,17 @@ def test_without_credentials_no_claim_and_no_move(hub_and_clients, tmp_path):
     # the clock may tick b
     clock = make(mode="client", connect=[ep], user="clock", password="pc")
     assert wait_for(lambda: _ok(clock, keys.tick("b")))
+    # observations: b may share its own, not pose as a
+    seen = []
+    FleetBus(clock, fleet="sec", source="clock").on_observations(
+        lambda src, batch: seen.append(src))
+    time.sleep(0.3)
+    obs = [cpad.Observation(0.0, (1.0, 1.0))]
+    FleetBus(veh_b, fleet="sec", source="a").share_observations(obs)
+    FleetBus(veh_b, fleet="sec", source="b").share_observations(obs)
+    assert wait_for(lambda: "b" in seen)
+    time.sleep(0.2)
+    assert seen == ["b"]
     # an unknown robot id, on its own key: refused by the arbiter (the ACL lets nobody in)
     raw = arb_tr.request(keys.arbiter("zz"), encode("poll", robot="zz", session=1, seq=1, t=0.0))
     assert decode(raw, "refused")["why"].startswith("unknown")
