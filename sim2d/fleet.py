@@ -35,7 +35,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from cpad.builder import Coordination
-from cpad.executor import Contact, Executor
+from cpad.executor import Contact, Executor, RunResult
 from cpad.fleet import (ArbiterService, FleetKeys, LossyTransport, MessageError, VehicleNode,
                         decode, encode, fleet_access_control)
 from cpad.transport import InProcessTransport
@@ -54,24 +54,10 @@ def free_port() -> int:
 
 
 @dataclass
-class FleetResult:
-    """The outcome of a fleet run; the same fields as :class:`cpad.executor.RunResult` where
-    they exist, plus what the network did."""
+class FleetResult(RunResult):
+    """The outcome of a fleet run: :class:`cpad.executor.RunResult`'s fields, plus what the
+    network did."""
 
-    sim_time: float
-    arrived: dict
-    arrival_time: dict
-    waiting_time: dict
-    checkpoints_held: dict
-    replans: dict
-    contacts: list
-    region_violations: int
-    violation_log: list
-    deadlock: bool
-    events: list
-    min_clearance: float
-    entries: dict = field(default_factory=dict)
-    occupancy: dict = field(default_factory=dict)
     dead: list = field(default_factory=list)          # vehicle processes that died or were killed
     steps: int = 0
     wall_time: float = 0.0                            # [s] of the run, after startup
@@ -79,14 +65,6 @@ class FleetResult:
     retries: int = 0                                   # clock requests repeated
     arbiter_restarts: int = 0
     timed_out: bool = False                            # the wall-clock budget ran out
-
-    @property
-    def all_arrived(self) -> bool:
-        return all(self.arrived.values())
-
-    @property
-    def collisions(self) -> int:
-        return len(self.contacts)
 
 
 def discrete_outcome(res: Any) -> dict:
