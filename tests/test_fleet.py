@@ -4,7 +4,6 @@ and lockstep fleets over the in-process transport with injected faults."""
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 
