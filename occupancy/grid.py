@@ -139,9 +139,16 @@ class DynamicModel:
         (absorb * l_hit)`` scans. 0 never maps stopped objects.
     cluster_gap : float
         Moving cells closer than this [m] belong to the same object.
+    cluster_beams : float
+        ... and so do moving cells closer than this many gaps between neighbouring beams at their
+        range: far from the sensor the beams that hit one person end several cells apart.
+        0 turns this off.
     min_cells : int
         Smallest component reported as an observation [cells]; smaller ones are taken as noise
-        (kept out of the static map all the same).
+        (kept out of the static map all the same). Where the beams are so far apart that an
+        object of ``min_size`` is sure to get fewer beams, that many cells suffice (at least one).
+    min_size : float
+        Width of the smallest object to be reported [m] (a person's torso: about 0.4 m).
     centre_behind : bool
         Report the centre of the disc through the visible cells (behind them, away from the
         sensor) rather than the centroid of the cells, which lies on the object's near side.
@@ -157,7 +164,9 @@ class DynamicModel:
     p_max: float = 0.97
     absorb: float = 0.1
     cluster_gap: float = 0.1
+    cluster_beams: float = 1.5
     min_cells: int = 2
+    min_size: float = 0.4
     centre_behind: bool = True
 
     def __post_init__(self) -> None:
@@ -177,6 +186,10 @@ class DynamicModel:
             raise ValueError(f"absorb must be in [0, 1], got {self.absorb!r}")
         if not (math.isfinite(self.cluster_gap) and self.cluster_gap >= 0):
             raise ValueError(f"cluster_gap must be a non-negative length [m], got {self.cluster_gap!r}")
+        if not (math.isfinite(self.min_size) and self.min_size > 0):
+            raise ValueError(f"min_size must be a positive width [m], got {self.min_size!r}")
+        if not (math.isfinite(self.cluster_beams) and self.cluster_beams >= 0):
+            raise ValueError(f"cluster_beams must be a non-negative number, got {self.cluster_beams!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -499,12 +512,18 @@ class OccupancyGrid:
             not_through_mask = np.zeros(ww * wh, dtype=bool)
             not_through_mask[hit_local[bad]] = True
             not_through = not_through_mask[hit_l]
-        moving_hit = self._classify_hits(hit_g, not_through)
+        # Where the beams are farther apart than a cell, the cells between them stay unknown
+        # however long the sensor looks: there an unknown neighbour is no sign of an unseen
+        # surface. ``spacing`` [rad] is the scan's typical angle between neighbouring beams.
+        spacing = _beam_spacing(theta)
+        hit_range = np.hypot(hit_l % ww + 0.5 - lu0, hit_l // ww + 0.5 - lv0)  # [cells]
+        moving_hit = self._classify_hits(hit_g, not_through, hit_range * spacing <= 1.0)
         window = (slice(v_lo, v_lo + wh), slice(u_lo, u_lo + ww))
         self._apply(window, free_mask.reshape(wh, ww), hit_mask.reshape(wh, ww),
                     hit_l[~moving_hit], hit_l[moving_hit], hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
-        observations, reported = self._group(moving_g, t, (x, y))
+        observations, reported = self._group(moving_g, t, (x, y),
+                                             hit_range[moving_hit] * spacing)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
@@ -516,8 +535,12 @@ class OccupancyGrid:
         self.last_update = up
         return up
 
-    def _classify_hits(self, hit_g: np.ndarray, not_through: np.ndarray) -> np.ndarray:
-        """Which hit cells are evidence of motion (see the module docstring)."""
+    def _classify_hits(self, hit_g: np.ndarray, not_through: np.ndarray,
+                       dense: np.ndarray | None = None) -> np.ndarray:
+        """Which hit cells are evidence of motion (see the module docstring).
+
+        ``dense`` (bool per hit cell): the scan's beams are at most a cell apart there, so an
+        unknown neighbour could have been seen (default: everywhere)."""
         if hit_g.size == 0:
             return np.zeros(0, dtype=bool)
         dm, sm = self.dynamic, self.sensor
@@ -542,6 +565,9 @@ class OccupancyGrid:
                     seen &= obs[nb]
             # No static obstacle next to it, and no unknown cell either: a surface at the edge of
             # the known region (first seen after grazing rays cleared its cells) is not motion.
+            # Unknown cells count only where the beams are dense enough to have seen them.
+            if dense is not None:
+                seen |= ~dense
             confident_free &= (neigh <= logit(sm.occupied_threshold)) & seen
         still_moving = (ld[hit_g] > 0.0) & (l_s <= logit(sm.occupied_threshold))
         return confident_free | still_moving
@@ -575,13 +601,15 @@ class OccupancyGrid:
             hit_w.ravel()[moving_l] = False
         obs |= hit_w
 
-    def _group(self, moving_g: np.ndarray, t: float,
-               sensor: tuple[float, float]) -> tuple[list[Observation], np.ndarray]:
+    def _group(self, moving_g: np.ndarray, t: float, sensor: tuple[float, float],
+               beam_gap: np.ndarray | None = None) -> tuple[list[Observation], np.ndarray]:
         """Connected components of moving cells -> observations (and the cells reported).
 
         Cells whose centres are within ``cluster_gap`` plus one cell diagonal of each other are
-        connected (8-connectivity when the gap is 0); a KD-tree keeps this proportional to the
-        number of moving cells, not to the area they spread over.
+        connected (8-connectivity when the gap is 0), and so are cells within ``cluster_beams``
+        times the gap between neighbouring beams at their range (``beam_gap`` per cell [cells];
+        far away the beams on one person end cells apart). A KD-tree keeps this proportional to
+        the number of moving cells, not to the area they spread over.
         """
         if moving_g.size == 0:
             return [], moving_g
@@ -591,21 +619,43 @@ class OccupancyGrid:
         W = spec.width
         cells = np.column_stack([moving_g % W, moving_g // W])
         reach = dm.cluster_gap / spec.resolution + math.sqrt(2.0) + 1e-6  # [cells]
-        pairs = cKDTree(cells).query_pairs(reach, output_type="ndarray")
+        far = None
+        if beam_gap is not None and dm.cluster_beams > 0:
+            far = dm.cluster_beams * beam_gap + 1e-6  # [cells]
+            if not (far > reach).any():
+                far = None
+        if far is None:
+            pairs = cKDTree(cells).query_pairs(reach, output_type="ndarray")
+        else:
+            pairs = cKDTree(cells).query_pairs(float(far.max()), output_type="ndarray")
+            if len(pairs):
+                gap = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
+                pairs = pairs[gap <= np.maximum(reach, np.maximum(far[pairs[:, 0]],
+                                                                  far[pairs[:, 1]]))]
         lab = _components(len(cells), pairs)
         n_comp = int(lab.max()) + 1
         counts = np.bincount(lab, minlength=n_comp)
-        good = counts[lab] >= dm.min_cells
+        k = np.maximum(counts, 1)
+        # Gap between neighbouring beams at each component's range [cells] (0: not known).
+        comp_gap = (np.bincount(lab, beam_gap, minlength=n_comp) / k if beam_gap is not None
+                    else np.zeros(n_comp))
+        # Far away an object of min_size is sure to get only floor(min_size / gap) beams: need
+        # no more cells than that (down to one).
+        with np.errstate(divide="ignore"):
+            sure = np.floor(dm.min_size / (comp_gap * spec.resolution))
+        need = np.clip(sure, 1, dm.min_cells)
+        good = counts[lab] >= need[lab]
         if not good.any():
             return [], moving_g[:0]
         lab, cells = lab[good], cells[good]
         centres = spec.cell_to_world(cells)
-        k = np.maximum(counts, 1)
         cx = np.bincount(lab, centres[:, 0], minlength=n_comp) / k
         cy = np.bincount(lab, centres[:, 1], minlength=n_comp) / k
         # The lidar sees the near side of an object: take the disc through the visible cells.
-        # Its radius is half their spread across the line of sight; its centre lies behind
-        # their centroid by pi/4 of it (the mean depth of a half circle sampled evenly across).
+        # Its diameter is their spread across the line of sight plus one cell, or plus the gap
+        # between beams where that is wider (the object reaches about half a gap beyond its
+        # outermost returns on either side); its centre lies behind their centroid by pi/4 of
+        # the radius (the mean depth of a half circle sampled evenly across).
         ux, uy = cx - sensor[0], cy - sensor[1]
         norm = np.maximum(np.hypot(ux, uy), 1e-12)
         ux, uy = ux / norm, uy / norm
@@ -614,7 +664,7 @@ class OccupancyGrid:
         hi = np.full(n_comp, -np.inf)
         np.minimum.at(lo, lab, across)
         np.maximum.at(hi, lab, across)
-        radius = (hi - lo) / 2 + spec.resolution / 2
+        radius = (hi - lo) / 2 + np.maximum(comp_gap, 1.0) * (spec.resolution / 2)
         depth = (math.pi / 4) * radius if dm.centre_behind else 0.0 * radius
         obs = [Observation(t, (float(cx[i] + depth[i] * ux[i]), float(cy[i] + depth[i] * uy[i])),
                            float(2 * radius[i]))
@@ -676,6 +726,15 @@ def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.n
     lmin = float(np.min(np.hypot(eu - u0, ev - v0)))
     rho = min(1.0 / gap - 1.0 / math.sqrt(2.0), lmin - math.sqrt(2.0)) - 1e-6
     return rho if rho > 2.0 else 0.0
+
+
+def _beam_spacing(theta: np.ndarray) -> float:
+    """Typical angle between neighbouring beams of a scan [rad]: the median gap between its
+    sorted directions (0 for fewer than two beams)."""
+    if theta.size < 2:
+        return 0.0
+    a = np.sort(np.mod(theta, 2 * math.pi))
+    return float(np.median(np.diff(a)))
 
 
 def _fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float) -> None:
