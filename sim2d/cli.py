@@ -100,7 +100,7 @@ def cmd_run(args) -> int:
     want_frames = bool(args.png or args.gif or args.mp4)
     out = run_scenario(args.scenario, seed=args.seed, policy=args.policy, record=args.record,
                        keep_frames=(0.1 if (args.gif or args.mp4) else 1.0) if want_frames else None,
-                       progress=bar)
+                       progress=bar, motion_structure=args.motion_structure)
     _end_progress(bar)
     res = out.result
     if not args.quiet:
@@ -208,6 +208,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gif")
     p.add_argument("--mp4")
     p.add_argument("--speed", type=float, default=2.0, help="playback speed of GIF/MP4")
+    p.add_argument("--motion-structure", dest="motion_structure", action="store_true",
+                   default=None, help="learn virtual paths and replan (scenario's [motion_structure])")
+    p.add_argument("--no-motion-structure", dest="motion_structure", action="store_false")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(fn=cmd_run)
 

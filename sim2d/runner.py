@@ -117,7 +117,9 @@ def build_world(scn: Scenario, *, seed: int | None = None):
             w.add_replay(load_ucy(p.file), offset=p.offset, rotation=p.rotation, radius=p.radius)
         elif p.rate > 0:
             w.add_spawner(p.route, p.rate, speed=p.speed, noise=p.noise, radius=p.radius,
-                          start_time=p.start_time, stop_time=p.stop_time, at_end=p.at_end)
+                          start_time=p.start_time,
+                          stop_time=math.inf if p.stop_time is None else p.stop_time,
+                          at_end=p.at_end)
         else:
             w.add_person(p.route, speed=p.speed, noise=p.noise, radius=p.radius,
                          start_time=p.start_time, at_end=p.at_end,
@@ -247,15 +249,21 @@ def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = 
                  policy: str | None = None, record: str | pathlib.Path | None = None,
                  keep_frames: float | None = None, progress: Callable[[float, float], None] | None = None,
                  coordination: Coordination | None = None,
-                 setup: Callable[[Run], None] | None = None) -> RunOutcome:
+                 setup: Callable[[Run], None] | None = None,
+                 motion_structure: bool | None = None) -> RunOutcome:
     """Run ``scenario`` to completion, deadlock or its duration.
 
     ``record``: write an MCAP log there. ``keep_frames``: keep a snapshot every this many
     seconds (for pictures). ``progress(t, duration)`` is called about once a simulated second.
-    ``setup(run)`` may add hooks (occupancy, motion structure) before the first step.
+    ``setup(run)`` may add hooks before the first step. ``motion_structure`` switches the
+    scenario's ``[motion_structure]`` loop on or off (None: as the file says).
     """
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     run = Run(scn, seed=seed, policy=policy, coordination=coordination)
+    if motion_structure if motion_structure is not None else scn.motion_structure.get("enabled"):
+        from .watching import attach_motion_structure
+
+        attach_motion_structure(run)
     if setup is not None:
         setup(run)
     rec = None

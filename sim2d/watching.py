@@ -1,0 +1,182 @@
+"""Motion structure in the simulator: the paper's Fig. 10 loop.
+
+Observer robots' lidars feed an occupancy grid (:mod:`sim2d.sensing`); its moving obstacles feed
+the map-watching agent's virtual-path model; the agent watches every robot's current path and,
+when it predicts too many crossings on a stretch ahead, the robot's mission controller asks for
+a new plan (:func:`cpad.planning.plan_around` over the map the scouts were given, with the
+learned density as a cost) and swaps it in as soon as it stands outside every region.
+
+Scenario table (all optional)::
+
+    [motion_structure]
+    enabled = true
+    observers = ["A1"]        # robots whose lidar feeds the model (default: all with a lidar)
+    source = "lidar"          # or "truth": the simulator's people positions (no sensing errors)
+    period = 0.4              # [s] between observation batches given to the model
+    horizon = 30.0            # [s] look-ahead for expected crossings
+    replan_crossings = 0.5    # expected crossings on a stretch that trigger a replan
+    risk_threshold = 0.3      # flag level for obstacle checkpoints
+    weight = 40.0             # density weight in the planner's cost
+    penalty = 30.0            # [1/m] cost per metre near a flagged virtual path
+    max_replans = 1
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MotionStructure", "attach_motion_structure"]
+
+log = logging.getLogger(__name__)
+
+_KEYS = {"enabled", "observers", "source", "period", "horizon", "replan_crossings",
+         "risk_threshold", "weight", "penalty", "max_replans", "resolution"}
+
+
+@dataclass
+class MotionStructure:
+    run: Any
+    agent: Any
+    sensing: Any
+    map: Any
+    period: float
+    source: str
+    weight: float
+    penalty: float
+    max_replans: int
+    replans: dict = field(default_factory=dict)
+    reports: list = field(default_factory=list)
+    _next_t: float = 0.0
+    _batch: list = field(default_factory=list)
+    _acted: dict = field(default_factory=dict)
+    _who: Any = None
+
+    def __call__(self, run) -> None:
+        t = run.world.t
+        if self.source == "truth":
+            self._batch = run.world.observations()
+        if t + 1e-9 >= self._next_t:
+            self._next_t = t + self.period
+            batch = [o if o.t == t else type(o)(t, o.position, o.size, o.kind, o.track_id, o.velocity)
+                     for o in self._batch]
+            self._batch = []
+            for rep in self.agent.observe(batch, t=t):
+                self._on_report(rep)
+        latest = self.agent.reports()
+        for rid, ctl in run.controllers.items():
+            if rid in run.started and rid in latest:
+                self.agent.progress(rid, ctl.vehicle.status().progress or 0.0)
+                rep = latest[rid]
+                if rep.replan and self.replans.get(rid, 0) < self.max_replans \
+                        and rep is not self._acted.get(rid):
+                    self._acted[rid] = rep
+                    self._replan(rep)
+
+    def _collect(self, batch) -> None:
+        # the newest scan's objects stand for the period (older scans would duplicate them)
+        self._batch = list(batch)
+
+    def _on_report(self, rep) -> None:
+        self.reports.append(rep)
+
+    def _replan(self, rep) -> None:
+        """The robot's controller asks for a new plan around the flagged stretches."""
+        rid = rep.robot
+        ctl = self.run.controllers[rid]
+        st = ctl.vehicle.status()
+        if st.state.value in ("arrived",):
+            return
+        from cpad.planning import GridAStar, plan_around
+
+        spec = self.run.scn.robot(rid)
+        start = (st.pose.x, st.pose.y)
+        goal = tuple(ctl.path.goal)
+        res = plan_around(self.map, start, goal, density=self.agent.model.uncertainty,
+                          weight=self.weight, footprint=spec.radius, obstacles=rep.obstacles,
+                          penalty=self.penalty, planner=GridAStar(spec.radius + 0.1), seed=0)
+        if not res:
+            log.warning("replan of %s failed: %s", rid, res.status)
+            return
+        import cpad
+
+        path = res.path
+        if spec.kind == "bicycle":
+            path = path.rounded(spec.min_turning_radius)
+        old_cost = self._path_cost(ctl.path, st.progress or 0.0, rep)
+        self._who = rid
+        new_cost = self._path_cost(path, 0.0)
+        log.info("%s: replan candidate %.1f s against %.1f s on the current path", rid,
+                 new_cost, old_cost)
+        if new_cost >= old_cost:
+            return  # the new plan is not expected to be better: keep the checkpoint instead
+        self.replans[rid] = self.replans.get(rid, 0) + 1
+        ctl.replan(path)
+        self.agent.watch(rid, path)
+        self.run.arbiter.events.append(
+            cpad.runtime.RuntimeEvent(self.run.world.t, rid, "replan_request",
+                                      detail=f"{len(rep.stretches)} flagged stretch(es)"))
+
+    def _path_cost(self, path, s0: float, rep=None) -> float:
+        """Expected time to the goal on ``path`` from arc length ``s0``: the length left at
+        nominal speed, plus for each stretch the agent flags ahead, its expected crossings
+        within the horizon times the wait one crossing costs (the person crossing the band of
+        the region, the arbiter's obstacle clearance, and the robot driving through)."""
+        spec = self.run.scn.robot(rep.robot if rep is not None else self._who)
+        if rep is None:  # assess a candidate path under a temporary name
+            rep = self.agent.watch("__candidate__", path)
+            self.agent.unwatch("__candidate__")
+        t = max(path.length - s0, 0.0) / spec.speed
+        clearance = self.run.arbiter.obstacle_clearance
+        for st in rep.stretches:
+            if st.interval.hi < s0:
+                continue
+            band = 2.0 * (max((o.radius for o in st.obstacles), default=0.5) + spec.radius
+                          + self.run.scn.margin)
+            v_obs = max((o.speed for o in st.obstacles), default=1.3)
+            wait = band / v_obs + clearance + (st.interval.length + band) / spec.speed
+            t += st.expected_crossings * wait
+        return t
+
+
+def attach_motion_structure(run, options: dict | None = None) -> MotionStructure:
+    """Wire sensing, the map-watching agent and replanning into ``run`` (a sim2d Run)."""
+    from motion_structure import MapWatchingAgent, VirtualPathModel
+
+    from .maps import KnownMap
+    from .scenario import ScenarioError
+    from .sensing import Sensing
+
+    opts = dict(run.scn.motion_structure)
+    opts.update(options or {})
+    unknown = set(opts) - _KEYS
+    if unknown:
+        raise ScenarioError(f"{run.scn.path}: motion_structure.{sorted(unknown)[0]}: unknown key "
+                            f"(expected one of: {', '.join(sorted(_KEYS))})")
+    source = opts.get("source", "lidar")
+    observers = opts.get("observers") or [r.id for r in run.scn.robots if r.lidar]
+    x0, y0, x1, y1 = run.scn.bounds
+    agent = MapWatchingAgent(VirtualPathModel(bounds=(x0, y0, x1, y1)),
+                             horizon=float(opts.get("horizon", 30.0)),
+                             replan_crossings=float(opts.get("replan_crossings", 0.5)),
+                             risk_threshold=float(opts.get("risk_threshold", 0.3)),
+                             assess_every=5)
+    ms = MotionStructure(run, agent, None, KnownMap(run.scn, float(opts.get("resolution", 0.2))),
+                         float(opts.get("period", 0.4)), source, float(opts.get("weight", 40.0)),
+                         float(opts.get("penalty", 30.0)), int(opts.get("max_replans", 1)))
+    if source == "lidar":
+        sensing = Sensing.attach(run, robots=observers)
+        sensing.listen(ms._collect)
+        ms.sensing = sensing
+    elif source != "truth":
+        raise ScenarioError(f"{run.scn.path}: motion_structure.source: must be lidar or truth "
+                            f"(got {source!r})")
+    for r in run.scn.robots:
+        agent.watch(r.id, run.coord.paths[r.id])
+    run.hooks.append(ms)
+    run.motion = ms
+    return ms
