@@ -78,6 +78,10 @@ class MissionController:
         self._paused_until = max(self._paused_until, t + duration)
         self.vehicle.emergency_stop()
 
+    def paused(self, t: float) -> bool:
+        """Whether a pause (see :meth:`pause`) holds the robot at time ``t``."""
+        return t < self._paused_until
+
     def replan(self, path: Path | Any) -> None:
         self._pending = path if isinstance(path, Path) else Path(path, name=f"replan[{self.robot!r}]")
 

@@ -422,6 +422,43 @@ class Arbiter:
                 return True
         return False
 
+    # -- grants held elsewhere (a transport's leases, a restarted arbiter) -------------------
+    def revoke(self, robot: RobotId, section: int) -> None:
+        """Take back a section granted to ``robot`` that it has not entered: its regions that
+        the robot is not inside are released (a lease that expired before the hold point)."""
+        r = self._robots[robot]
+        r.granted.discard(section)
+        sec = next((x for x in self._sections[robot] if x.id == section), None)
+        if sec is None:
+            raise KeyError(f"robot {robot!r} has no section {section}")
+        for rid in sec.regions:
+            if rid in r.owned and not self.inside(robot, rid):
+                self._release(robot, rid)
+
+    def restore(self, robot: RobotId, s: float, sections=()) -> None:
+        """Re-install what a robot reports holding after the arbiter restarted: its progress
+        ``s`` [m] and the sections it was granted (their regions become its own again)."""
+        r = self._robots[robot]
+        r.s = min(max(float(s), 0.0), r.length)
+        secs = self._sections[robot]
+        while r.next_sec < len(secs) and r.s >= secs[r.next_sec].span.hi - _EPS \
+                and secs[r.next_sec].span.hi < r.length - _EPS:
+            r.next_sec += 1
+        for sid in sections:
+            sec = next((x for x in secs if x.id == sid), None)
+            if sec is None:
+                raise KeyError(f"robot {robot!r} has no section {sid}")
+            r.granted.add(sid)
+            for rid in sec.regions:
+                if r.s < self._iv[(rid, robot)][1] - _EPS or self._iv[(rid, robot)][1] >= r.length - _EPS:
+                    self._take(robot, rid)
+
+    def block_path(self, robot: RobotId) -> None:
+        """Treat every region on ``robot``'s path as occupied by it (a robot whose state is
+        unknown after a restart: it may be anywhere on its path)."""
+        for reg in self.coord.regions_of(robot):
+            self._take(robot, reg.id)
+
     # -- replanning ------------------------------------------------------------------------
     def replace_path(self, robot: RobotId, path) -> None:
         """Swap ``robot``'s path (it must be outside every region) and update incrementally."""
