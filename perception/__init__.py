@@ -19,21 +19,22 @@ Names map to ``"module:Object"`` strings, merged with the entry-point group
 
 from __future__ import annotations
 
-import importlib
-from importlib.metadata import entry_points
 from typing import Any, Iterator, Protocol, runtime_checkable
 
 from cpad import Observation
-from cpad._deps import MissingDependency
+from cpad.plugins import PluginRegistry
 
 __all__ = ["ObservationSource", "available", "open_source", "register", "UnknownSource"]
 
-_BUILTIN: dict[str, tuple[str, str]] = {
+class UnknownSource(KeyError):
+    """No observation source of that name."""
+
+
+_REGISTRY = PluginRegistry("observation source", "cpad.perception", {
     # name: ("module:Object", extra)
     "camera": ("perception.pipeline:VideoSource", "vision"),
     "mcap": ("perception.mcap_io:McapSource", "log"),
-}
-_extra: dict[str, tuple[str, str]] = {}
+}, unknown=UnknownSource)
 
 
 @runtime_checkable
@@ -45,28 +46,14 @@ class ObservationSource(Protocol):
     def close(self) -> None: ...
 
 
-class UnknownSource(KeyError):
-    """No observation source of that name."""
-
-
-def _table() -> dict[str, tuple[str, str]]:
-    table = dict(_BUILTIN)
-    for ep in entry_points(group="cpad.perception"):
-        table.setdefault(ep.name, (ep.value, "?"))
-    table.update(_extra)
-    return table
-
-
 def available() -> list[str]:
     """Names of every known observation source (built in, registered, or entry points)."""
-    return sorted(_table())
+    return _REGISTRY.available()
 
 
 def register(name: str, target: str, extra: str = "?") -> None:
     """Register ``"module:Object"`` under ``name`` (overrides a built-in of the same name)."""
-    if ":" not in target:
-        raise ValueError(f"source target must be 'module:Object', got {target!r}")
-    _extra[name] = (target, extra)
+    _REGISTRY.register(name, target, extra)
 
 
 def open_source(name: str, **kwargs: Any) -> ObservationSource:
@@ -77,21 +64,4 @@ def open_source(name: str, **kwargs: Any) -> ObservationSource:
     ...
     perception.UnknownSource: "unknown observation source 'nope'; available: camera, mcap"
     """
-    table = _table()
-    if name not in table:
-        raise UnknownSource(f"unknown observation source {name!r}; available: "
-                            f"{', '.join(sorted(table))}")
-    target, extra = table[name]
-    module, _, obj = target.partition(":")
-    try:
-        mod = importlib.import_module(module)
-    except MissingDependency:
-        raise
-    except ImportError as e:
-        raise MissingDependency(f"observation source {name!r} ({target}) could not be imported: "
-                                f"{e}; pip install 'cpad[{extra}]'") from e
-    try:
-        factory = getattr(mod, obj)
-    except AttributeError as e:
-        raise UnknownSource(f"observation source {name!r}: {module} has no {obj!r}") from e
-    return factory(**kwargs)
+    return _REGISTRY.open(name, **kwargs)
