@@ -444,13 +444,7 @@ class ArbiterService:
             self._revoke(r, sid, "lease dropped" if dropped else "offer not acknowledged")
 
     def _revoke(self, r: RobotId, sid: int, why: str) -> None:
-        # Uses the arbiter's internals: Arbiter has no public "un-grant" (see docs/fleet.md).
-        arb = self.arbiter
-        st = arb.state(r)
-        st.granted.discard(sid)
-        for rid in self.coord.section(sid).regions:
-            if rid in st.owned and not arb.inside(r, rid):
-                arb._release(r, rid)
+        self.arbiter.revoke(r, sid)
         del self._grants[(r, sid)]
         log.info("section %d of %s returned: %s", sid, r, why)
 
@@ -467,34 +461,32 @@ class ArbiterService:
     # -- recovery after a restart ----------------------------------------------------------
     def _restore(self, r: RobotId, report: RobotReport, held: list) -> None:
         arb = self.arbiter
-        arb.report(report)   # progress: releases whatever a fresh arbiter assumed it left
-        st = arb.state(r)
+        arb.report(report)   # progress and mode: releases whatever a fresh arbiter assumed it left
+        mine = {sec.id for sec in self.coord.sections_of(r)}
+        sids = []
         for h in held:
             sid = h["sid"]
-            try:
-                sec = self.coord.section(sid)
-            except KeyError:
-                log.warning("%s holds unknown section %r: ignored", r, sid)
+            if sid not in mine:
+                known = any(sid == sec.id for secs in self.coord.sections.values()
+                            for sec in secs)
+                log.warning("%s holds %s section %r: ignored", r,
+                            "another robot's" if known else "unknown", sid)
                 continue
-            if sec not in self.coord.sections_of(r):
-                log.warning("%s claims section %d of another robot: ignored", r, sid)
-                continue
-            st.granted.add(sid)
-            for rid in sec.regions:
+            for rid in self.coord.section(sid).regions:
                 others = arb.owner.get(rid, set()) - {r}
                 if others and not self.coord.convoy(r, next(iter(others))):
                     log.error("region %d claimed by %s and %s after restart", rid, r, others)
-                arb._take(r, rid)
+            sids.append(sid)
             self._grants[(r, sid)] = Grant(r, sid, h["gid"], self.t, confirmed=True,
                                            lease_until=self.t + self.lease)
+        arb.restore(r, report.s, sids)
 
     def _finish_recovery(self, missing: Sequence[RobotId]) -> None:
         arb = self.arbiter
         for r in missing:
             # We do not know where it is: it blocks every region on its path.
             arb.report(RobotReport(r, arb.state(r).s, 0.0, RobotMode.FAILED, self.t))
-            for reg in self.coord.regions_of(r):
-                arb._take(r, reg.id)
+            arb.block_path(r)
             log.warning("%s did not report after the arbiter started: failed, blocking its "
                         "path", r)
         # Anything granted by construction (starts in regions) is offered afresh.
@@ -820,7 +812,7 @@ class VehicleNode:
     def _status(self, step: int, phase: str, ok: bool, why: str = "") -> bytes:
         st = self.vehicle.status()
         stats = self.ctl.stats
-        busy = (not self.started) or self.ctl.t < self.ctl.mission._paused_until
+        busy = (not self.started) or self.ctl.mission.paused(self.ctl.t)
         return encode("vstatus", robot=str(self.robot), step=step, phase=phase, ok=ok, why=why,
                       x=st.pose.x, y=st.pose.y, s=self.vehicle.progress, speed=st.speed,
                       state=st.state.value, busy=busy, held=sorted(self.ctl.held),
