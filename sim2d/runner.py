@@ -143,7 +143,21 @@ class Run:
         self.coord = coordination if coordination is not None else build_coordination(scn)
         self.arbiter = Arbiter(self.coord, policy=policy or scn.policy,
                                report_timeout=max(1.0, 10 * scn.dt))
-        vehicles = vehicles or {}
+        vehicles = dict(vehicles or {})
+        self.external: dict = {}  # robots driven through a driver; the world mirrors them
+        for r in scn.robots:
+            if r.driver != "sim" and r.id not in vehicles:
+                import vehicles as drivers
+
+                try:
+                    vehicles[r.id] = drivers.open(r.driver, **r.driver_options)
+                except Exception as e:  # a driver that cannot open names the robot
+                    raise RuntimeError(f"{scn.path}: robots[{r.id!r}].vehicle: driver "
+                                       f"{r.driver!r} failed to open: {e}") from e
+        for rid, veh in vehicles.items():
+            if veh is not self.world.robot(rid):
+                self.external[rid] = veh
+        self.realtime = any(getattr(v.capabilities, "realtime", False) for v in self.external.values())
         self.controllers = {
             r.id: MissionController(r.id, vehicles.get(r.id) or self.world.robot(r.id),
                                     self.arbiter, speed=r.speed)
@@ -197,6 +211,8 @@ class Run:
             self.controllers[rid].apply(t, decisions[rid])
         for hook in self.hooks:
             hook(self)
+        for rid, veh in self.external.items():
+            self.world.robot(rid).mirror(veh.pose(), veh.speed())
         self.monitor.observe(t, self.arbiter)
         moved = len(self.started) < len(self.controllers)
         for rid, ctl in self.controllers.items():
@@ -209,6 +225,14 @@ class Run:
         elif t - self.last_progress_t > self.scn.deadlock_timeout and not self.done():
             self.deadlock = True
         self.world.step()
+
+    def close(self) -> None:
+        """Close the drivers of externally driven robots (leaves them stopped)."""
+        for veh in self.external.values():
+            try:
+                veh.close()
+            except Exception:  # noqa: BLE001 - closing must not hide the run's outcome
+                log.exception("closing a vehicle driver failed")
 
     def result(self) -> dict:
         stats = {r: c.stats for r, c in self.controllers.items()}
@@ -280,6 +304,10 @@ def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = 
     next_tick = 0.0
     try:
         while run.world.t < scn.duration and not run.done() and not run.deadlock:
+            if run.realtime:  # a real or emulated vehicle in the loop: sim time is wall time
+                lag = run.world.t - (time.perf_counter() - t0)
+                if lag > 0:
+                    time.sleep(lag)
             run.step()
             if rec is not None:
                 rec.record(run.world)
@@ -297,6 +325,7 @@ def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = 
                 rec.write_event(e)
             rec.write_summary({k: v for k, v in result.items() if k != "events"})
     finally:
+        run.close()
         if rec is not None:
             rec.close()
     return RunOutcome(result, run.coord, frames, run.world.static(), wall)

@@ -298,6 +298,12 @@ def parse_scenario(data: Mapping[str, Any], *, path: str | pathlib.Path | None =
         spec.max_yaw_rate = c.num(v, vk, "max_yaw_rate", 1.5, positive=True)
         spec.driver = c.string(v, vk, "driver", "sim")
         spec.driver_options = {k: v[k] for k in ("url", "channel", "dbc") if k in v}
+        if spec.driver != "sim":
+            import vehicles as drivers
+
+            if spec.driver not in drivers.available():
+                c.fail(f"{vk}.driver", f"unknown vehicle driver (available: "
+                       f"{', '.join(drivers.available())})", spec.driver)
         if "options" in v:
             c.table(v["options"], f"{vk}.options", v["options"])  # free-form, but a table
             spec.driver_options.update(v["options"])

@@ -176,6 +176,19 @@ class SimVehicle:
         """Distance from the path at the last step [m]."""
         return 0.0 if self._follower is None else self._follower.lateral_error
 
+    def mirror(self, pose: Pose, speed: float = 0.0) -> None:
+        """Place the body at ``pose``: the robot is driven elsewhere (a real or emulated vehicle
+        through its driver) and the world only mirrors it, so that contacts, lidars and pictures
+        see it where it is. The next steps keep it there until mirrored again."""
+        self._x, self._y, self._yaw = float(pose.x), float(pose.y), float(pose.yaw)
+        self._body.position = (self._x, self._y)
+        self._body.angle = self._yaw
+        self._v, self._w = float(speed), 0.0
+        self._cmd = (0.0, 0.0)
+        self._body.velocity = (0.0, 0.0)
+        self._body.angular_velocity = 0.0
+        self._state = _S.IDLE
+
     def fail(self, reason: str = "injected fault") -> None:
         """Simulate a failure: the vehicle stops at once and reports FAULT with ``reason``."""
         self._fault = reason
