@@ -54,14 +54,16 @@ import numpy as np
 from .builder import Coordination
 from .geometry import Path
 from .mission import MissionController
-from .runtime import Arbiter, Decision, RobotMode, RobotReport
+from .runtime import Arbiter, Decision, ObstacleState, RobotMode, RobotReport
 from .transport import Subscription, Transport
 from .types import Observation, ObstaclePath, RobotId
+from .vehicle import Pose, VehicleCapabilities, VehicleState, VehicleStatus
 
 __all__ = [
     "SCHEMA_VERSION", "MessageError", "encode", "decode", "FleetKeys", "ArbiterService",
     "RemoteController", "VehicleNode", "LossyTransport", "FleetBus", "Grant",
-    "fleet_access_control",
+    "fleet_access_control", "VehicleProxy", "apply_command", "status_to_dict",
+    "status_from_dict", "encode_obstacles", "decode_obstacles",
 ]
 
 log = logging.getLogger(__name__)
@@ -142,6 +144,139 @@ def decode(payload: bytes, *expected: str) -> dict[str, Any]:
         if isinstance(val, float) and not math.isfinite(val):
             raise MessageError(f"{kind}.{name} = {val!r} must be finite")
     return msg
+
+
+def _finite(where: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise MessageError(f"{where} = {v!r} must be a finite number")
+    return float(v)
+
+
+def encode_obstacles(states: Mapping[str, Sequence[ObstacleState]]) -> dict[str, list]:
+    """Moving obstacles per virtual path as JSON: ``{path id: [[s, speed], ...]}`` (the
+    ``obstacles`` field of a ``decide`` message)."""
+    return {str(k): [[None if st.s is None else float(st.s), float(st.speed)] for st in v]
+            for k, v in states.items()}
+
+
+def decode_obstacles(d: Any) -> dict[str, list[ObstacleState]] | None:
+    """The inverse of :func:`encode_obstacles`; None stays None ("keep the last states")."""
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise MessageError(f"decide.obstacles must be an object, got {type(d).__name__}")
+    out = {}
+    for k, items in d.items():
+        if not isinstance(items, list):
+            raise MessageError(f"decide.obstacles[{k!r}] must be a list")
+        states = []
+        for n, it in enumerate(items):
+            if not (isinstance(it, list) and len(it) == 2):
+                raise MessageError(f"decide.obstacles[{k!r}][{n}] = {it!r} must be [s, speed]")
+            s = None if it[0] is None else _finite(f"decide.obstacles[{k!r}][{n}].s", it[0])
+            states.append(ObstacleState(s, _finite(f"decide.obstacles[{k!r}][{n}].speed", it[1])))
+        out[k] = states
+    return out
+
+
+def status_to_dict(st: VehicleStatus) -> dict[str, Any]:
+    """A :class:`~cpad.vehicle.VehicleStatus` as JSON (floats round-trip exactly)."""
+    return {"state": st.state.value, "x": float(st.pose.x), "y": float(st.pose.y),
+            "yaw": float(st.pose.yaw), "speed": float(st.speed),
+            "progress": None if st.progress is None else float(st.progress), "t": float(st.t),
+            "fault": st.fault}
+
+
+def status_from_dict(d: Any) -> VehicleStatus:
+    """The inverse of :func:`status_to_dict`; raises :class:`MessageError` naming the field."""
+    if not isinstance(d, dict):
+        raise MessageError(f"status must be an object, got {type(d).__name__}")
+    try:
+        state = VehicleState(d.get("state"))
+    except ValueError:
+        raise MessageError(f"status.state = {d.get('state')!r} is not a vehicle state") from None
+    p = d.get("progress")
+    return VehicleStatus(state, Pose(*(_finite(f"status.{k}", d.get(k)) for k in ("x", "y", "yaw"))),
+                         _finite("status.speed", d.get("speed")),
+                         None if p is None else _finite("status.progress", p),
+                         _finite("status.t", d.get("t")), str(d.get("fault", "")))
+
+
+class VehicleProxy:
+    """A :class:`~cpad.vehicle.Vehicle` standing in for one that lives in another process
+    (the simulated world): :meth:`status` is what the world last sent (:meth:`update`), and
+    the commands are queued (:meth:`take_commands`) for the world to apply with
+    :func:`apply_command` before it steps."""
+
+    def __init__(self, name: str, capabilities: VehicleCapabilities | None = None):
+        self.name = name
+        self.capabilities = capabilities or VehicleCapabilities(kind="proxy")
+        self._status = VehicleStatus(VehicleState.IDLE, Pose(0.0, 0.0, 0.0), 0.0, None, 0.0)
+        self._commands: list[dict[str, Any]] = []
+
+    def update(self, status: VehicleStatus) -> None:
+        self._status = status
+
+    def take_commands(self) -> list[dict[str, Any]]:
+        out, self._commands = self._commands, []
+        return out
+
+    @property
+    def progress(self) -> float:
+        return self._status.progress if self._status.progress is not None else 0.0
+
+    # -- Vehicle protocol ------------------------------------------------------------------
+    def pose(self) -> Pose:
+        return self._status.pose
+
+    def speed(self) -> float:
+        return self._status.speed
+
+    def status(self) -> VehicleStatus:
+        return self._status
+
+    def follow(self, path: Path, speed: float | None = None) -> None:
+        pts = path.to_list() if isinstance(path, Path) else [list(map(float, p)) for p in path]
+        self._commands.append({"op": "follow", "path": pts,
+                               "speed": None if speed is None else float(speed)})
+
+    def hold(self, s: float | None = None) -> None:
+        self._commands.append({"op": "hold", "s": None if s is None else float(s)})
+
+    def resume(self) -> None:
+        self._commands.append({"op": "resume"})
+
+    def emergency_stop(self) -> None:
+        self._commands.append({"op": "emergency_stop"})
+
+    def close(self) -> None:
+        self._commands.append({"op": "close"})
+
+
+def apply_command(vehicle: Any, cmd: Any) -> None:
+    """Apply one command of :class:`VehicleProxy` to the real ``vehicle``; a malformed
+    command raises :class:`MessageError` naming it (nothing is applied)."""
+    if not isinstance(cmd, dict):
+        raise MessageError(f"command must be an object, got {cmd!r}")
+    op = cmd.get("op")
+    if op == "follow":
+        pts = cmd.get("path")
+        if not (isinstance(pts, list) and len(pts) >= 2):
+            raise MessageError("follow.path must be a list of 2+ points")
+        speed = cmd.get("speed")
+        path = Path([[_finite("follow.path", x) for x in p] for p in pts], name="follow.path")
+        vehicle.follow(path, None if speed is None else _finite("follow.speed", speed))
+    elif op == "hold":
+        s = cmd.get("s")
+        vehicle.hold(None if s is None else _finite("hold.s", s))
+    elif op == "resume":
+        vehicle.resume()
+    elif op == "emergency_stop":
+        vehicle.emergency_stop()
+    elif op == "close":
+        vehicle.close()
+    else:
+        raise MessageError(f"unknown command {op!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -385,7 +520,11 @@ class ArbiterService:
             if self._decided_step is not None and step < self._decided_step:
                 return self._drop("out_of_order", f"decide step {step} after "
                                   f"{self._decided_step}")
-            events = self.tick(float(msg["t"]))
+            try:
+                obstacles = decode_obstacles(msg.get("obstacles"))
+            except MessageError as e:
+                return self._drop("malformed", f"{key}: {e}", refuse=True)
+            events = self.tick(float(msg["t"]), obstacles)
             self._decided_step = step
             # The step number goes into later decisions so controllers know they are current.
             self._decided_cache = self._decided(step, events)
@@ -395,9 +534,11 @@ class ArbiterService:
         return encode("decided", step=step, epoch=self.epoch, recovering=self.recovering,
                       events=events)
 
-    def tick(self, t: float) -> list[dict]:
-        """Feed buffered reports (robot order) and decide at time ``t`` [s]; return the
-        arbiter events since the last tick, as dicts."""
+    def tick(self, t: float, obstacles: Mapping[str, Sequence[ObstacleState]] | None = None
+             ) -> list[dict]:
+        """Feed buffered reports (robot order) and decide at time ``t`` [s] with the moving
+        obstacles' states per virtual path (None: keep the last ones); return the arbiter
+        events since the last tick, as dicts."""
         with self._lock:
             self.t = t
             arb = self.arbiter
@@ -419,7 +560,7 @@ class ArbiterService:
                 if not missing or t - self._recover_t0 > self.report_timeout:
                     self._finish_recovery(missing)
             if not self.recovering:
-                self._decisions = arb.update(t)
+                self._decisions = arb.update(t, obstacles=obstacles)
                 self._sync_grants(t)
             events = [e.to_dict() for e in arb.events[self._events_out:]]
             self._events_out = len(arb.events)
@@ -719,29 +860,45 @@ class RemoteController:
 
 
 class VehicleNode:
-    """A vehicle process in a lockstep fleet: a kinematic vehicle and its
-    :class:`RemoteController`, driven by the clock's ``tick`` requests.
+    """A vehicle process in a lockstep fleet: its vehicle and its :class:`RemoteController`,
+    driven by the clock's ``tick`` requests.
 
-    Each step the clock asks ``phase="report"`` (advance by ``dt`` if the last step was applied,
-    start after the start delay, pauses, report to the arbiter) and, after the arbiter decided,
-    ``phase="apply"`` (fetch the decision, acknowledge grants, drive). Repeated ticks are
-    answered from a cache, so the clock may retry freely.
+    With a kinematic vehicle (the default) the node owns the vehicle's motion: each step the
+    clock asks ``phase="report"`` (advance by ``dt`` if the last step was applied, start after
+    the start delay, pauses, report to the arbiter) and, after the arbiter decided,
+    ``phase="apply"`` (fetch the decision, acknowledge grants, drive).
+
+    With ``proxy=True`` the vehicle lives in the world process (the sim2d world) and the node
+    drives a :class:`VehicleProxy`: every tick carries the vehicle's ``status`` from the world,
+    ``phase="start"`` starts the mission (after the start delay), and the replies carry the
+    ``commands`` the controller issued, which the world applies before it steps. Nothing moves
+    here and there are no pauses.
+
+    Repeated ticks are answered from a cache, so the clock may retry freely (a cached reply
+    carries the same commands: the clock applies them once per step and phase).
     """
 
     def __init__(self, robot: RobotId, coord: Coordination, transport: Transport, *,
                  fleet: str = "default", dt: float = 0.1, cruise: float | None = None,
                  delay: float = 0.0, pauses: Sequence[Sequence[float]] = (),
                  accel: float = 1.0, decel: float = 2.0, timeout: float = 0.2,
-                 attempts: int = 5, serve: bool = True):
-        from .kinematic import KinematicVehicle
-
+                 attempts: int = 5, serve: bool = True, proxy: bool = False):
         self.robot = robot
         self.coord = coord
         self.dt = dt
+        self.proxy = bool(proxy)
         v = float(cruise if cruise is not None else coord.speeds[robot])
-        self.vehicle = KinematicVehicle(coord.paths[robot], max_speed=max(coord.speeds[robot], v),
-                                        max_accel=accel, max_decel=decel, name=str(robot))
-        self.vehicle.set_speed(v)
+        if self.proxy:
+            if pauses:
+                raise ValueError(f"{robot}: pauses are not supported with a world proxy")
+            self.vehicle: Any = VehicleProxy(str(robot))
+        else:
+            from .kinematic import KinematicVehicle
+
+            self.vehicle = KinematicVehicle(coord.paths[robot],
+                                            max_speed=max(coord.speeds[robot], v),
+                                            max_accel=accel, max_decel=decel, name=str(robot))
+            self.vehicle.set_speed(v)
         self.ctl = RemoteController(robot, self.vehicle, coord, transport, fleet=fleet, speed=v,
                                     timeout=timeout, attempts=attempts)
         self.delay = float(delay)
@@ -759,6 +916,11 @@ class VehicleNode:
     def handle(self, key: str, payload: bytes) -> bytes | None:
         try:
             msg = decode(payload, "tick")
+            status = None
+            if self.proxy and msg["phase"] != "ping":
+                if "status" not in msg:
+                    raise MessageError(f"tick.{msg['phase']} lacks the vehicle status")
+                status = status_from_dict(msg["status"])
         except MessageError as e:
             log.warning("%s: malformed tick dropped: %s", self.robot, e)
             return None
@@ -768,8 +930,12 @@ class VehicleNode:
                 return self._status(step, phase, True)
             if (step, phase) in self._cache:
                 return self._cache[(step, phase)]
+            if status is not None:
+                self.vehicle.update(status)
             try:
-                if phase == "report":
+                if phase == "start" and self.proxy:
+                    out = self._start(step, t)
+                elif phase == "report":
                     out = self._report(step, t)
                 elif phase == "apply":
                     out = self._apply(step, t)
@@ -782,17 +948,24 @@ class VehicleNode:
                 self._cache = {(step, phase): out}
             return out
 
-    def _report(self, step: int, t: float) -> bytes:
-        if self._applied is not None and self._stepped != self._applied:
-            if self.started:
-                self.vehicle.step(self.dt)
-            self._stepped = self._applied
+    def _start(self, step: int, t: float) -> bytes:
         if not self.started and t + 1e-9 >= self.delay:
             self.ctl.start()
             self.started = True
-        while self._pause_idx < len(self.pauses) and self.pauses[self._pause_idx][0] <= t:
-            self.ctl.mission.pause(t, self.pauses[self._pause_idx][1])
-            self._pause_idx += 1
+        return self._status(step, "start", True)
+
+    def _report(self, step: int, t: float) -> bytes:
+        if not self.proxy:
+            if self._applied is not None and self._stepped != self._applied:
+                if self.started:
+                    self.vehicle.step(self.dt)
+                self._stepped = self._applied
+            if not self.started and t + 1e-9 >= self.delay:
+                self.ctl.start()
+                self.started = True
+            while self._pause_idx < len(self.pauses) and self.pauses[self._pause_idx][0] <= t:
+                self.ctl.mission.pause(t, self.pauses[self._pause_idx][1])
+                self._pause_idx += 1
         if self._reported != step:
             self.ctl.report(t)
             self._reported = step
@@ -813,13 +986,18 @@ class VehicleNode:
         st = self.vehicle.status()
         stats = self.ctl.stats
         busy = (not self.started) or self.ctl.mission.paused(self.ctl.t)
+        extra: dict[str, Any] = {}
+        if self.proxy and ok and phase != "ping":
+            extra["commands"] = self.vehicle.take_commands()
         return encode("vstatus", robot=str(self.robot), step=step, phase=phase, ok=ok, why=why,
                       x=st.pose.x, y=st.pose.y, s=self.vehicle.progress, speed=st.speed,
                       state=st.state.value, busy=busy, held=sorted(self.ctl.held),
                       waiting_time=stats.waiting_time, checkpoints_held=stats.checkpoints_held,
                       arrival_time=stats.arrival_time, replans=stats.replans,
+                      held_at=[[float(ht), sec, why_] for ht, sec, why_ in stats.held_at],
+                      started=self.started,
                       reason=(self.ctl.decision or {}).get("reason", ""),
-                      replan=bool((self.ctl.decision or {}).get("replan", False)))
+                      replan=bool((self.ctl.decision or {}).get("replan", False)), **extra)
 
     def close(self) -> None:
         if self._sub is not None:
@@ -1076,7 +1254,7 @@ def _node_main(argv: Sequence[str] | None = None) -> int:
                            cruise=rp.get("cruise"), delay=rp.get("delay", 0.0),
                            pauses=rp.get("pauses", ()), accel=plan.get("accel", 1.0),
                            decel=plan.get("decel", 2.0), timeout=plan.get("timeout", 0.2),
-                           attempts=plan.get("attempts", 5))
+                           attempts=plan.get("attempts", 5), proxy=plan.get("proxy", False))
     try:
         while not stop.wait(0.2):
             pass

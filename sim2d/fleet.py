@@ -35,13 +35,15 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from cpad.builder import Coordination
-from cpad.executor import Contact, Executor, RunResult
+from cpad.executor import Contact, Executor, RegionMonitor, RunResult
 from cpad.fleet import (ArbiterService, FleetKeys, LossyTransport, MessageError, VehicleNode,
-                        decode, encode, fleet_access_control)
+                        apply_command, decode, encode, encode_obstacles, fleet_access_control,
+                        status_to_dict)
 from cpad.transport import InProcessTransport
 from cpad.types import RobotId
 
-__all__ = ["run_fleet", "FleetResult", "discrete_outcome", "main", "free_port"]
+__all__ = ["run_fleet", "FleetResult", "discrete_outcome", "main", "free_port",
+           "run_world_fleet", "world_outcome", "compare_outcomes", "obstacle_states"]
 
 log = logging.getLogger(__name__)
 
@@ -120,7 +122,8 @@ class _Hub:
         rp = self.plan["robots"][str(r)]
         return dict(dt=self.plan["dt"], cruise=rp["cruise"], delay=rp["delay"],
                     pauses=rp["pauses"], accel=self.plan["accel"], decel=self.plan["decel"],
-                    timeout=self.plan["timeout"], attempts=self.plan["attempts"])
+                    timeout=self.plan["timeout"], attempts=self.plan["attempts"],
+                    proxy=self.plan.get("proxy", False))
 
     def _lossy(self, tr: Any, seed: int) -> Any:
         if any(self.fault.values()):
@@ -330,11 +333,15 @@ class _Clock:
             time.sleep(0.05)
         raise TimeoutError(f"fleet nodes not answering after 60 s: {sorted(map(str, pending))}")
 
-    def _phase(self, step: int, t: float, phase: str) -> dict[RobotId, dict]:
-        """Tick every live vehicle until each answered ok; vehicles silent for
-        ``vehicle_timeout`` are dead. Returns the not-ok answers that name a stale decision."""
-        payload = encode("tick", step=step, t=t, phase=phase)
-        todo = [r for r in self.robots if r not in self.dead]
+    def _phase(self, step: int, t: float, phase: str,
+               payloads: Mapping[RobotId, bytes] | None = None) -> dict[RobotId, dict]:
+        """Tick every live vehicle (those of ``payloads``, each with its own tick, when given)
+        until each answered ok; vehicles silent for ``vehicle_timeout`` are dead. Returns the
+        not-ok answers that name a stale decision."""
+        payload: Any = encode("tick", step=step, t=t, phase=phase) if payloads is None \
+            else payloads
+        todo = [r for r in (self.robots if payloads is None else payloads)
+                if r not in self.dead]
         started = time.monotonic()
         last_ok = {r: started for r in todo}
         stale: dict[RobotId, dict] = {}
@@ -358,6 +365,7 @@ class _Clock:
                     last_ok[r] = time.monotonic()
                     self.status[r] = msg
                     if msg["ok"]:
+                        self._on_ok(r, msg)
                         continue
                     if phase == "apply" and msg.get("why", "").startswith("decision of step"):
                         stale[r] = msg
@@ -368,15 +376,27 @@ class _Clock:
                 if not self.hub.alive(name) or time.monotonic() - last_ok[r] > limit:
                     log.warning("clock: vehicle %s is dead (step %d)", r, step)
                     self.dead.append(r)
+                    self._on_dead(r)
                     continue
                 nxt.append(r)
             todo = nxt
         return stale
 
-    def _tick_all(self, todo: list, payload: bytes, first: bool) -> list[tuple]:
-        """One wildcard query reaching every vehicle when the transport can (Zenoh), else one
-        request per vehicle on a thread pool; missing answers come back as None."""
+    def _on_ok(self, r: RobotId, msg: dict) -> None:
+        """A vehicle's first ok answer of a step and phase (the world applies its commands)."""
+
+    def _on_dead(self, r: RobotId) -> None:
+        """A vehicle was declared dead."""
+
+    def _tick_all(self, todo: list, payload: bytes | Mapping[RobotId, bytes],
+                  first: bool) -> list[tuple]:
+        """One wildcard query reaching every vehicle when the transport can (Zenoh) and all get
+        the same tick, else one request per vehicle on a thread pool; missing answers come back
+        as None."""
         tr = self.hub.transport
+        if not isinstance(payload, bytes):
+            return list(self.pool.map(lambda r: (r, self._ask(self.keys.tick(r), payload[r])),
+                                      todo))
         if first and hasattr(tr, "request_all"):
             by_key = {self.keys.tick(r): r for r in todo}
             got: dict = {}
@@ -390,8 +410,9 @@ class _Clock:
             return [(r, got.get(r)) for r in todo]
         return list(self.pool.map(lambda r: (r, self._ask(self.keys.tick(r), payload)), todo))
 
-    def _decide(self, step: int, t: float) -> list[dict]:
-        payload = encode("decide", step=step, t=t)
+    def _decide(self, step: int, t: float, obstacles: dict | None = None) -> list[dict]:
+        extra = {} if obstacles is None else {"obstacles": obstacles}
+        payload = encode("decide", step=step, t=t, **extra)
         t0 = time.monotonic()
         while True:
             if time.monotonic() > self.wall_deadline:
@@ -515,6 +536,266 @@ class _Clock:
 
 class _WallTimeout(Exception):
     pass
+
+
+# ---------------------------------------------------------------------------------------------
+# the simulated world as the fleet's world
+# ---------------------------------------------------------------------------------------------
+
+def obstacle_states(world: Any, virtual_paths: Mapping[str, Any]) -> dict[str, list]:
+    """Where the world's people stand on the virtual paths, as
+    :class:`cpad.runtime.ObstacleState` lists (the rule of ``sim2d.runner.Run.obstacle_states``:
+    a person within the path's radius plus its own is on it, at its projection, with its
+    velocity along the path)."""
+    from cpad.runtime import ObstacleState
+
+    out: dict[str, list] = {}
+    if not virtual_paths:
+        return out
+    people = world.people_states()
+    for oid, op in virtual_paths.items():
+        states = []
+        for p in people:
+            q = (p.x, p.y)
+            s = op.path.project(q)
+            foot = op.path.point_at(s)
+            if math.hypot(q[0] - foot[0], q[1] - foot[1]) <= op.radius + p.radius:
+                h = op.path.heading_at(s)
+                states.append(ObstacleState(s, p.vx * math.cos(h) + p.vy * math.sin(h)))
+        out[oid] = states
+    return out
+
+
+class _Reported:
+    """What :class:`cpad.executor.RegionMonitor` needs of an arbiter, from the progress the
+    vehicles reported this step (clamped like the arbiter clamps it)."""
+
+    def __init__(self, coord: Coordination):
+        self._regions = {r.id: r for r in coord.regions}
+        self.length = {r: p.length for r, p in coord.paths.items()}
+        self.s = {r: 0.0 for r in coord.paths}
+
+    def report(self, r: RobotId, s: float) -> None:
+        self.s[r] = min(max(s, self.s[r]), self.length[r])
+
+    def inside(self, robot: RobotId, rid: int) -> bool:
+        iv = self._regions[rid].interval(robot)
+        return iv.lo + 1e-9 < self.s[robot] < iv.hi - 1e-9
+
+
+class _WorldClock(_Clock):
+    """The world process: owns the pymunk world and steps it in lockstep with the fleet,
+    mirroring ``sim2d.runner.Run.step``: start (follow + first hold), report (the world's
+    vehicle status -> each vehicle process -> the arbiter), decide (with the people's states
+    on the virtual paths), apply (decisions -> commands back here -> the real vehicles),
+    then ``world.step()``."""
+
+    def __init__(self, hub: _Hub, scn: Any, world: Any, coord: Coordination, *,
+                 wall_timeout: float, vehicle_timeout: float, arbiter_timeout: float,
+                 request_timeout: float):
+        super().__init__(hub, None, scn.dt, scn.duration, wall_timeout, vehicle_timeout,
+                         arbiter_timeout, request_timeout, {}, [])
+        self.scn, self.world, self.wcoord = scn, world, coord
+        self.delay = {r.id: r.start_delay for r in scn.robots}
+        self.vp = dict(coord.obstacles)
+        self._applied: set = set()
+        self.bad_commands = 0
+
+    def _on_ok(self, r: RobotId, msg: dict) -> None:
+        key = (r, msg["step"], msg["phase"])
+        if key in self._applied:
+            return
+        self._applied.add(key)
+        veh = self.world.robot(r)
+        for cmd in msg.get("commands", ()):
+            try:
+                apply_command(veh, cmd)
+            except (MessageError, ValueError) as e:
+                self.bad_commands += 1
+                log.warning("world: command %r of %s refused: %s", cmd, r, e)
+
+    def _on_dead(self, r: RobotId) -> None:
+        # Its controller is gone: the vehicle's own watchdog stops it.
+        self.world.robot(r).emergency_stop()
+
+    def _ticks(self, step: int, t: float, phase: str, robots: Sequence[RobotId]) -> dict:
+        return {r: encode("tick", step=step, t=t, phase=phase,
+                          status=status_to_dict(self.world.robot(r).status()))
+                for r in robots if r not in self.dead}
+
+    def run_world(self) -> dict:
+        wall0 = time.monotonic()
+        self._wait_ready()
+        self.startup_time = time.monotonic() - wall0
+        wall0 = time.monotonic()
+        world, scn, robots = self.world, self.scn, self.robots
+        monitor = RegionMonitor(self.wcoord)
+        rep = _Reported(self.wcoord)
+        started: set = set()
+        events: list[dict] = []
+        last_s = {r: 0.0 for r in robots}
+        last_progress_t = 0.0
+        deadlock = timed_out = False
+        step = 0
+
+        def done() -> bool:
+            return all(r in self.status and self.status[r]["arrival_time"] is not None
+                       for r in robots)
+
+        try:
+            while world.t < scn.duration and not done() and not deadlock:
+                t = world.t
+                due = [r for r in robots if r not in started and t + 1e-9 >= self.delay[r]]
+                if due:
+                    self._phase(step, t, "start", self._ticks(step, t, "start", due))
+                    started.update(due)
+                self._phase(step, t, "report", self._ticks(step, t, "report", robots))
+                for r in robots:
+                    p = world.robot(r).status().progress if r in started else None
+                    rep.report(r, p if p is not None else 0.0)
+                obstacles = encode_obstacles(obstacle_states(world, self.vp))
+                while True:
+                    step_events = self._decide(step, t, obstacles)
+                    stale = self._phase(step, t, "apply", self._ticks(step, t, "apply", robots))
+                    if not stale:
+                        break
+                    log.info("clock: arbiter lost step %d; deciding again", step)
+                events.extend(step_events)
+                monitor.observe(t, rep)
+                moved = len(started) < len(robots)
+                for r in robots:
+                    s = world.robot(r).status().progress or 0.0
+                    if s > last_s[r] + 1e-3:
+                        last_s[r] = s
+                        moved = True
+                if moved:
+                    last_progress_t = t
+                elif t - last_progress_t > scn.deadlock_timeout and not done():
+                    deadlock = True
+                world.step()
+                step += 1
+        except _WallTimeout:
+            timed_out = True
+        finally:
+            self.pool.shutdown(wait=False)
+        return self._result(events, monitor, deadlock, timed_out, step,
+                            time.monotonic() - wall0)
+
+    def _result(self, arb_events: list, monitor: RegionMonitor, deadlock: bool,
+                timed_out: bool, steps: int, wall: float) -> dict:
+        """The shape of ``sim2d.runner.Run.result()``, plus what the network did."""
+        world, st = self.world, self.status
+        contacts = list(world.contacts)
+        events = [dict(e) for e in arb_events]
+        for c in contacts:
+            events.append({"t": round(c.t, 6), "robot": c.a, "kind": "contact",
+                           "other": c.b, "contact": c.kind,
+                           "where": [round(v, 3) for v in c.point]})
+        robots = {}
+        for r in self.robots:
+            m = st.get(r, {})
+            at = m.get("arrival_time")
+            if at is not None:
+                events.append({"t": round(at, 6), "robot": r, "kind": "arrive"})
+            robots[r] = {"arrived": at is not None,
+                         "arrival_time": None if at is None else round(at, 3),
+                         "waiting_time": round(m.get("waiting_time", 0.0), 3),
+                         "replans": m.get("replans", 0),
+                         "checkpoints_held": m.get("checkpoints_held", 0)}
+        events.sort(key=lambda e: (e["t"], str(e["robot"]), e["kind"]))
+        return {
+            "scenario": self.scn.name,
+            "seed": int(world.seed),
+            "sim_time": round(world.t, 6),
+            "collisions": len(contacts),
+            "collisions_by_kind": {k: sum(1 for c in contacts if c.kind == k)
+                                   for k in ("robot-robot", "robot-obstacle", "robot-person")},
+            "deadlock": bool(deadlock),
+            "robots": robots,
+            "entries": {str(k): v for k, v in sorted(monitor.entries.items())},
+            "held": {r: [[round(t, 3), sec, why] for t, sec, why in st.get(r, {}).get("held_at", [])]
+                     for r in self.robots},
+            "region_violations": monitor.violations,
+            "problems": [p.to_dict() for p in self.wcoord.problems],
+            "events": events,
+            "fleet": {"dead": list(self.dead), "steps": steps, "wall_time": wall,
+                      "startup_time": self.startup_time, "retries": self.retries,
+                      "bad_commands": self.bad_commands, "timed_out": timed_out},
+        }
+
+
+def run_world_fleet(scenario: Any, *, seed: int | None = None, procs: bool = True,
+                    loss: float = 0.0, delay: float = 0.0, duplicate: float = 0.0,
+                    auth: bool = True, fleet: str | None = None, wall_timeout: float = 120.0,
+                    vehicle_timeout: float = 3.0, arbiter_timeout: float = 30.0,
+                    lease: float = 2.0, request_timeout: float = 0.25, attempts: int = 5,
+                    log_level: str = "WARNING") -> dict:
+    """Run a sim2d scenario as a fleet: this process is the router and owns the pymunk world
+    (``sim2d.runner.build_world(scn, seed=seed)``), stepped in lockstep; every vehicle's
+    mission controller runs in its own process over a :class:`cpad.fleet.VehicleProxy`, the
+    arbiter in another (``procs=False``: the same nodes in this process).
+
+    The scenario's ``[motion_structure]`` loop is not run (no replanning over the fleet): the
+    outcome is comparable with ``run_scenario(scn, seed=seed, motion_structure=False)``
+    (:func:`world_outcome`). Returns the dict of ``sim2d.runner.Run.result()`` plus
+    ``"fleet"`` (dead nodes, steps, wall and startup time [s], retries, timed_out).
+    """
+    from .runner import build_coordination, build_world
+    from .scenario import Scenario, load_scenario
+
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if scn.policy not in (None, "cpad"):
+        raise ValueError(f"{scn.name}: policy {scn.policy!r}: only 'cpad' runs as a fleet")
+    seed = scn.seed if seed is None else int(seed)
+    coord = build_coordination(scn)
+    world = build_world(scn, seed=seed)
+    plan = {"dt": scn.dt, "proxy": True, "accel": 1.0, "decel": 2.0, "timeout": request_timeout,
+            "attempts": attempts,
+            "robots": {str(r.id): {"cruise": r.speed, "delay": r.start_delay, "pauses": []}
+                       for r in scn.robots}}
+    fleet = fleet or f"world{os.getpid()}x{secrets.token_hex(3)}"
+    # The same arbiter settings as sim2d.runner.Run.
+    hub = _Hub(coord, plan, procs=procs, fleet=fleet, loss=loss, delay=delay,
+               duplicate=duplicate, seed=seed, auth=auth,
+               report_timeout=max(1.0, 10 * scn.dt), lease=lease, log_level=log_level)
+    try:
+        return _WorldClock(hub, scn, world, coord, wall_timeout=wall_timeout,
+                           vehicle_timeout=vehicle_timeout, arbiter_timeout=arbiter_timeout,
+                           request_timeout=request_timeout).run_world()
+    except Exception as e:
+        raise RuntimeError(f"fleet run failed: {e}\n{hub.logs()}") from e
+    finally:
+        hub.close()
+
+
+def world_outcome(result: Mapping[str, Any]) -> dict:
+    """The discrete outcomes of a scenario run (``Run.result()`` or :func:`run_world_fleet`):
+    entries per region in order, where each robot held and why, who arrived."""
+    return {"entries": {str(k): list(v) for k, v in result["entries"].items()},
+            "held": {str(r): [[sec, why] for _, sec, why in v]
+                     for r, v in result["held"].items()},
+            "arrived": {str(r): v["arrived"] for r, v in result["robots"].items()}}
+
+
+def compare_outcomes(fleet: Mapping[str, Any], ref: Mapping[str, Any], *, dt: float) -> list[str]:
+    """The differences between a fleet run's and an in-process run's discrete outcomes
+    (:func:`world_outcome`, and every hold and arrival within one step ``dt`` [s]); empty when
+    they agree."""
+    diffs = []
+    a, b = world_outcome(fleet), world_outcome(ref)
+    for k in a:
+        if a[k] != b[k]:
+            diffs.append(f"{k}: fleet {a[k]} != in-process {b[k]}")
+    tol = dt + 1e-6
+    for r, rows in ref["held"].items():
+        for x, y in zip(fleet["held"].get(r, []), rows):
+            if abs(x[0] - y[0]) > tol:
+                diffs.append(f"held {r} at section {y[1]}: t {x[0]} != {y[0]}")
+    for r, v in ref["robots"].items():
+        fa, ra = fleet["robots"][r]["arrival_time"], v["arrival_time"]
+        if (fa is None) != (ra is None) or (fa is not None and abs(fa - ra) > tol):
+            diffs.append(f"arrival of {r}: fleet {fa} != in-process {ra}")
+    return diffs
 
 
 # ---------------------------------------------------------------------------------------------
