@@ -16,9 +16,10 @@ Figures per k (10, 25, 50, 100):
 
 * ``success_all``: share of all instances where every agent reached its goal with no contact,
   no two agents inside one region and no deadlock (an instance the builder calls infeasible
-  counts as a failure); ``success_feasible``: the same over the feasible instances. With
-  ``--run-infeasible`` the infeasible instances are executed as they are (the runtime has
-  nothing to replan with), to show what ignoring the builder's report costs;
+  counts as a failure); ``success_feasible``: the same over the feasible instances. The
+  infeasible instances are also executed once as they are (the runtime has nothing to replan
+  with; ``--skip-infeasible-runs`` skips this), to show what ignoring the builder's report
+  costs: ``infeasible_executed_success``, ``collisions_when_infeasible_executed``;
 * ``subset_of_infeasible``: on an infeasible instance, the agents the builder can coordinate
   (agents named in blocking problems dropped, a greedy cover, until feasible): their share and
   the success and cost of executing them;
@@ -38,6 +39,9 @@ solution, not anytime) on every instance when ``pymapf`` is installed: its sum o
 makespan [steps] are in the same units (one step = one cell = 1 s).
 
     python benchmarks/bench_mapf.py [--k 10 25 50 100] [--repeat 3] [--scenarios NAME ...]
+                                    [--skip-infeasible-runs] [--no-lacam]
+
+About 2.5 minutes on one core with the defaults.
 
 The last line of stdout is one JSON object with all the figures.
 """
@@ -155,17 +159,22 @@ def feasible_subset(paths: dict, build: Callable[[dict], Any]) -> tuple[dict, An
     keep = dict(paths)
     while True:
         coord = build(keep)
-        blocking = [set(p.robots) for p in coord.problems if p.blocking]
-        if not blocking:
+        drop = blocking_cover(coord)
+        if not drop:
             return keep, coord
-        count = Counter(r for b in blocking for r in b)
-        drop: set = set()
-        for b in blocking:
-            if not b & drop:
-                drop.add(max(sorted(b), key=lambda r: count[r]))
         keep = {r: w for r, w in keep.items() if r not in drop}
-        if not keep:
-            raise RuntimeError("no feasible subset")  # cannot happen: one agent has no pairs
+
+
+def blocking_cover(coord) -> set:
+    """Robots that, once removed, leave none of ``coord``'s blocking problems: a greedy cover,
+    the robot named in most blocking problems first (ties by name). Empty when feasible."""
+    blocking = [set(p.robots) for p in coord.problems if p.blocking]
+    count = Counter(r for b in blocking for r in b)
+    drop: set = set()
+    for b in blocking:
+        if not b & drop:
+            drop.add(max(sorted(b, key=str), key=lambda r: count[r]))
+    return drop
 
 
 def lacam_figures(pymapf, grid: M.GridMap, agents, lb: int, args) -> dict:
@@ -202,8 +211,8 @@ def one_instance(scen_name: str, k: int, grid, agents, pymapf, args) -> dict:
         "plan_cpu_s": round(plan_cpu + build_cpu, 4), "build_cpu_s": round(build_cpu, 4),
     }
     # Feasible instances are executed --repeat times; infeasible ones count as failures and are
-    # executed (once, as a diagnostic) only with --run-infeasible.
-    reps = args.repeat if coord.feasible else int(args.run_infeasible)
+    # executed once, as they are, as a diagnostic (not with --skip-infeasible-runs).
+    reps = args.repeat if coord.feasible else int(not args.skip_infeasible_runs)
     ts = []
     for _ in range(reps):
         t0 = time.process_time()
@@ -316,8 +325,8 @@ def main(argv=None) -> int:
     ap.add_argument("--deadlock-timeout", type=float, default=10.0, help="[s]")
     ap.add_argument("--lacam-time-limit", type=float, default=30.0, help="[s]")
     ap.add_argument("--no-lacam", action="store_true")
-    ap.add_argument("--run-infeasible", action="store_true",
-                    help="also execute the instances the builder calls infeasible (slow)")
+    ap.add_argument("--skip-infeasible-runs", action="store_true",
+                    help="do not execute the instances the builder calls infeasible")
     args = ap.parse_args(argv)
     if args.radius * 2 + args.margin > 1.0 + 1e-9:
         ap.error("2 * radius + margin must be at most 1 m: agents on neighbouring cells "
@@ -339,8 +348,9 @@ def main(argv=None) -> int:
                   f"{row['blocking_pairs']} | cpad success={c['success']} "
                   f"soc_ratio={c.get('soc_ratio')} makespan={c.get('makespan')} "
                   f"collisions={c.get('collisions')} plan_cpu={row['plan_cpu_s']}s "
-                  f"run_cpu={c.get('run_cpu_s')}s | feasible subset: {sub.get('agents')} agents "
-                  f"success={sub.get('success')} soc_ratio={sub.get('soc_ratio')} | lacam "
+                  f"run_cpu={c.get('run_cpu_s')}s | feasible subset: {sub.get('agents', k)} "
+                  f"agents success={sub.get('success', c['success'])} "
+                  f"soc_ratio={sub.get('soc_ratio', c.get('soc_ratio'))} | lacam "
                   f"soc_ratio={lac.get('soc_ratio')} makespan={lac.get('makespan')} "
                   f"cpu={lac.get('cpu_s')}s", flush=True)
     result = {

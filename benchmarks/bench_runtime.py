@@ -9,7 +9,8 @@ and each robot advances at its cruise speed (drawn in [0.8, 1.2] m/s) up to that
 (holding at it, arriving at its goal). Only the arbiter's ``update(t, reports)`` call (which
 takes the reports and returns all decisions) is timed.
 
-Figures (medians over ``--repeat`` whole missions, each to the last arrival):
+Figures (medians over ``--repeat`` missions, each to the last arrival or ``--max-steps``
+steps, by default the first 100 s of a mission whose last robot arrives after ~190 s):
 
 * ``updates_per_s``: reports processed (each answered with a decision) per second of arbiter
   CPU time (``time.process_time``), for the ``cpad`` policy; target >= 50,000;
@@ -32,7 +33,6 @@ import pathlib
 import statistics
 import sys
 import time
-from collections import Counter
 
 import numpy as np
 
@@ -42,6 +42,7 @@ import cpad  # noqa: E402
 from cpad.runtime import Arbiter, RobotMode, RobotReport  # noqa: E402
 
 from bench_builder import MARGIN, RADIUS, random_paths  # noqa: E402
+from bench_mapf import blocking_cover  # noqa: E402
 
 TARGET = 50_000  # robot-updates per second
 STOPPING_DISTANCE = 0.5  # [m]
@@ -56,14 +57,9 @@ def feasible_fleet(n: int, seed: int, *, max_rounds: int = 50):
     for _ in range(max_rounds):
         coord = cpad.build(pool, cpad.Footprint(RADIUS), margin=MARGIN,
                            stopping_distance=STOPPING_DISTANCE)
-        blocking = [set(p.robots) for p in coord.problems if p.blocking]
-        if not blocking:
+        drop = blocking_cover(coord)
+        if not drop:
             return pool, coord
-        count = Counter(r for b in blocking for r in b)
-        drop: set = set()
-        for b in blocking:
-            if not b & drop:
-                drop.add(max(sorted(b), key=lambda r: count[r]))
         rng_seed += 1
         # Fresh walks in the same square (random_paths' square depends on its n, so draw n walks
         # and keep as many as were dropped).
@@ -147,13 +143,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--dt", type=float, default=0.1, help="[s]")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--max-steps", type=int, default=3000)
+    ap.add_argument("--max-steps", type=int, default=1000,
+                    help="steps per mission at most (1000 x 0.1 s: most of a 190 s mission)")
     args = ap.parse_args(argv)
     t0 = time.process_time()
     paths, coord = feasible_fleet(args.robots, args.seed)
     setup_cpu = time.process_time() - t0
     print(f"fleet: {coord.summary()} (setup {setup_cpu:.1f} s CPU)", flush=True)
     res: dict = {"benchmark": "runtime", "robots": len(paths), "regions": len(coord.regions),
+                 "max_steps": args.max_steps,
                  "sections": sum(len(v) for v in coord.sections.values()),
                  "checkpoints": len(coord.checkpoints), "dt_s": args.dt, "repeat": args.repeat,
                  "target_updates_per_s": TARGET, "policies": {}}
