@@ -141,8 +141,9 @@ class DynamicModel:
         Moving cells closer than this [m] belong to the same object.
     cluster_beams : float
         ... and so do moving cells closer than this many gaps between neighbouring beams at their
-        range: far from the sensor the beams that hit one person end several cells apart.
-        0 turns this off.
+        range: far from the sensor the beams that hit one person end several cells apart. Two
+        (the default) joins neighbouring beams on a surface inclined up to 60 degrees to them
+        (their endpoints lie ``gap / cos(incidence)`` apart). 0 turns this off.
     min_cells : int
         Smallest component reported as an observation [cells]; smaller ones are taken as noise
         (kept out of the static map all the same). Where the beams are so far apart that an
@@ -164,7 +165,7 @@ class DynamicModel:
     p_max: float = 0.97
     absorb: float = 0.1
     cluster_gap: float = 0.1
-    cluster_beams: float = 1.5
+    cluster_beams: float = 2.0
     min_cells: int = 2
     min_size: float = 0.4
     centre_behind: bool = True
@@ -481,7 +482,8 @@ class OccupancyGrid:
         # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
         # beams from its rim only (exactly the same cells, see _near_disc).
         su0, sv0 = np.full(leu.size, lu0), np.full(lev.size, lv0)
-        rho = _near_disc(theta, lu0, lv0, leu, lev) if self._near_fill else 0.0
+        widest, spacing = _angle_gaps(theta)  # [rad]
+        rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self._near_fill else 0.0
         if rho > 0:
             _fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho)
             lens = np.hypot(leu - lu0, lev - lv0)
@@ -515,7 +517,6 @@ class OccupancyGrid:
         # Where the beams are farther apart than a cell, the cells between them stay unknown
         # however long the sensor looks: there an unknown neighbour is no sign of an unseen
         # surface. ``spacing`` [rad] is the scan's typical angle between neighbouring beams.
-        spacing = _beam_spacing(theta)
         hit_range = np.hypot(hit_l % ww + 0.5 - lu0, hit_l // ww + 0.5 - lv0)  # [cells]
         moving_hit = self._classify_hits(hit_g, not_through, hit_range * spacing <= 1.0)
         window = (slice(v_lo, v_lo + wh), slice(u_lo, u_lo + ww))
@@ -706,7 +707,8 @@ class OccupancyGrid:
         return ids
 
 
-def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.ndarray) -> float:
+def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.ndarray,
+               gap: float | None = None) -> float:
     """Radius [cells] of the disc around the sensor whose every cell the beams cross (0: none).
 
     A cell whose nearest point is closer than ``rho`` has its centre within ``rho + 1/sqrt(2)``
@@ -716,11 +718,12 @@ def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.n
     ``rho + sqrt(2)``. So with ``rho = min(1 / gap - 1/sqrt(2), min_length - sqrt(2))`` the cells
     of the disc are exactly crossed, and casting each beam from distance ``rho`` on gives the same
     set as casting it from the sensor. Scans that leave gaps (a 270 degree field of view) get 0.
+    ``gap``: the widest gap [rad] when already known (see :func:`_angle_gaps`).
     """
     if theta.size < 8:
         return 0.0
-    a = np.sort(np.mod(theta, 2 * math.pi))
-    gap = max(float(np.max(np.diff(a), initial=0.0)), 2 * math.pi - float(a[-1] - a[0]))
+    if gap is None:
+        gap = _angle_gaps(theta)[0]
     if gap <= 0:
         return 0.0
     lmin = float(np.min(np.hypot(eu - u0, ev - v0)))
@@ -728,13 +731,18 @@ def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.n
     return rho if rho > 2.0 else 0.0
 
 
-def _beam_spacing(theta: np.ndarray) -> float:
-    """Typical angle between neighbouring beams of a scan [rad]: the median gap between its
-    sorted directions (0 for fewer than two beams)."""
+def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
+    """The widest gap between neighbouring beam directions and the typical one [rad].
+
+    The typical gap is the angle the beams span (the full turn less the widest gap) over the
+    number of gaps inside it: ``2 pi / N`` for N beams around a full circle, ``fov / (N - 1)``
+    for a scanner of field of view ``fov``. (0, 0) for fewer than two beams.
+    """
     if theta.size < 2:
-        return 0.0
+        return 0.0, 0.0
     a = np.sort(np.mod(theta, 2 * math.pi))
-    return float(np.median(np.diff(a)))
+    widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
+    return widest, (2 * math.pi - widest) / (theta.size - 1)
 
 
 def _fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float) -> None:
