@@ -834,12 +834,16 @@ def _summary(res: Any) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``cpad fleet SCENARIO [--procs] ...``; returns 0 when the run was safe and complete
-    (and, with ``--compare``, equal to the in-process run)."""
+    (and, with ``--compare``, equal to the in-process run), 1 when not, 2 on bad input."""
     ap = argparse.ArgumentParser(prog="cpad fleet", description=__doc__.split("\n\n")[0])
-    ap.add_argument("scenario", help="scenario TOML, or a Coordination JSON")
+    ap.add_argument("scenario", help="scenario TOML, or a Coordination JSON (kinematic only)")
     ap.add_argument("--procs", action="store_true",
                     help="one process per vehicle and for the arbiter, over Zenoh on loopback")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--kinematic", action="store_true",
+                    help="kinematic vehicles in the vehicle processes instead of the pymunk "
+                         "world (compared with cpad.executor.Executor)")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="world seed (default: the scenario's; 0 with --kinematic)")
     ap.add_argument("--loss", type=float, default=0.0, help="injected message loss (0..1)")
     ap.add_argument("--delay", type=float, default=0.0, help="injected delay, max [s]")
     ap.add_argument("--no-auth", action="store_true", help="no user/password or ACL")
@@ -848,6 +852,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", help="write the outcome as JSON")
     ap.add_argument("--wall-timeout", type=float, default=600.0)
     a = ap.parse_args(argv)
+    if not 0.0 <= a.loss < 1.0 or a.delay < 0:
+        print(f"cpad fleet: --loss must be in [0, 1) and --delay >= 0, got {a.loss}, {a.delay}",
+              file=sys.stderr)
+        return 2
+    kinematic = a.kinematic or pathlib.Path(a.scenario).suffix == ".json"
+    if not kinematic:
+        return _main_world(a)
     try:
         coord, kw, name = _load(a.scenario)
     except (OSError, ValueError) as e:
@@ -859,22 +870,69 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     kw.pop("policy", None)
     dt = kw.pop("dt", 0.1)
-    res = run_fleet(coord, seed=a.seed, dt=dt, procs=a.procs, loss=a.loss, delay=a.delay,
+    seed = 0 if a.seed is None else a.seed
+    res = run_fleet(coord, seed=seed, dt=dt, procs=a.procs, loss=a.loss, delay=a.delay,
                     auth=not a.no_auth, wall_timeout=a.wall_timeout, **kw)
-    out = {"scenario": name, "seed": a.seed, "procs": a.procs, "fleet": _summary(res)}
+    out = {"scenario": name, "seed": seed, "procs": a.procs, "world": "kinematic",
+           "fleet": _summary(res)}
     ok = (res.all_arrived and not res.deadlock and res.region_violations == 0
           and res.collisions == 0 and not res.timed_out)
     if a.compare:
-        ref = Executor(coord, seed=a.seed, dt=dt, **kw).run()
+        ref = Executor(coord, seed=seed, dt=dt, **kw).run()
         same = discrete_outcome(ref) == discrete_outcome(res)
         out["in_process"] = _summary(ref)
         out["equal"] = same
         ok = ok and same
-    print(f"{name}: {len(coord.paths)} vehicles, sim {res.sim_time:.1f} s in "
+    print(f"{name}: {len(coord.paths)} kinematic vehicles, sim {res.sim_time:.1f} s in "
           f"{res.wall_time:.1f} s wall, arrived {sum(res.arrived.values())}/{len(res.arrived)}, "
           f"collisions {res.collisions}, region violations {res.region_violations}, "
           f"deadlock {res.deadlock}" + (f", equal to in-process: {out['equal']}"
                                          if a.compare else ""))
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(out, indent=1, default=str))
+    return 0 if ok else 1
+
+
+def _main_world(a: argparse.Namespace) -> int:
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        if not pathlib.Path(a.scenario).exists():
+            raise FileNotFoundError(f"{a.scenario}: no such scenario file")
+        scn = load_scenario(a.scenario)
+        if scn.policy not in (None, "cpad"):
+            raise ValueError(f"{a.scenario}: policy {scn.policy!r}: only 'cpad' runs as a fleet")
+    except (OSError, ValueError, ScenarioError) as e:
+        print(f"cpad fleet: {e}", file=sys.stderr)
+        return 2
+    if scn.motion_structure.get("enabled"):
+        print(f"cpad fleet: {scn.name}: the [motion_structure] loop does not run over the fleet "
+              "(no replanning); as with --no-motion-structure", file=sys.stderr)
+    seed = scn.seed if a.seed is None else a.seed
+    res = run_world_fleet(scn, seed=seed, procs=a.procs, loss=a.loss, delay=a.delay,
+                          auth=not a.no_auth, wall_timeout=a.wall_timeout)
+    f = res["fleet"]
+    arrived = sum(v["arrived"] for v in res["robots"].values())
+    ok = (arrived == len(res["robots"]) and not res["deadlock"]
+          and res["region_violations"] == 0 and res["collisions"] == 0 and not f["timed_out"])
+    out = {"scenario": scn.name, "seed": seed, "procs": a.procs, "world": "sim2d",
+           "fleet": res}
+    if a.compare:
+        from .runner import run_scenario
+
+        ref = run_scenario(scn, seed=seed, motion_structure=False).result
+        diffs = compare_outcomes(res, ref, dt=scn.dt)
+        out["in_process"] = ref
+        out["equal"] = not diffs
+        out["differences"] = diffs
+        ok = ok and not diffs
+        for d in diffs:
+            print(f"cpad fleet: differs: {d}", file=sys.stderr)
+    print(f"{scn.name}: {len(res['robots'])} vehicles in the sim2d world, sim {res['sim_time']:.1f} s "
+          f"in {f['wall_time']:.1f} s wall, arrived {arrived}/{len(res['robots'])}, "
+          f"collisions {res['collisions']}, region violations {res['region_violations']}, "
+          f"deadlock {res['deadlock']}" + (f", equal to in-process: {out['equal']}"
+                                           if a.compare else ""))
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(out, indent=1, default=str))
     return 0 if ok else 1

@@ -11,7 +11,10 @@ import cpad
 from cpad import Footprint
 from cpad.executor import Executor
 from cpad.fleet import (ArbiterService, FleetBus, FleetKeys, LossyTransport, MessageError,
-                        RemoteController, decode, encode, fleet_access_control)
+                        RemoteController, VehicleNode, VehicleProxy, apply_command, decode,
+                        decode_obstacles, encode, encode_obstacles, fleet_access_control,
+                        status_from_dict, status_to_dict)
+from cpad.runtime import ObstacleState
 from cpad.kinematic import KinematicVehicle
 from cpad.transport import InProcessTransport
 from sim2d.fleet import discrete_outcome, run_fleet
@@ -291,13 +294,18 @@ def test_cpad_fleet_cli_compares_with_the_in_process_run(tmp_path):
     if not ex.exists():
         pytest.skip("examples/fig9_corridor.toml is not in this checkout")
     out = tmp_path / "fleet.json"
-    assert main(["fleet", str(ex), "--compare", "--json", str(out)]) == 0
+    assert main(["fleet", str(ex), "--kinematic", "--compare", "--json", str(out)]) == 0
     d = json.loads(out.read_text())
     assert d["equal"] is True and d["fleet"]["region_violations"] == 0
+    assert d["world"] == "kinematic"
     assert main(["fleet", str(tmp_path / "nope.toml")]) == 2
     bad = tmp_path / "bad.json"
     bad.write_text("{}")
     assert main(["fleet", str(bad)]) == 2
+    assert main(["fleet", str(ex), "--loss", "1.5"]) == 2
+    broken = tmp_path / "broken.toml"
+    broken.write_text("format = 1\nname = 'x'\n[[robots]]\nid = 'a'\n")
+    assert main(["fleet", str(broken)]) == 2
 
 
 def test_zenoh_config_refuses_bad_settings():
@@ -358,3 +366,97 @@ def test_free_running_controllers_and_a_ticking_arbiter_stay_safe():
         threading.Event().wait(0.01)
     assert both_inside == 0
     assert all(v.status().state.value == "arrived" for v in vehicles.values())
+
+
+# -- the world proxy ---------------------------------------------------------------------------
+
+def test_vehicle_status_and_obstacles_round_trip_exactly_and_bad_ones_are_refused():
+    path = cpad.Path([(0, 0), (10, 0)])
+    st = KinematicVehicle(path, max_speed=1.0)
+    st.follow(path, 1.0)
+    for _ in range(7):
+        st.step(0.1)
+    s0 = st.status()
+    assert status_from_dict(json.loads(json.dumps(status_to_dict(s0)))) == s0
+    with pytest.raises(MessageError, match="status.state"):
+        status_from_dict(dict(status_to_dict(s0), state="flying"))
+    with pytest.raises(MessageError, match="status.speed"):
+        status_from_dict(dict(status_to_dict(s0), speed=float("inf")))
+    obs = {"p": [ObstacleState(1.0 / 3.0, -1.3), ObstacleState(None, 0.0)], "q": []}
+    assert decode_obstacles(json.loads(json.dumps(encode_obstacles(obs)))) == obs
+    with pytest.raises(MessageError, match=r"obstacles\['p'\]\[0\]"):
+        decode_obstacles({"p": [[1.0]]})
+
+
+def test_proxy_queues_commands_that_drive_the_real_vehicle_identically():
+    path = cpad.Path([(0, 0), (10, 0)])
+    direct = KinematicVehicle(path, max_speed=1.0)
+    remote = KinematicVehicle(path, max_speed=1.0)
+    proxy = VehicleProxy("a")
+    for v in (direct, proxy):
+        v.follow(path, 0.8)
+        v.hold(4.0)
+    cmds = proxy.take_commands()
+    assert [c["op"] for c in cmds] == ["follow", "hold"] and proxy.take_commands() == []
+    for c in json.loads(json.dumps(cmds)):
+        apply_command(remote, c)
+    for _ in range(80):
+        direct.step(0.1)
+        remote.step(0.1)
+    assert remote.status() == direct.status() and remote.progress == pytest.approx(4.0, abs=0.05)
+    proxy.update(remote.status())
+    assert proxy.status() == remote.status() and proxy.progress == remote.progress
+    with pytest.raises(MessageError, match="unknown command 'jump'"):
+        apply_command(remote, {"op": "jump"})
+    with pytest.raises(MessageError, match="hold.s"):
+        apply_command(remote, {"op": "hold", "s": "far"})
+
+
+def test_proxy_node_needs_the_world_status_and_starts_only_when_due():
+    c = crossing()
+    tr = InProcessTransport()
+    ArbiterService(c, tr)
+    node = VehicleNode("a", c, tr, proxy=True, delay=1.0)
+    k = FleetKeys()
+    st = status_to_dict(KinematicVehicle(c.paths["a"]).status())
+    assert tr.request(k.tick("a"), encode("tick", step=0, t=0.0, phase="report")) is None
+    early = decode(tr.request(k.tick("a"), encode("tick", step=0, t=0.0, phase="start",
+                                                    status=st)), "vstatus")
+    assert early["ok"] and not early["started"] and early["commands"] == []
+    due = decode(tr.request(k.tick("a"), encode("tick", step=10, t=1.0, phase="start",
+                                                  status=st)), "vstatus")
+    assert due["started"] and [x["op"] for x in due["commands"]] == ["follow", "hold"]
+    assert due["commands"][1]["s"] == pytest.approx(c.sections_of("a")[0].hold_s)
+    # a retried tick gets the cached answer: the same commands, once per step and phase
+    again = decode(tr.request(k.tick("a"), encode("tick", step=10, t=1.0, phase="start",
+                                                    status=st)), "vstatus")
+    assert again["commands"] == due["commands"]
+
+
+def test_obstacle_states_sent_with_decide_reach_the_arbiter():
+    person = cpad.ObstaclePath(cpad.Path([(5, 8), (5, -8)]), radius=0.5, speed=1.3)
+    c = cpad.build({"a": [(0, 0), (10, 0)]}, fp("a"), margin=MARGIN, obstacles={"p": person})
+    reg = next(r for r in c.regions if r.obstacle)
+    svc = ArbiterService(c)
+    k = FleetKeys()
+    sec = c.sections_of("a")[0]
+
+    def decision(step, obstacles):
+        svc.handle(k.arbiter("a"), report("a", 2 * step + 1, sec.hold_s, mode="holding",
+                                          speed=0.0, t=0.1 * step))
+        extra = {} if obstacles is None else {"obstacles": encode_obstacles(obstacles)}
+        decode(svc.handle_control("", encode("decide", step=step, t=0.1 * step, **extra)),
+               "decided")
+        return decode(svc.handle(k.arbiter("a"), encode("poll", robot="a", session=1,
+                                                        seq=2 * step + 2, t=0.1 * step)),
+                      "decision")
+
+    mid = 0.5 * (reg.on_b.lo + reg.on_b.hi)
+    d = decision(0, {"p": [ObstacleState(mid, 1.3)]})
+    assert d["offers"] == [] and d["reason"] == "obstacle p"
+    d = decision(1, None)             # no states sent: the last ones stay
+    assert d["offers"] == [] and d["reason"] == "obstacle p"
+    d = decision(2, {"p": []})        # the person left the path
+    assert [o["sid"] for o in d["offers"]] == [sec.id]
+    bad = svc.handle_control("", encode("decide", step=3, t=0.3, obstacles={"p": "x"}))
+    assert decode(bad, "refused")["why"].startswith("malformed")

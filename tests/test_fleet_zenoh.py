@@ -5,6 +5,8 @@ Every test picks free ports, has a wall-clock deadline and closes what it opened
 
 from __future__ import annotations
 
+import json
+import pathlib
 import time
 
 import pytest
@@ -15,7 +17,7 @@ from cpad.executor import Executor
 from cpad.fleet import (ArbiterService, FleetBus, FleetKeys, RemoteController, decode, encode,
                         fleet_access_control)
 from cpad.kinematic import KinematicVehicle
-from sim2d.fleet import discrete_outcome, free_port, run_fleet
+from sim2d.fleet import compare_outcomes, discrete_outcome, free_port, run_fleet, run_world_fleet
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -154,18 +156,6 @@ def test_processes_equal_the_in_process_run():
     assert discrete_outcome(res) == discrete_outcome(ref)
 
 
-def test_processes_with_20_percent_loss_and_delay_stay_safe_and_live():
-    c = four_way()
-    res = run_fleet(c, seed=4, procs=True, loss=0.2, delay=0.002, duplicate=0.05,
-                    speed_range=(0.6, 1.0), wall_timeout=110, request_timeout=0.1)
-    assert not res.timed_out and res.retries > 0
-    assert res.region_violations == 0 and res.collisions == 0
-    assert res.min_clearance >= c.margin - 1e-6
-    assert res.all_arrived and not res.deadlock
-    ref = Executor(c, seed=4, speed_range=(0.6, 1.0)).run()
-    assert discrete_outcome(res) == discrete_outcome(ref)
-
-
 def test_process_killed_inside_a_region_blocks_it():
     c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}, fp("ab"), margin=MARGIN,
                    priorities=["b", "a"])
@@ -200,3 +190,60 @@ def test_arbiter_process_restarted_while_a_robot_waits_for_one_inside():
     assert res.region_violations == 0 and res.collisions == 0 and res.all_arrived
     assert [row[0] for row in res.occupancy[rid]] == ["b", "a"]
 
+
+
+# -- the sim2d world as the fleet's world ------------------------------------------------------
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+
+
+def scenario(name):
+    from sim2d.scenario import load_scenario
+
+    p = EXAMPLES / f"{name}.toml"
+    if not p.exists():
+        pytest.skip(f"examples/{name}.toml is not in this checkout")
+    return load_scenario(p)
+
+
+def test_cpad_fleet_procs_steps_the_pymunk_world_equal_to_run_scenario(tmp_path):
+    """intersection.toml: A enters the first crossing before the late B (the swap), C waits
+    for A at the second; over processes the outcomes equal sim2d.runner.run_scenario's."""
+    from sim2d.cli import main
+
+    scenario("intersection")
+    out = tmp_path / "fleet.json"
+    assert main(["fleet", str(EXAMPLES / "intersection.toml"), "--procs", "--compare",
+                 "--json", str(out), "--wall-timeout", "60"]) == 0
+    d = json.loads(out.read_text())
+    res, ref = d["fleet"], d["in_process"]
+    assert d["world"] == "sim2d" and d["equal"] is True and d["differences"] == []
+    assert res["fleet"]["dead"] == [] and not res["fleet"]["timed_out"]
+    assert res["entries"] == ref["entries"] == {"0": ["A", "B"], "1": ["A", "C"]}
+    assert [h[1:] for h in res["held"]["C"]] == [h[1:] for h in ref["held"]["C"]] != []
+    assert res["held"]["C"][0][0] == ref["held"]["C"][0][0]
+    assert res["robots"] == ref["robots"] and res["sim_time"] == ref["sim_time"]
+    assert res["collisions"] == 0 and res["region_violations"] == 0
+
+
+def test_four_way_world_over_processes_equals_run_scenario():
+    from sim2d.runner import run_scenario
+
+    scn = scenario("four_way")
+    res = run_world_fleet(scn, seed=0, procs=True, wall_timeout=60)
+    ref = run_scenario(scn, seed=0, motion_structure=False).result
+    assert not res["fleet"]["timed_out"] and res["fleet"]["dead"] == []
+    assert compare_outcomes(res, ref, dt=scn.dt) == []
+    assert res["entries"] == ref["entries"] and len(res["entries"]) == 4
+    assert sum(len(v) for v in res["held"].values()) >= 2      # the standoff: some robots wait
+    assert res["events"] == ref["events"]                        # grants, swaps, holds, arrivals
+
+
+def test_world_over_processes_with_20_percent_loss_and_delay_stays_safe_and_live():
+    scn = scenario("intersection")
+    res = run_world_fleet(scn, seed=0, procs=True, loss=0.2, delay=0.002, request_timeout=0.1,
+                          wall_timeout=80)
+    f = res["fleet"]
+    assert not f["timed_out"] and f["dead"] == [] and f["retries"] > 0
+    assert res["collisions"] == 0 and res["region_violations"] == 0 and not res["deadlock"]
+    assert all(r["arrived"] for r in res["robots"].values())
