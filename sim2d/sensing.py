@@ -16,9 +16,16 @@ from cpad.types import Observation
 __all__ = ["Sensing", "beams_on_people"]
 
 
-def beams_on_people(scan, people, tolerance: float = 0.08) -> np.ndarray:
+def beams_on_people(scan, people, tolerance: float = 0.08, *, static=None) -> np.ndarray:
     """Ground truth for a scan: which beams ended on a person (within ``tolerance`` [m] of a
-    person's disc). ``people`` are the world's :class:`~sim2d.frames.PersonFrame` s."""
+    person's disc). ``people`` are the world's :class:`~sim2d.frames.PersonFrame` s.
+
+    ``static``: the world's static part (:meth:`sim2d.world.World.static`, or a sequence of
+    obstacle polygons). When given, a beam counts only if it ended more than ``tolerance`` in
+    front of the static world along it: people pass through obstacles in the simulator, and a
+    return from an obstacle's face next to a person inside it (or from a sliver of that person
+    within ``tolerance`` of the face) is the obstacle's, not a person's.
+    """
     r = np.asarray(scan.ranges, dtype=float)
     hit = r < scan.max_range
     out = np.zeros(len(r), dtype=bool)
@@ -30,7 +37,22 @@ def beams_on_people(scan, people, tolerance: float = 0.08) -> np.ndarray:
     c = np.array([(p.x, p.y) for p in people])
     rad = np.array([p.radius for p in people])
     d = np.hypot(pts[:, None, 0] - c[None, :, 0], pts[:, None, 1] - c[None, :, 1]) - rad[None, :]
-    return hit & (d.min(axis=1) <= tolerance)
+    out = hit & (d.min(axis=1) <= tolerance)
+    if static is not None and out.any():
+        out[out] = _static_ranges((x, y), a[out], static) > r[out] + tolerance
+    return out
+
+
+def _static_ranges(origin, bearings: np.ndarray, static) -> np.ndarray:
+    """Range [m] along each world bearing from ``origin`` to the first obstacle side (inf: none)."""
+    from occupancy.testing import ray_segment_ranges
+
+    polys = getattr(static, "obstacles", static)
+    segs = [(*p[i], *p[(i + 1) % len(p)]) for p in polys for i in range(len(p))]
+    if not segs:
+        return np.full(len(bearings), np.inf)
+    dirs = np.column_stack([np.cos(bearings), np.sin(bearings)])
+    return ray_segment_ranges(origin, dirs, np.array(segs, dtype=float)).min(axis=1)
 
 
 class Sensing:
