@@ -12,8 +12,12 @@
   (``run_fleet(procs=True)``) on a 10 x 10 crossing grid: robots x steps / wall time, beside
   the in-process executor's rate on the same coordination (the baseline), and whether the two
   runs' discrete outcomes are equal.
+* **The sim2d world over processes** (``cpad fleet SCENARIO --procs``) on
+  ``examples/intersection.toml`` and ``four_way.toml``: wall time and realtime factor beside
+  the in-process ``run_scenario`` (the baseline), and whether the outcomes are equal.
 
     python benchmarks/bench_fleet.py [--samples 400] [--repeat 3] [--sim-time 20]
+                                     [--world intersection,four_way]
 
 The last line of stdout is one JSON object.
 """
@@ -188,11 +192,48 @@ def throughput(repeat: int, sim_time: float) -> dict:
             "equal_to_inprocess": all(equal)}
 
 
+def world(repeat: int, names: list[str]) -> dict:
+    """The sim2d pymunk world as the fleet's world (``cpad fleet SCENARIO --procs``): wall
+    time and realtime factor of the lockstep fleet over processes beside the in-process
+    ``run_scenario`` (the baseline), and whether the discrete outcomes are equal."""
+    import pathlib
+
+    from sim2d.fleet import compare_outcomes, run_world_fleet
+    from sim2d.runner import run_scenario
+    from sim2d.scenario import load_scenario
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "examples"
+    out = {}
+    for name in names:
+        scn = load_scenario(root / f"{name}.toml")
+        ref_wall, fl_wall, fl_startup, equal = [], [], [], []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            ref = run_scenario(scn, seed=scn.seed, motion_structure=False).result
+            ref_wall.append(time.perf_counter() - t0)
+            res = run_world_fleet(scn, seed=scn.seed, procs=True, wall_timeout=300)
+            fl_wall.append(res["fleet"]["wall_time"])
+            fl_startup.append(res["fleet"]["startup_time"])
+            equal.append(not compare_outcomes(res, ref, dt=scn.dt)
+                         and not res["fleet"]["timed_out"])
+        sim = ref["sim_time"]
+        out[name] = {"robots": len(scn.robots), "sim_time_s": sim,
+                     "fleet_wall_s": statistics.median(fl_wall),
+                     "fleet_startup_s": statistics.median(fl_startup),
+                     "fleet_realtime_factor": sim / statistics.median(fl_wall),
+                     "inprocess_wall_s": statistics.median(ref_wall),
+                     "inprocess_realtime_factor": sim / statistics.median(ref_wall),
+                     "equal_to_inprocess": all(equal)}
+    return {"world": out}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=400)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sim-time", type=float, default=20.0)
+    ap.add_argument("--world", default="intersection,four_way",
+                    help="scenarios (examples/*.toml) for the sim2d-world fleet; '' to skip")
     a = ap.parse_args()
     lat = [latency(a.samples) for _ in range(a.repeat)]
     out = {k: statistics.median(x[k] for x in lat) for k in lat[0]}
@@ -201,6 +242,10 @@ def main() -> None:
     thr = throughput(a.repeat, a.sim_time)
     print("throughput:", thr)
     out.update(thr)
+    if a.world:
+        w = world(a.repeat, a.world.split(","))
+        print("sim2d world:", w)
+        out.update(w)
     out["grant_p99_target_ms"] = 5.0
     out["load_average_1min"] = os.getloadavg()[0]
     print(json.dumps(out))

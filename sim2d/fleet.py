@@ -1,17 +1,30 @@
 """``cpad fleet SCENARIO --procs``: the CPAD runtime as a fleet of processes over Zenoh.
 
-One process per vehicle (a kinematic vehicle and its remote mission controller), one arbiter
-process, and this process: the Zenoh router (with user/password authentication and an
-access-control list) and the world clock. The clock steps the fleet in lockstep — every step:
-each vehicle advances and reports to the arbiter, the arbiter decides, each vehicle fetches
-its decision, acknowledges its grants and commands its vehicle — so the discrete outcomes
-(order of entries per region, who held where, grants, swaps) equal the in-process
-:class:`cpad.executor.Executor` run of the same coordination and seed, even with messages lost.
+This process is the Zenoh router (user/password authentication and an access-control list)
+and the world clock; there is one arbiter process and one process per vehicle, all on
+127.0.0.1. Two worlds:
 
->>> from sim2d.fleet import run_fleet                              # doctest: +SKIP
->>> res = run_fleet(coord, seed=1, procs=True, loss=0.2)           # doctest: +SKIP
->>> res.region_violations, res.all_arrived                          # doctest: +SKIP
-(0, True)
+* **the sim2d pymunk world** (the default for a scenario TOML, :func:`run_world_fleet`): this
+  process owns ``sim2d.world.World`` and steps it in lockstep, mirroring
+  :class:`sim2d.runner.Run`. Each step it sends every vehicle process its vehicle's status;
+  the vehicle's mission controller (:class:`cpad.fleet.RemoteController` over a
+  :class:`cpad.fleet.VehicleProxy`) starts after its start delay, reports to the arbiter and,
+  once the arbiter decided (with the people's states on the virtual paths, sent with the
+  decide call), answers with its commands (follow / hold / resume / emergency stop), which
+  this process applies to the real ``SimVehicle`` before ``world.step()``. The discrete
+  outcomes (entries per region, holds, arrivals) equal
+  ``run_scenario(scn, seed=..., motion_structure=False)``;
+* **kinematic vehicles** (``--kinematic``, :func:`run_fleet`): each vehicle process moves its
+  own :class:`cpad.kinematic.KinematicVehicle`; the outcomes equal
+  :class:`cpad.executor.Executor` on the same coordination and seed.
+
+Lost, delayed or duplicated messages are retried until answered, so in lockstep they cost
+wall time only.
+
+>>> from sim2d.fleet import run_world_fleet, compare_outcomes          # doctest: +SKIP
+>>> res = run_world_fleet("examples/intersection.toml", loss=0.2)     # doctest: +SKIP
+>>> res["region_violations"], res["collisions"]                        # doctest: +SKIP
+(0, 0)
 """
 
 from __future__ import annotations
@@ -43,7 +56,7 @@ from cpad.transport import InProcessTransport
 from cpad.types import RobotId
 
 __all__ = ["run_fleet", "FleetResult", "discrete_outcome", "main", "free_port",
-           "run_world_fleet", "world_outcome", "compare_outcomes", "obstacle_states"]
+           "run_world_fleet", "world_outcome", "compare_outcomes"]
 
 log = logging.getLogger(__name__)
 
@@ -542,30 +555,6 @@ class _WallTimeout(Exception):
 # the simulated world as the fleet's world
 # ---------------------------------------------------------------------------------------------
 
-def obstacle_states(world: Any, virtual_paths: Mapping[str, Any]) -> dict[str, list]:
-    """Where the world's people stand on the virtual paths, as
-    :class:`cpad.runtime.ObstacleState` lists (the rule of ``sim2d.runner.Run.obstacle_states``:
-    a person within the path's radius plus its own is on it, at its projection, with its
-    velocity along the path)."""
-    from cpad.runtime import ObstacleState
-
-    out: dict[str, list] = {}
-    if not virtual_paths:
-        return out
-    people = world.people_states()
-    for oid, op in virtual_paths.items():
-        states = []
-        for p in people:
-            q = (p.x, p.y)
-            s = op.path.project(q)
-            foot = op.path.point_at(s)
-            if math.hypot(q[0] - foot[0], q[1] - foot[1]) <= op.radius + p.radius:
-                h = op.path.heading_at(s)
-                states.append(ObstacleState(s, p.vx * math.cos(h) + p.vy * math.sin(h)))
-        out[oid] = states
-    return out
-
-
 class _Reported:
     """What :class:`cpad.executor.RegionMonitor` needs of an arbiter, from the progress the
     vehicles reported this step (clamped like the arbiter clamps it)."""
@@ -597,7 +586,12 @@ class _WorldClock(_Clock):
                          arbiter_timeout, request_timeout, {}, [])
         self.scn, self.world, self.wcoord = scn, world, coord
         self.delay = {r.id: r.start_delay for r in scn.robots}
-        self.vp = dict(coord.obstacles)
+        # sim2d.runner.Run is the in-process reference; its obstacle_states() (people on the
+        # virtual paths, from this world) is used as is, so both runs see the same obstacles.
+        # Its arbiter and controllers stay unused.
+        from .runner import Run
+
+        self._reference = Run(scn, seed=world.seed, world=world, coordination=coord)
         self._applied: set = set()
         self.bad_commands = 0
 
@@ -653,7 +647,7 @@ class _WorldClock(_Clock):
                 for r in robots:
                     p = world.robot(r).status().progress if r in started else None
                     rep.report(r, p if p is not None else 0.0)
-                obstacles = encode_obstacles(obstacle_states(world, self.vp))
+                obstacles = encode_obstacles(self._reference.obstacle_states())
                 while True:
                     step_events = self._decide(step, t, obstacles)
                     stale = self._phase(step, t, "apply", self._ticks(step, t, "apply", robots))

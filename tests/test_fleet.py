@@ -226,10 +226,11 @@ def test_inprocess_fleet_equals_the_executor():
 
 
 def test_inprocess_fleet_with_loss_delay_and_duplicates_is_safe_live_and_unchanged():
-    c = four_way()
-    ref = Executor(c, seed=1).run()
+    c = crossing()
+    ref = Executor(c, seed=1, start_delay={"a": 1.0}).run()
     res = run_fleet(c, seed=1, procs=False, loss=0.2, delay=0.001, duplicate=0.1,
-                    wall_timeout=60)
+                    wall_timeout=60, start_delay={"a": 1.0})
+    assert any(e["kind"] == "hold" for e in ref.events)   # b waits for a: not a trivial run
     assert res.retries > 0 and not res.timed_out
     assert res.region_violations == 0 and res.collisions == 0 and res.all_arrived
     assert discrete_outcome(res) == discrete_outcome(ref)

@@ -149,10 +149,12 @@ def test_without_credentials_no_claim_and_no_move(hub_and_clients, tmp_path):
 
 
 def test_processes_equal_the_in_process_run():
-    c = four_way()
-    ref = Executor(c, seed=1).run()
-    res = run_fleet(c, seed=1, procs=True, wall_timeout=90)
+    """Kinematic vehicles (``cpad fleet --kinematic``) over processes equal the executor."""
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -8), (5, 8)]}, fp("ab"), margin=MARGIN)
+    ref = Executor(c, seed=1, start_delay={"a": 1.0}).run()
+    res = run_fleet(c, seed=1, procs=True, wall_timeout=90, start_delay={"a": 1.0})
     assert not res.timed_out and res.dead == []
+    assert any(e["kind"] == "hold" for e in ref.events)
     assert discrete_outcome(res) == discrete_outcome(ref)
 
 
