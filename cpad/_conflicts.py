@@ -122,30 +122,77 @@ def capsule_interval(o, e, L, b0, bu, bl, R):
     return np.where(bad, np.nan, lo), np.where(bad, np.nan, hi)
 
 
-def candidate_pairs(seg: SegmentTable, margin: float, *, query_rows: np.ndarray | None = None,
+def candidate_pairs(seg: SegmentTable, margin: float, *,
                     allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Segment pairs (i, j) of different owners closer than ``r_i + r_j + margin``.
+    """Segment pairs (i, j) of different owners closer than ``r_i + r_j + margin``, each
+    unordered pair once with ``owner[i] < owner[j]``. ``allowed[owner_i, owner_j]`` (a boolean
+    matrix) may exclude owner pairs (e.g. obstacle-obstacle).
 
-    ``query_rows`` restricts the left side to those segments (incremental updates); otherwise each
-    unordered pair is returned once with ``owner[i] < owner[j]``. ``allowed(owner_i, owner_j)`` as a
-    boolean matrix may exclude owner pairs (e.g. obstacle–obstacle).
+    Broad phase on a uniform grid in numpy: segments are cut into pieces no longer than the
+    reach, each piece is filed under the cell of its midpoint, and pieces in the same or
+    neighbouring cells are paired; the narrow phase is the exact segment distance.
     """
-    import shapely
-
     if len(seg) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    tree = segment_tree(seg)
-    rows = np.arange(len(seg)) if query_rows is None else np.asarray(query_rows, dtype=np.int64)
-    # Box queries and an exact distance test in numpy: much faster than GEOS' dwithin per pair.
-    reach = seg.radius[rows] + float(seg.radius.max()) + margin
-    qi, qj = tree.query(expanded_boxes(seg.p0[rows], seg.p1[rows], reach))
-    i, j = rows[qi], qj
+    reach = 2.0 * float(seg.radius.max()) + margin
+    piece = max(reach, 1e-6)
+    # cut long segments so that the grid's cells stay small
+    n_cut = np.maximum(1, np.ceil(seg.length / piece).astype(np.int64))
+    owner_row = np.repeat(np.arange(len(seg)), n_cut)
+    k = np.arange(len(owner_row)) - np.repeat(np.cumsum(n_cut) - n_cut, n_cut)
+    frac = (k + 0.5) / np.repeat(n_cut, n_cut)
+    mid = seg.p0[owner_row] + (seg.p1 - seg.p0)[owner_row] * frac[:, None]
+    half = 0.5 * seg.length[owner_row] / np.repeat(n_cut, n_cut)
+    # two pieces closer than `reach` have midpoints closer than reach + both half lengths
+    h = reach + 2.0 * float(half.max())
+    cell = np.floor((mid - mid.min(axis=0)) / h).astype(np.int64)
+    ny = int(cell[:, 1].max()) + 3
+    key = (cell[:, 0] + 1) * ny + (cell[:, 1] + 1)
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    rows_i, rows_j = [], []
+    for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):
+        target = key + dx * ny + dy
+        lo = np.searchsorted(skey, target, side="left")
+        hi = np.searchsorted(skey, target, side="right")
+        if dx == 0 and dy == 0:
+            # same cell: only partners after me in the sorted order
+            pos = np.empty_like(order)
+            pos[order] = np.arange(len(order))
+            lo = pos + 1
+        cnt = np.maximum(hi - lo, 0)
+        total = int(cnt.sum())
+        if total == 0:
+            continue
+        src = np.repeat(np.arange(len(key)), cnt)
+        start = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        dst = order[start + np.arange(total)]
+        rows_i.append(owner_row[src])
+        rows_j.append(owner_row[dst])
+    if not rows_i:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    i = np.concatenate(rows_i)
+    j = np.concatenate(rows_j)
     oi, oj = seg.owner[i], seg.owner[j]
-    keep = (oi < oj) if query_rows is None else (oi != oj)
+    swap = oi > oj
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    oi, oj = seg.owner[i], seg.owner[j]
+    keep = oi != oj
     if allowed is not None:
         keep &= allowed[oi, oj]
     i, j = i[keep], j[keep]
+    # pieces of a segment that was cut may pair with the same segment more than once
+    multi = (n_cut[i] > 1) | (n_cut[j] > 1)
+    if multi.any():
+        uniq = np.unique(i[multi] * len(seg) + j[multi])
+        i = np.concatenate([i[~multi], uniq // len(seg)])
+        j = np.concatenate([j[~multi], uniq % len(seg)])
     R = seg.radius[i] + seg.radius[j] + margin
+    # cheap box test first, then the exact distance
+    lo = np.minimum(seg.p0, seg.p1)
+    hi = np.maximum(seg.p0, seg.p1)
+    near = ((lo[i] <= hi[j] + R[:, None]) & (lo[j] <= hi[i] + R[:, None])).all(axis=1)
+    i, j, R = i[near], j[near], R[near]
     d = segment_distance(seg.p0[i], seg.p1[i], seg.unit[i], seg.length[i],
                          seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
     close = d < R
