@@ -608,9 +608,10 @@ class OccupancyGrid:
 
         Cells whose centres are within ``cluster_gap`` plus one cell diagonal of each other are
         connected (8-connectivity when the gap is 0), and so are cells within ``cluster_beams``
-        times the gap between neighbouring beams at their range (``beam_gap`` per cell [cells];
-        far away the beams on one person end cells apart). A KD-tree keeps this proportional to
-        the number of moving cells, not to the area they spread over.
+        times the gap between neighbouring beams at their range across the line of sight
+        (``beam_gap`` per cell [cells]; far away the beams on one person end cells apart) and
+        within that or ``min_size / 2`` along it. A KD-tree keeps this proportional to the
+        number of moving cells, not to the area they spread over.
         """
         if moving_g.size == 0:
             return [], moving_g
@@ -619,6 +620,7 @@ class OccupancyGrid:
         spec, dm = self.spec, self.dynamic
         W = spec.width
         cells = np.column_stack([moving_g % W, moving_g // W])
+        sensor_cell = spec.to_grid_frame([sensor])[0] / spec.resolution  # [cells]
         reach = dm.cluster_gap / spec.resolution + math.sqrt(2.0) + 1e-6  # [cells]
         far = None
         if beam_gap is not None and dm.cluster_beams > 0:
@@ -628,11 +630,22 @@ class OccupancyGrid:
         if far is None:
             pairs = cKDTree(cells).query_pairs(reach, output_type="ndarray")
         else:
-            pairs = cKDTree(cells).query_pairs(float(far.max()), output_type="ndarray")
+            # Neighbouring beams on one object: across the line of sight within the beam reach,
+            # along it within that or half of min_size (the edge beams of a round object end
+            # deeper than the middle ones).
+            depth = np.maximum(far, 0.5 * dm.min_size / spec.resolution)  # [cells]
+            query = float(np.hypot(far.max(), depth.max()))
+            pairs = cKDTree(cells).query_pairs(max(query, reach), output_type="ndarray")
             if len(pairs):
-                gap = np.hypot(*(cells[pairs[:, 0]] - cells[pairs[:, 1]]).T)
-                pairs = pairs[gap <= np.maximum(reach, np.maximum(far[pairs[:, 0]],
-                                                                  far[pairs[:, 1]]))]
+                i, j = pairs[:, 0], pairs[:, 1]
+                d = (cells[i] - cells[j]).astype(float)
+                los = (cells[i] + cells[j]) / 2.0 + 0.5 - sensor_cell
+                los /= np.maximum(np.hypot(los[:, 0], los[:, 1]), 1e-9)[:, None]
+                along = np.abs(d[:, 0] * los[:, 0] + d[:, 1] * los[:, 1])
+                across = np.abs(d[:, 0] * los[:, 1] - d[:, 1] * los[:, 0])
+                f = np.maximum(far[i], far[j])
+                near = np.hypot(d[:, 0], d[:, 1]) <= reach
+                pairs = pairs[near | ((across <= f) & (along <= np.maximum(depth[i], depth[j])))]
         lab = _components(len(cells), pairs)
         n_comp = int(lab.max()) + 1
         counts = np.bincount(lab, minlength=n_comp)

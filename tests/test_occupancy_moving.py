@@ -182,3 +182,76 @@ def test_mapper_shared_and_per_robot_and_teammates_left_out():
     assert left == []
     assert shared.last_updates["a"].moving_cells.size > 0  # still kept out of the static map
     assert set(shared.robots) == {"a", "b"}
+
+
+def _long_hall(n_beams: int = 360, res: float = 0.1):
+    """A 30 m x 8 m hall scanned empty from x = 1 m by a parked lidar until its free space is
+    confident (0.1 m cells, 360 beams: beyond 5.7 m the beams are more than a cell apart)."""
+    grid = OccupancyGrid(GridSpec.from_bounds(-0.5, -0.5, 30.5, 8.5, res))
+    walls = np.array([[0, 0, 30, 0], [30, 0, 30, 8], [30, 8, 0, 8], [0, 8, 0, 0]], dtype=float)
+    ang = np.linspace(-math.pi, math.pi, n_beams, endpoint=False)
+    pose = (1.0, 4.0, 0.0)
+    for k in range(10):
+        r, _ = cast_scan(pose, ang, 40.0, walls)
+        grid.insert_scan(pose, ang, r, 40.0, t=float(k))
+    return grid, walls, ang, pose
+
+
+@pytest.mark.parametrize("x", [5.0, 9.0, 13.0, 17.0, 23.0])
+def test_far_person_between_sparse_beams_is_one_moving_observation(x):
+    """Far from the sensor the cells between beams are never observed, and the beams on one
+    person end cells apart (and at 22 m only one beam may hit it): still one moving object,
+    about the person's size, and nothing in the static map."""
+    grid, walls, ang, pose = _long_hall()
+    occupied_before = grid.static_map().occupied.sum()
+    for k in range(3):
+        c = (x + 0.13 * k, 4.1)  # walking along the hall
+        r, disc = cast_scan(pose, ang, 40.0, walls, [c], [0.25])
+        up = grid.insert_scan(pose, ang, r, 40.0, t=10.0 + k)
+        assert len(up.observations) == 1, (x, k, up.observations)
+        o = up.observations[0]
+        assert np.hypot(o.position[0] - c[0], o.position[1] - c[1]) < 0.3
+        assert 0.2 <= o.size <= 0.9
+        assert up.moving_cells.size == np.unique(grid.spec.flat_ids(grid.world_to_cell(
+            np.column_stack([pose[0] + r[disc >= 0] * np.cos(ang[disc >= 0]),
+                             pose[1] + r[disc >= 0] * np.sin(ang[disc >= 0])])))).size
+    assert grid.static_map().occupied.sum() == occupied_before
+
+
+@pytest.mark.parametrize("n_beams", [1440, 90])
+def test_surface_at_the_edge_of_the_known_region_is_static_at_any_beam_density(n_beams):
+    """A box face just inside the region seen free (the space behind it never seen) is a newly
+    seen surface, not motion: where beams are dense the unknown cells next to it say so, where
+    they are sparse (90 beams: 0.2 m apart at 3 m) the unknown cells behind it along the beam."""
+    grid = OccupancyGrid(GridSpec.from_bounds(-5, -5, 5, 5, 0.05))
+    ang = np.linspace(-math.pi, math.pi, n_beams, endpoint=False)
+    for k in range(5):  # nothing within 3 m: cleared to 3 m, unknown beyond
+        grid.insert_scan((0.0, 0.0, 0.0), ang, np.full(n_beams, 3.0), 3.0, t=float(k))
+    box = np.array([[2.9, -1, 2.9, 1], [2.9, 1, 4, 1], [4, 1, 4, -1], [4, -1, 2.9, -1]])
+    r, _ = cast_scan((0.0, 0.0, 0.0), ang, 10.0, box)
+    for k in range(3):
+        up = grid.insert_scan((0.0, 0.0, 0.0), ang, r, 10.0, t=5.0 + k)
+        assert up.observations == [] and up.moving_cells.size == 0
+    assert grid.static_map().occupied[grid.world_to_cell([(2.92, 0.0)])[0][1],
+                                      grid.world_to_cell([(2.92, 0.0)])[0][0]]
+
+
+def test_a_speck_near_the_sensor_is_noise_not_an_observation():
+    """Near the sensor an object of min_size gets many beams: a one-cell moving blip there is
+    not reported (yet kept out of the static map); far away, one cell is all a person gets."""
+    grid, walls, ang, pose = _long_hall()
+    r, disc = cast_scan(pose, ang, 40.0, walls, [(4.0, 4.0)], [0.01])  # a 2 cm pole at 3 m
+    assert (disc >= 0).sum() == 1
+    up = grid.insert_scan(pose, ang, r, 40.0, t=10.0)
+    assert up.observations == [] and up.moving_cells.size == 0
+    assert grid._ld.ravel()[grid.spec.flat_ids(grid.world_to_cell([(3.99, 4.0)]))[0]] > 0
+    assert not grid.static_map().occupied.ravel()[grid.spec.flat_ids(
+        grid.world_to_cell([(3.99, 4.0)]))[0]]
+
+
+def test_new_dynamic_parameters_are_validated():
+    for kw, match in [({"min_size": 0.0}, "min_size"), ({"min_size": float("nan")}, "min_size"),
+                      ({"cluster_beams": -1.0}, "cluster_beams"),
+                      ({"cluster_beams": float("inf")}, "cluster_beams")]:
+        with pytest.raises(ValueError, match=match):
+            DynamicModel(**kw)
