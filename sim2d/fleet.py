@@ -581,9 +581,9 @@ class _WorldClock(_Clock):
 
     def __init__(self, hub: _Hub, scn: Any, world: Any, coord: Coordination, *,
                  wall_timeout: float, vehicle_timeout: float, arbiter_timeout: float,
-                 request_timeout: float):
+                 request_timeout: float, kill: dict, restarts: list):
         super().__init__(hub, None, scn.dt, scn.duration, wall_timeout, vehicle_timeout,
-                         arbiter_timeout, request_timeout, {}, [])
+                         arbiter_timeout, request_timeout, kill, restarts)
         self.scn, self.world, self.wcoord = scn, world, coord
         self.delay = {r.id: r.start_delay for r in scn.robots}
         # sim2d.runner.Run is the in-process reference; its obstacle_states() (people on the
@@ -639,6 +639,13 @@ class _WorldClock(_Clock):
         try:
             while world.t < scn.duration and not done() and not deadlock:
                 t = world.t
+                for r, tk in list(self.kill.items()):
+                    if t >= tk:
+                        self.hub.kill(f"vehicle-{r}")
+                        del self.kill[r]
+                while self.restarts and t >= self.restarts[0]:
+                    self.restarts.pop(0)
+                    self.hub.restart_arbiter()
                 due = [r for r in robots if r not in started and t + 1e-9 >= self.delay[r]]
                 if due:
                     self._phase(step, t, "start", self._ticks(step, t, "start", due))
@@ -714,7 +721,8 @@ class _WorldClock(_Clock):
             "events": events,
             "fleet": {"dead": list(self.dead), "steps": steps, "wall_time": wall,
                       "startup_time": self.startup_time, "retries": self.retries,
-                      "bad_commands": self.bad_commands, "timed_out": timed_out},
+                      "bad_commands": self.bad_commands,
+                      "arbiter_restarts": self.hub.arbiter_restarts, "timed_out": timed_out},
         }
 
 
@@ -723,6 +731,8 @@ def run_world_fleet(scenario: Any, *, seed: int | None = None, procs: bool = Tru
                     auth: bool = True, fleet: str | None = None, wall_timeout: float = 120.0,
                     vehicle_timeout: float = 3.0, arbiter_timeout: float = 30.0,
                     lease: float = 2.0, request_timeout: float = 0.25, attempts: int = 5,
+                    kill: Mapping[RobotId, float] | None = None,
+                    restart_arbiter: Sequence[float] = (),
                     log_level: str = "WARNING") -> dict:
     """Run a sim2d scenario as a fleet: this process is the router and owns the pymunk world
     (``sim2d.runner.build_world(scn, seed=seed)``), stepped in lockstep; every vehicle's
@@ -732,7 +742,10 @@ def run_world_fleet(scenario: Any, *, seed: int | None = None, procs: bool = Tru
     The scenario's ``[motion_structure]`` loop is not run (no replanning over the fleet): the
     outcome is comparable with ``run_scenario(scn, seed=seed, motion_structure=False)``
     (:func:`world_outcome`). Returns the dict of ``sim2d.runner.Run.result()`` plus
-    ``"fleet"`` (dead nodes, steps, wall and startup time [s], retries, timed_out).
+    ``"fleet"`` (dead nodes, steps, wall and startup time [s], retries, arbiter restarts,
+    timed_out). ``kill`` (robot -> sim time [s]: its vehicle process is killed; the world
+    emergency-stops its vehicle once it stops answering) and ``restart_arbiter`` (sim times
+    [s]) inject node failures as in :func:`run_fleet`.
     """
     from .runner import build_coordination, build_world
     from .scenario import Scenario, load_scenario
@@ -755,7 +768,8 @@ def run_world_fleet(scenario: Any, *, seed: int | None = None, procs: bool = Tru
     try:
         return _WorldClock(hub, scn, world, coord, wall_timeout=wall_timeout,
                            vehicle_timeout=vehicle_timeout, arbiter_timeout=arbiter_timeout,
-                           request_timeout=request_timeout).run_world()
+                           request_timeout=request_timeout, kill=dict(kill or {}),
+                           restarts=sorted(restart_arbiter)).run_world()
     except Exception as e:
         raise RuntimeError(f"fleet run failed: {e}\n{hub.logs()}") from e
     finally:

@@ -461,3 +461,29 @@ def test_obstacle_states_sent_with_decide_reach_the_arbiter():
     assert [o["sid"] for o in d["offers"]] == [sec.id]
     bad = svc.handle_control("", encode("decide", step=3, t=0.3, obstacles={"p": "x"}))
     assert decode(bad, "refused")["why"].startswith("malformed")
+
+
+def test_world_fleet_vehicle_killed_inside_a_region_then_arbiter_restart_stays_safe():
+    """intersection.toml in process: A's vehicle process dies inside the second crossing
+    (where C waits for it) and the arbiter restarts a step later. The new arbiter never hears
+    from A, so A blocks its whole path; C never enters, B (inside the first crossing, which it
+    restores from its report) leaves and arrives."""
+    import dataclasses
+    import pathlib
+
+    from sim2d.fleet import run_world_fleet
+    from sim2d.scenario import load_scenario
+
+    ex = pathlib.Path(__file__).resolve().parents[1] / "examples" / "intersection.toml"
+    if not ex.exists():
+        pytest.skip("examples/intersection.toml is not in this checkout")
+    scn = dataclasses.replace(load_scenario(ex), deadlock_timeout=3.0)
+    res = run_world_fleet(scn, seed=0, procs=False, kill={"A": 17.0}, restart_arbiter=[17.5],
+                          vehicle_timeout=0.5)
+    f = res["fleet"]
+    assert f["dead"] == ["A"] and f["arbiter_restarts"] == 1 and not f["timed_out"]
+    assert res["entries"] == {"0": ["A", "B"], "1": ["A"]}
+    assert res["region_violations"] == 0 and res["collisions"] == 0
+    assert res["robots"]["B"]["arrived"] and not res["robots"]["C"]["arrived"]
+    assert res["deadlock"]          # C waits for the dead A for good: reported, not hidden
+    assert any(e["kind"] == "failed" and e["robot"] == "A" for e in res["events"])
