@@ -12,14 +12,20 @@ confidently free (``P_s <= free_confidence``, observed, no static-occupied or un
 ``static_margin`` cells — the blur of walls under noise and grazing rays must not read as motion —
 and confidently free cells just beyond the beam's end: the space was seen through before), or
 where the dynamic layer already says "moving" and the static layer does not say "occupied".
+Unknown neighbours count only where the scan's beams are at most a cell apart: farther out the
+cells between beams stay unknown however long the sensor looks (360 beams and 0.1 m cells:
+beyond 5.7 m), and there the cells beyond the beam's end are what tells a newly seen surface.
 Such a hit raises ``L_d`` and leaves the static layer almost untouched (``absorb`` of a hit, so an
 object that parks for long enough does join the static map); any other hit is a static hit and
 lowers ``L_d``; a miss lowers both. A motion hit does not make its cell "observed" (it says
 nothing about what is static there). Cells that are moving in the current scan are grouped into
-connected components, each one becoming a :class:`cpad.Observation`: ``size`` is the spread of
-its cells across the line of sight (plus one cell) and ``position`` the centre of that disc,
-behind the cells' centroid by pi/4 of its radius (the lidar sees the near half of a round
-object; ``DynamicModel.centre_behind=False`` reports the centroid).
+connected components (far from the sensor, where one object's beams end cells apart, cells of
+neighbouring beams are connected too), each one becoming a :class:`cpad.Observation`: ``size`` is
+the spread of its cells across the line of sight (plus one cell, or one beam gap where that is
+wider) and ``position`` the centre of that disc, behind the cells' centroid by pi/4 of its radius
+(the lidar sees the near half of a round object; ``DynamicModel.centre_behind=False`` reports
+the centroid). Components smaller than ``min_cells`` are noise, except far away, where an object
+of ``min_size`` is sure to get fewer beams than that.
 
 Each scan updates a cell at most once: the cells crossed by beams are misses, the cells of beam
 endpoints are hits, and a cell that is both is a hit (occupied wins). Readings at or beyond
@@ -122,7 +128,9 @@ class DynamicModel:
         A hit is a candidate for motion where the static P(occupied) is at most this (and the cell
         was observed). The default needs three misses from "unknown" with ``p_miss = 0.4``.
     static_margin : int
-        Cells around a candidate that must all be observed and none static-occupied [cells].
+        Cells around a candidate that must all be observed and none static-occupied [cells];
+        "observed" is asked only where the beams are at most a cell apart (farther out the cells
+        between beams are never observed, and ``behind`` does that job).
     behind : int
         Cells beyond a beam's end (1 .. ``behind`` along the beam) that must be confidently free
         for its return to count as motion: something appeared in front of space seen through
