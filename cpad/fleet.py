@@ -196,8 +196,8 @@ def status_from_dict(d: Any) -> VehicleStatus:
     except ValueError:
         raise MessageError(f"status.state = {d.get('state')!r} is not a vehicle state") from None
     p = d.get("progress")
-    return VehicleStatus(state, Pose(*(_finite(f"status.{k}", d.get(k)) for k in ("x", "y", "yaw"))),
-                         _finite("status.speed", d.get("speed")),
+    pose = Pose(*(_finite(f"status.{k}", d.get(k)) for k in ("x", "y", "yaw")))
+    return VehicleStatus(state, pose, _finite("status.speed", d.get("speed")),
                          None if p is None else _finite("status.progress", p),
                          _finite("status.t", d.get("t")), str(d.get("fault", "")))
 

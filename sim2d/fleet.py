@@ -714,7 +714,8 @@ class _WorldClock(_Clock):
             "deadlock": bool(deadlock),
             "robots": robots,
             "entries": {str(k): v for k, v in sorted(monitor.entries.items())},
-            "held": {r: [[round(t, 3), sec, why] for t, sec, why in st.get(r, {}).get("held_at", [])]
+            "held": {r: [[round(t, 3), sec, why]
+                         for t, sec, why in st.get(r, {}).get("held_at", [])]
                      for r in self.robots},
             "region_violations": monitor.violations,
             "problems": [p.to_dict() for p in self.wcoord.problems],
@@ -936,8 +937,8 @@ def _main_world(a: argparse.Namespace) -> int:
         ok = ok and not diffs
         for d in diffs:
             print(f"cpad fleet: differs: {d}", file=sys.stderr)
-    print(f"{scn.name}: {len(res['robots'])} vehicles in the sim2d world, sim {res['sim_time']:.1f} s "
-          f"in {f['wall_time']:.1f} s wall, arrived {arrived}/{len(res['robots'])}, "
+    print(f"{scn.name}: {len(res['robots'])} vehicles in the sim2d world, "
+          f"sim {res['sim_time']:.1f} s in {f['wall_time']:.1f} s wall, arrived {arrived}/{len(res['robots'])}, "
           f"collisions {res['collisions']}, region violations {res['region_violations']}, "
           f"deadlock {res['deadlock']}" + (f", equal to in-process: {out['equal']}"
                                            if a.compare else ""))
