@@ -10,7 +10,8 @@ and each robot advances at its cruise speed (drawn in [0.8, 1.2] m/s) up to that
 takes the reports and returns all decisions) is timed.
 
 Figures (medians over ``--repeat`` missions, each to the last arrival or ``--max-steps``
-steps, by default the first 100 s of a mission whose last robot arrives after ~190 s):
+steps, by default the first, busiest 100 s of a mission whose last robot arrives after
+~190 s; whole missions give ~110,000 updates/s, as arrived robots are cheap):
 
 * ``updates_per_s``: reports processed (each answered with a decision) per second of arbiter
   CPU time (``time.process_time``), for the ``cpad`` policy; target >= 50,000;
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import statistics
 import sys
@@ -144,8 +146,10 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=0.1, help="[s]")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--max-steps", type=int, default=1000,
-                    help="steps per mission at most (1000 x 0.1 s: most of a 190 s mission)")
+                    help="steps per mission at most (1000 x 0.1 s: the first 100 s of a mission "
+                         "whose last robot arrives at ~190 s; ~40%% have arrived by then)")
     args = ap.parse_args(argv)
+    load0 = round(os.getloadavg()[0], 2)
     t0 = time.process_time()
     paths, coord = feasible_fleet(args.robots, args.seed)
     setup_cpu = time.process_time() - t0
@@ -175,7 +179,9 @@ def main(argv=None) -> int:
             "us_per_update": round(1e6 / statistics.median(rates), 2),
             "reports_per_run": runs[0]["reports"],
             "arrived": min(r["arrived"] for r in runs),
-            "makespan_s_median": statistics.median(r["sim_time_s"] for r in runs),
+            "sim_time_s_median": statistics.median(r["sim_time_s"] for r in runs),
+            "truncated": any(r["arrived"] < len(paths) and r["steps"] >= args.max_steps
+                             for r in runs),
             "swaps_median": statistics.median(r["swaps"] for r in runs),
         }
     cp = res["policies"]["cpad"]["updates_per_s"]
@@ -186,6 +192,8 @@ def main(argv=None) -> int:
     res["cpad_time_share"] = {"report": round(sp["report_cpu_s"] / sp["arbiter_cpu_s"], 3),
                               "decide": round(1 - sp["report_cpu_s"] / sp["arbiter_cpu_s"], 3)}
     res["meets_target"] = cp >= TARGET
+    res["load_average_1min"] = [load0, round(os.getloadavg()[0], 2)]  # [start, end]: a shared
+    # machine makes wall-clock rates lower than CPU-time rates
     print(json.dumps(res))
     return 0
 
