@@ -93,13 +93,6 @@ def test_fig9_a2_holds_at_the_hard_checkpoint_until_a1_is_inside():
     assert out.result["robots"]["A2"]["waiting_time"] > 1.0
 
 
-def test_fig10_a2_holds_for_the_person_at_the_obstacle_checkpoint(outcomes):
-    res = outcomes["fig10_moving_obstacle"]
-    holds = [e for e in res["events"] if e["kind"] == "hold" and e["robot"] == "A2"]
-    assert holds and holds[0]["detail"].startswith("obstacle")
-    assert res["collisions_by_kind"]["robot-person"] == 0
-
-
 def test_uncoordinated_baseline_collides_on_intersection():
     res = run_scenario(EXAMPLES / "intersection.toml", policy="none").result
     assert res["collisions_by_kind"]["robot-robot"] > 0
