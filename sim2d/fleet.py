@@ -586,12 +586,6 @@ class _WorldClock(_Clock):
                          arbiter_timeout, request_timeout, kill, restarts)
         self.scn, self.world, self.wcoord = scn, world, coord
         self.delay = {r.id: r.start_delay for r in scn.robots}
-        # sim2d.runner.Run is the in-process reference; its obstacle_states() (people on the
-        # virtual paths, from this world) is used as is, so both runs see the same obstacles.
-        # Its arbiter and controllers stay unused.
-        from .runner import Run
-
-        self._reference = Run(scn, seed=world.seed, world=world, coordination=coord)
         self._applied: set = set()
         self.bad_commands = 0
 
@@ -618,6 +612,8 @@ class _WorldClock(_Clock):
                 for r in robots if r not in self.dead}
 
     def run_world(self) -> dict:
+        from .runner import obstacle_states as vp_states
+
         wall0 = time.monotonic()
         self._wait_ready()
         self.startup_time = time.monotonic() - wall0
@@ -654,7 +650,7 @@ class _WorldClock(_Clock):
                 for r in robots:
                     p = world.robot(r).status().progress if r in started else None
                     rep.report(r, p if p is not None else 0.0)
-                obstacles = encode_obstacles(self._reference.obstacle_states())
+                obstacles = encode_obstacles(vp_states(self.world, self.wcoord.obstacles))
                 while True:
                     step_events = self._decide(step, t, obstacles)
                     stale = self._phase(step, t, "apply", self._ticks(step, t, "apply", robots))

@@ -127,6 +127,26 @@ def build_world(scn: Scenario, *, seed: int | None = None):
     return w
 
 
+def obstacle_states(world, virtual_paths: dict) -> dict[str, list[ObstacleState]]:
+    """For each virtual path, the people on its band: their arc length along it and their
+    signed speed along it (ground truth from the world)."""
+    out: dict[str, list[ObstacleState]] = {}
+    if not virtual_paths:
+        return out
+    people = world.people_states()
+    for oid, op in virtual_paths.items():
+        states = []
+        for p in people:
+            q = (p.x, p.y)
+            s = op.path.project(q)
+            foot = op.path.point_at(s)
+            if math.hypot(q[0] - foot[0], q[1] - foot[1]) <= op.radius + p.radius:
+                h = op.path.heading_at(s)
+                states.append(ObstacleState(s, p.vx * math.cos(h) + p.vy * math.sin(h)))
+        out[oid] = states
+    return out
+
+
 class Run:
     """One scenario run, stepped by :meth:`step` (``run_scenario`` loops it to the end).
 
@@ -177,21 +197,7 @@ class Run:
 
     def obstacle_states(self) -> dict[str, list[ObstacleState]]:
         """Where people stand on the virtual paths (ground truth from the world)."""
-        out: dict[str, list[ObstacleState]] = {}
-        if not self._vp:
-            return out
-        people = self.world.people_states()
-        for oid, op in self._vp.items():
-            states = []
-            for p in people:
-                q = (p.x, p.y)
-                s = op.path.project(q)
-                foot = op.path.point_at(s)
-                if math.hypot(q[0] - foot[0], q[1] - foot[1]) <= op.radius + p.radius:
-                    h = op.path.heading_at(s)
-                    states.append(ObstacleState(s, p.vx * math.cos(h) + p.vy * math.sin(h)))
-            out[oid] = states
-        return out
+        return obstacle_states(self.world, self._vp)
 
     def done(self) -> bool:
         return all(c.stats.arrival_time is not None for c in self.controllers.values())
