@@ -38,31 +38,59 @@ class RegionMonitor:
         self.entries: dict[int, list] = {}
         self.occupancy: dict[int, list] = {}
         self.violation_log: list[tuple] = []
-        self._inside: dict[int, set] = {}
+        self._inside: set = set()      # (region, robot) pairs inside at the last look
+        self._tables = None
+        self._regions_key = None
 
     @property
     def violations(self) -> int:
         return len(self.violation_log)
 
-    def observe(self, t: float, arb: Arbiter) -> None:
-        for reg in arb._regions.values():
-            if reg.obstacle:
-                continue
-            ins = {w for w in (reg.a, reg.b) if arb.inside(w, reg.id)}
-            prev = self._inside.get(reg.id, set())
-            if ins == prev:
-                continue
-            for w in ins - prev:
-                self.entries.setdefault(reg.id, []).append(w)
-                self.occupancy.setdefault(reg.id, []).append([w, t, None])
-            for w in prev - ins:
-                for row in reversed(self.occupancy[reg.id]):
-                    if row[0] == w and row[2] is None:
-                        row[2] = t
-                        break
-            self._inside[reg.id] = ins
-            if len(ins) == 2 and self.coord.convoy(reg.a, reg.b) is None:
-                self.violation_log.append((t, reg.id, reg.a, reg.b))
+    def _index(self, arb):
+        # per robot: arrays of the (lo, hi) intervals of its robot-robot regions, and their ids
+        regions = arb.regions
+        key = id(regions), len(regions)
+        if self._regions_key != key:
+            rows: dict = {}
+            for reg in regions.values():
+                if reg.obstacle:
+                    continue
+                for who, iv in ((reg.a, reg.on_a), (reg.b, reg.on_b)):
+                    rows.setdefault(who, []).append((iv.lo, iv.hi, reg.id))
+            self._tables = {who: (np.array([r[0] for r in v]) + 1e-9, np.array([r[1] for r in v]) - 1e-9,
+                                  np.array([r[2] for r in v]))
+                            for who, v in rows.items()}
+            self._regions_key = key
+        return self._tables
+
+    def observe(self, t: float, arb) -> None:
+        """Look at the robots' progress now. ``arb`` is an :class:`~cpad.runtime.Arbiter` or
+        anything with its ``regions`` (by id) and ``progress(robot)``."""
+        now = set()
+        for who, (lo, hi, ids) in self._index(arb).items():
+            s = arb.progress(who)
+            hit = ids[(lo < s) & (s < hi)]
+            now.update((int(rid), who) for rid in hit)
+        if now == self._inside:
+            return
+        for rid, w in sorted(now - self._inside, key=str):
+            self.entries.setdefault(rid, []).append(w)
+            self.occupancy.setdefault(rid, []).append([w, t, None])
+        for rid, w in self._inside - now:
+            for row in reversed(self.occupancy.get(rid, ())):
+                if row[0] == w and row[2] is None:
+                    row[2] = t
+                    break
+        per_region: dict = {}
+        for rid, w in now:
+            per_region.setdefault(rid, []).append(w)
+        for rid in {r for r, _ in now - self._inside}:
+            ws = per_region[rid]
+            if len(ws) == 2:
+                reg = arb.regions[rid]
+                if self.coord.convoy(reg.a, reg.b) is None:
+                    self.violation_log.append((t, rid, reg.a, reg.b))
+        self._inside = now
 
 
 @dataclass(frozen=True, slots=True)

@@ -39,13 +39,19 @@ class KinematicVehicle:
         self._estop = False
         self._closed = False
         self._t = 0.0
+        self._pose_key: tuple = (None, math.nan)  # (path, s) of the cached pose
+        self._pose_cache: Pose | None = None
 
     # -- Vehicle protocol ------------------------------------------------------------------
     def pose(self) -> Pose:
         if self._path is None:
             return self._pose0
-        x, y = self._path.point_at(self._s)
-        return Pose(float(x), float(y), float(self._path.heading_at(self._s)))
+        # executors ask for the pose several times a step, and a holding vehicle does not move
+        if self._pose_key[0] is not self._path or self._pose_key[1] != self._s:
+            x, y = self._path.point_at(self._s)
+            self._pose_cache = Pose(float(x), float(y), self._path.heading_at(self._s))
+            self._pose_key = (self._path, self._s)
+        return self._pose_cache
 
     def speed(self) -> float:
         return self._v

@@ -210,6 +210,15 @@ class Arbiter:
     def state(self, robot: RobotId) -> _Robot:
         return self._robots[robot]
 
+    def progress(self, robot: RobotId) -> float:
+        """The robot's last reported arc length [m]."""
+        return self._robots[robot].s
+
+    @property
+    def regions(self) -> dict:
+        """The current regions by id (they change when a robot replans)."""
+        return self._regions
+
     # -- the update ------------------------------------------------------------------------
     def update(self, t: float, reports: Iterable[RobotReport] = (),
                obstacles: Mapping[RobotId, ObstacleState | Iterable[ObstacleState]] | None = None

@@ -567,9 +567,12 @@ class _Reported:
     def report(self, r: RobotId, s: float) -> None:
         self.s[r] = min(max(s, self.s[r]), self.length[r])
 
-    def inside(self, robot: RobotId, rid: int) -> bool:
-        iv = self._regions[rid].interval(robot)
-        return iv.lo + 1e-9 < self.s[robot] < iv.hi - 1e-9
+    @property
+    def regions(self) -> dict:
+        return self._regions
+
+    def progress(self, robot: RobotId) -> float:
+        return self.s[robot]
 
 
 class _WorldClock(_Clock):
