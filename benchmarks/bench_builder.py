@@ -52,18 +52,19 @@ def naive(paths: dict[str, np.ndarray]) -> int:
     ids = list(paths)
     count = 0
     for x, a in enumerate(ids):
-        la = lines[a]
         for b in ids[x + 1:]:
-            piece = la.intersection(bufs[b])
-            if piece.is_empty:
-                continue
-            parts = getattr(piece, "geoms", [piece])
-            for g in parts:
-                if g.geom_type == "LineString" and g.length > 0:
-                    c = g.coords
-                    la.project(shapely.Point(c[0]))
-                    la.project(shapely.Point(c[-1]))
-                    count += 1
+            # each path clipped by the other's buffer, the pieces projected back to arc length
+            for me, other in ((a, b), (b, a)):
+                line = lines[me]
+                piece = line.intersection(bufs[other])
+                if piece.is_empty:
+                    continue
+                for g in getattr(piece, "geoms", [piece]):
+                    if g.geom_type == "LineString" and g.length > 0:
+                        c = g.coords
+                        line.project(shapely.Point(c[0]))
+                        line.project(shapely.Point(c[-1]))
+                        count += 1
     return count
 
 

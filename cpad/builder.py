@@ -665,6 +665,11 @@ def _finish(coord: Coordination, affected: set) -> None:
     hard_after = {}
     for h in (*coord.hard, *coord.forced):
         hard_after.setdefault(h.after, set()).add(h.region)
+    blocking_of: dict[RobotId, list[Problem]] = {}
+    for p in problems:
+        if p.blocking:
+            for who in dict.fromkeys(p.robots):
+                blocking_of.setdefault(who, []).append(p)
     coord.checkpoints = []
     coord.plans = {}
     for r in robots:
@@ -688,8 +693,7 @@ def _finish(coord: Coordination, affected: set) -> None:
                                           str(cv.leader)))
             actions.append(Action(ActionKind.ENTER, sec.span.lo, sec.id))
             actions.append(Action(ActionKind.EXIT, sec.span.hi, sec.id))
-        for p in problems:
-            if r in p.robots and p.blocking:
-                actions.append(Action(ActionKind.REQUEST_REPLAN, 0.0, None, p.message))
+        for p in blocking_of.get(r, ()):
+            actions.append(Action(ActionKind.REQUEST_REPLAN, 0.0, None, p.message))
         actions.append(Action(ActionKind.ARRIVE, coord.paths[r].length))
         coord.plans[r] = MissionPlan(r, tuple(actions))
