@@ -363,22 +363,18 @@ def parse_scenario(data: Mapping[str, Any], *, path: str | pathlib.Path | None =
             if x not in ids:
                 c.fail("coordination.priorities", "unknown robot id", x)
         scn.priorities = list(pr)
-    for i, h in enumerate(co.get("hard", [])):
-        key = f"coordination.hard[{i}]"
-        c.table(h, key, {"before", "after", "s"}, required=("before", "after"))
-        for k in ("before", "after"):
-            if c.string(h, key, k) not in ids:
-                c.fail(f"{key}.{k}", "unknown robot id", h[k])
-        scn.hard.append({"before": h["before"], "after": h["after"],
-                         "s": c.num(h, key, "s", None, lo=0.0)})
-    for i, h in enumerate(co.get("convoys", [])):
-        key = f"coordination.convoys[{i}]"
-        c.table(h, key, {"leader", "follower", "gap"}, required=("leader", "follower"))
-        for k in ("leader", "follower"):
-            if c.string(h, key, k) not in ids:
-                c.fail(f"{key}.{k}", "unknown robot id", h[k])
-        scn.convoys.append({"leader": h["leader"], "follower": h["follower"],
-                            "gap": c.num(h, key, "gap", 1.0, lo=0.0)})
+    # pairs of robots: hard precedences (before, after, s) and convoys (leader, follower, gap)
+    for table, (first, second), (num, default), out in (
+            ("hard", ("before", "after"), ("s", None), scn.hard),
+            ("convoys", ("leader", "follower"), ("gap", 1.0), scn.convoys)):
+        for i, h in enumerate(co.get(table, [])):
+            key = f"coordination.{table}[{i}]"
+            c.table(h, key, {first, second, num}, required=(first, second))
+            for k in (first, second):
+                if c.string(h, key, k) not in ids:
+                    c.fail(f"{key}.{k}", "unknown robot id", h[k])
+            out.append({first: h[first], second: h[second],
+                        num: c.num(h, key, num, default, lo=0.0)})
     for sect in ("motion_structure", "occupancy", "planning"):
         if sect in data:
             setattr(scn, sect, dict(c.table(data[sect], sect, data[sect])))
