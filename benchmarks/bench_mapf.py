@@ -33,6 +33,19 @@ Figures per k (10, 25, 50, 100):
 * CPU times (``time.process_time``, medians of ``--repeat`` runs): planning (BFS paths and
   :func:`cpad.build`), the execution (the whole simulation) and the arbiter's share of it.
 
+Replanning on (``--replan-k``, default k = 10, 25, 50): each such instance is built again and
+:func:`cpad.planning.improve` replans the robots named in blocking problems (one call per robot,
+passes until a pass keeps nothing, no blocking problem is left, or ``--replan-time-budget`` CPU
+seconds per instance), on a :class:`CellMap` of the grid (1 cell = 1 m, ``bounds = (0, 0, W,
+H)``, blocked cells inflated by the radius) with :class:`CellPlanner4` (4-connected cell paths,
+the MAPF moves, so the lower bound stays one) or, with ``--replan-planner astar8``,
+:class:`cpad.planning.GridAStar`. The cost: length, ``improve``'s penalty on the problem's region,
+and ``--replan-endpoint-weight`` metres per crossed start or goal cell of any agent. A kept
+replan must lower the number of blocking problems or the fleet's expected time. The result is
+executed with the same executor settings. Per k, ``replanned`` gives the share feasible after
+replanning, ``success_all``, ``soc_ratio_median``, ``makespan_median``, replanning CPU time, the
+blocking pairs before and left, and the fixed-path figures of the same instances beside them.
+
 Baselines in the same run: the ``fixed`` policy (the lower-priority agent always waits until
 the other has passed) on the feasible instances, and pymapf's LaCAM (pure Python, first
 solution, not anytime) on every instance when ``pymapf`` is installed: its sum of costs and
@@ -40,8 +53,10 @@ makespan [steps] are in the same units (one step = one cell = 1 s).
 
     python benchmarks/bench_mapf.py [--k 10 25 50 100] [--repeat 3] [--scenarios NAME ...]
                                     [--skip-infeasible-runs] [--no-lacam]
+                                    [--replan-k 10 25 50] [--replan-planner cells4|astar8]
+                                    [--replan-endpoint-weight 10] [--replan-time-budget 10]
 
-About 2.5 minutes on one core with the defaults.
+About 3 minutes on one core with the defaults.
 
 The last line of stdout is one JSON object with all the figures.
 """
@@ -51,6 +66,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import pathlib
 import statistics
 import sys
@@ -177,6 +193,202 @@ def blocking_cover(coord) -> set:
     return drop
 
 
+# --- replanning on -------------------------------------------------------------------------
+class CellMap:
+    """The MovingAI grid as a planning map (:mod:`cpad.planning.protocol`): 1 cell = 1 m,
+    ``bounds = (0, 0, W, H)`` [m]; a disc is free when it overlaps no blocked cell's square and
+    stays inside the map (the outside counts as wall)."""
+
+    def __init__(self, grid: M.GridMap, resolution: float = 0.25) -> None:
+        self.grid = grid
+        self.bounds = (0.0, 0.0, float(grid.width), float(grid.height))
+        self.resolution = float(resolution)
+        # blocked[y + 1, x + 1]: the grid with a one-cell wall around it
+        self._blocked = np.pad(~grid.free, 1, constant_values=True)
+
+    def is_free(self, points: Any, radius: float = 0.0) -> np.ndarray:
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        if not (np.isfinite(radius) and 0 <= radius <= 1.0):
+            raise ValueError(f"CellMap.is_free: radius must be in [0, 1] m, got {radius!r}")
+        W, H = self.grid.width, self.grid.height
+        inside = (p[:, 0] >= radius) & (p[:, 0] <= W - radius) & \
+                 (p[:, 1] >= radius) & (p[:, 1] <= H - radius)
+        free = inside.copy()
+        q = p[inside]
+        cx, cy = np.floor(q[:, 0]).astype(int), np.floor(q[:, 1]).astype(int)
+        ok = np.ones(len(q), dtype=bool)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                x, y = cx + dx, cy + dy
+                blocked = self._blocked[np.clip(y + 1, 0, H + 1), np.clip(x + 1, 0, W + 1)]
+                # distance from the point to the square [x, x + 1] x [y, y + 1]
+                ex = np.maximum.reduce([x - q[:, 0], np.zeros(len(q)), q[:, 0] - (x + 1)])
+                ey = np.maximum.reduce([y - q[:, 1], np.zeros(len(q)), q[:, 1] - (y + 1)])
+                ok &= ~(blocked & (np.hypot(ex, ey) < radius))
+        free[inside] = ok
+        return free
+
+
+class CellPlanner4:
+    """4-connected cheapest paths over the MovingAI cells (the moves of the MAPF benchmark, so
+    the 4-connected lower bound stays a lower bound): a :class:`cpad.planning.Planner`.
+
+    Edge cost between neighbouring free cells: 1 m x (1 + mean of the cost model's extra at the
+    two cell centres). Deterministic (scipy's Dijkstra); ``seed`` is not used.
+    """
+
+    name = "cells4"
+
+    def __init__(self, grid: M.GridMap) -> None:
+        self.grid = grid
+        W, H = grid.width, grid.height
+        ids = np.arange(W * H).reshape(H, W)
+        f = grid.free
+        a = np.concatenate([ids[:, :-1][f[:, :-1] & f[:, 1:]], ids[:-1, :][f[:-1, :] & f[1:, :]]])
+        b = np.concatenate([ids[:, 1:][f[:, :-1] & f[:, 1:]], ids[1:, :][f[:-1, :] & f[1:, :]]])
+        self._a, self._b = a, b
+        xs, ys = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+        self._centres = np.column_stack([xs.ravel(), ys.ravel()])
+
+    def plan(self, start, goal, map=None, cost=None, *, time_budget: float = 1.0, seed: int = 0):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        from cpad.planning import PlanResult, PlanStatus
+
+        t0 = time.perf_counter()
+        s = np.asarray(start, dtype=float).ravel()[:2]
+        g = np.asarray(goal, dtype=float).ravel()[:2]
+        done = lambda st, path=None, c=math.inf: PlanResult(st, path, c, time.perf_counter() - t0)
+        sc = (int(math.floor(s[0])), int(math.floor(s[1])))
+        gc = (int(math.floor(g[0])), int(math.floor(g[1])))
+        if not self.grid.is_free(sc):
+            return done(PlanStatus.INVALID_START)
+        if not self.grid.is_free(gc):
+            return done(PlanStatus.INVALID_GOAL)
+        W = self.grid.width
+        if sc == gc:
+            pts = np.vstack([s, g])
+        else:
+            n = W * self.grid.height
+            e = np.zeros(n) if cost is None or cost.is_length else cost.extra(self._centres)
+            w = 1.0 + 0.5 * (e[self._a] + e[self._b])
+            G = coo_matrix((np.concatenate([w, w]), (np.concatenate([self._a, self._b]),
+                                                     np.concatenate([self._b, self._a]))),
+                           shape=(n, n)).tocsr()
+            i0, i1 = sc[1] * W + sc[0], gc[1] * W + gc[0]
+            dist, pred = dijkstra(G, indices=i0, return_predecessors=True)
+            if not np.isfinite(dist[i1]):
+                return done(PlanStatus.INFEASIBLE)
+            cells, u = [], i1
+            while u != i0:
+                cells.append((u % W, u // W))
+                u = int(pred[u])
+            cells.append(sc)
+            pts = M.cells_to_waypoints(cells[::-1])
+            pts[0], pts[-1] = s, g
+        path = cpad.Path(pts, name="cells4 path")
+        c = path.length if cost is None else cost.path_cost(path.points)
+        return done(PlanStatus.EXACT, path, c)
+
+
+def endpoint_density(grid: M.GridMap, coord) -> Callable[[np.ndarray], np.ndarray]:
+    """A cost field for ``improve``'s ``density``: 1 on every agent's start and goal cell, 0
+    elsewhere. With ``weight`` w, crossing such a cell costs w metres more, so a replanned path
+    goes around the other agents' starts and goals where a detour is cheaper than w per cell (a
+    robot's own start and goal are on every path of its own: a constant, no effect on its
+    choice)."""
+    mask = np.zeros((grid.height, grid.width))
+    for p in coord.paths.values():
+        for x, y in (p.start, p.goal):
+            mask[int(math.floor(y)), int(math.floor(x))] = 1.0
+
+    def density(points: np.ndarray) -> np.ndarray:
+        q = np.asarray(points, dtype=float).reshape(-1, 2)
+        ix = np.clip(np.floor(q[:, 0]).astype(int), 0, grid.width - 1)
+        iy = np.clip(np.floor(q[:, 1]).astype(int), 0, grid.height - 1)
+        return mask[iy, ix]
+    return density
+
+
+def replan(coord, grid: M.GridMap, args) -> tuple[Any, int, int, str]:
+    """Run :func:`cpad.planning.improve` on ``coord`` (in place), one robot named in a blocking
+    problem per call (``robots=[r]``, ``max_rounds=1``), in passes over those robots until a pass
+    keeps no change, no blocking problem is left, or ``--replan-time-budget`` CPU seconds are
+    spent (checked between calls).
+
+    One call per robot works around a fault of ``improve``: after it rejects a candidate it
+    restores the old path with ``replace_path``, which gives the restored regions new ids, and
+    the next candidate of the same round then names a region id that no longer exists
+    (``KeyError`` in ``coord.region``). Such a call is counted (``stale_region_errors``) and
+    skipped; the coordination is consistent then (the rejected path was undone).
+
+    Returns (report of the last call, changes kept, stale-region errors, why it stopped:
+    "resolved", "no_change" or "budget"). Attempts are in ``args._attempts``.
+    """
+    from cpad.planning import GridAStar, improve
+
+    cmap = CellMap(grid, args.replan_resolution)
+    density = endpoint_density(grid, coord) if args.replan_endpoint_weight > 0 else None
+    planner = CellPlanner4(grid) if args.replan_planner == "cells4" else \
+        (lambda r: GridAStar(r, resolution=args.replan_resolution))
+    t0 = time.process_time()
+    changes = errors = attempts = 0
+    rep = None
+    while True:
+        named = sorted({r for p in coord.problems if p.blocking for r in p.robots}, key=str)
+        if not named:
+            args._attempts = attempts
+            return rep, changes, errors, "resolved"
+        changed = False
+        for r in named:
+            if time.process_time() - t0 > args.replan_time_budget:
+                args._attempts = attempts
+                return rep, changes, errors, "budget"
+            if r not in coord.paths:
+                continue
+            before = coord.paths[r]
+            try:
+                rep = improve(coord, planner, cmap, robots=[r], bound=args.replan_bound,
+                              density=density, weight=args.replan_endpoint_weight,
+                              penalty=args.replan_penalty, max_rounds=1, time_budget=5.0)
+                attempts += rep.attempts
+                changes += len(rep.changes)
+                changed |= bool(rep.changes)
+            except KeyError:
+                errors += 1
+                if coord.paths[r] is not before:  # a kept change before the fault
+                    changes += 1
+                    changed = True
+        if not changed:
+            args._attempts = attempts
+            return rep, changes, errors, "no_change"
+
+
+def replan_figures(build: Callable[[], Any], grid: M.GridMap, lb: int, args) -> dict:
+    """Fresh coordination, replanned; CPU time median of ``--repeat`` runs; then executed."""
+    ts = []
+    for _ in range(max(1, args.repeat)):
+        coord = build()
+        t0 = time.process_time()
+        rep, changes, errors, stop = replan(coord, grid, args)
+        attempts = args._attempts
+        ts.append(time.process_time() - t0)
+    bf = blocking_figures(coord)
+    out: dict[str, Any] = {
+        "feasible": coord.feasible, "changes": changes, "attempts": attempts,
+        "stale_region_errors": errors,
+        "replan_cpu_s": round(statistics.median(ts), 4), "stopped": stop,
+        "blocking_problems": bf["blocking_problems"], "blocking_pairs": bf["blocking_pairs"],
+        "path_length_sum": round(sum(p.length for p in coord.paths.values()), 3)}
+    if coord.feasible:
+        res, _ = execute(coord, "cpad", args)
+        out |= run_figures(res, lb)
+    else:
+        out["success"] = False
+    return out
+
+
 def lacam_figures(pymapf, grid: M.GridMap, agents, lb: int, args) -> dict:
     g = pymapf.GridMap((~grid.free).astype(int).tolist())
     # pymapf cells are (row, column).
@@ -234,6 +446,8 @@ def one_instance(scen_name: str, k: int, grid, agents, pymapf, args) -> dict:
         res_s, _ = execute(sub, "cpad", args)
         row["subset"] = {"agents": len(sub_paths), "agents_share": round(len(sub_paths) / k, 4),
                          "lower_bound": sub_lb} | run_figures(res_s, sub_lb)
+    if k in args.replan_k:
+        row["replanned"] = replan_figures(build, grid, lb, args)
     if pymapf is not None:
         row["lacam"] = lacam_figures(pymapf, grid, inst, lb, args)
     return row
@@ -287,6 +501,38 @@ def summarise(rows: list[dict]) -> dict:
             s["fixed_soc_ratio_median"] = _median([f.get("soc_ratio") for f in fixed])
             s["cpad_soc_ratio_median_same_instances"] = _median(
                 [r["cpad"].get("soc_ratio") for r in feas if "fixed" in r])
+        rp = [r["replanned"] for r in grp if "replanned" in r]
+        if rp:
+            rok = [x for x in rp if x["success"]]
+            s["replanned"] = {
+                "instances": len(rp),
+                "feasible_share": round(sum(x["feasible"] for x in rp) / len(rp), 4),
+                "success_all": round(len(rok) / len(rp), 4),
+                "soc_ratio_median": _median([x.get("soc_ratio") for x in rok]),
+                "makespan_median": _median([x.get("makespan") for x in rok]),
+                "replan_cpu_s_median": _median([x["replan_cpu_s"] for x in rp]),
+                "replan_cpu_s_max": max(x["replan_cpu_s"] for x in rp),
+                "changes_median": _median([x["changes"] for x in rp]),
+                "blocking_pairs_before_median":
+                    _median([r["blocking_pairs"] for r in grp if "replanned" in r]),
+                "blocking_pairs_left_median": _median([x["blocking_pairs"] for x in rp]),
+                "blocking_pairs_left_total": sum(x["blocking_pairs"] for x in rp),
+                "collisions": sum(x.get("collisions", 0) for x in rp),
+                "stopped": dict(sorted(Counter(x["stopped"] for x in rp).items())),
+                # beside it, the fixed paths on the same instances
+                "fixed_paths_success_all": round(
+                    sum(r["cpad"]["success"] for r in grp if "replanned" in r) / len(rp), 4),
+                "fixed_paths_soc_ratio_median": _median(
+                    [r["cpad"].get("soc_ratio") for r in grp
+                     if "replanned" in r and r["cpad"]["success"]]),
+                "soc_ratio_median_where_both_succeeded": {
+                    "fixed_paths": _median([r["cpad"].get("soc_ratio") for r in grp
+                                            if r.get("replanned", {}).get("success")
+                                            and r["cpad"]["success"]]),
+                    "replanned": _median([r["replanned"].get("soc_ratio") for r in grp
+                                          if r.get("replanned", {}).get("success")
+                                          and r["cpad"]["success"]])},
+            }
         lac = [r["lacam"] for r in grp if "lacam" in r]
         if lac:
             s["lacam"] = {
@@ -327,6 +573,25 @@ def main(argv=None) -> int:
     ap.add_argument("--no-lacam", action="store_true")
     ap.add_argument("--skip-infeasible-runs", action="store_true",
                     help="do not execute the instances the builder calls infeasible")
+    ap.add_argument("--replan-k", type=int, nargs="*", default=[10, 25, 50],
+                    help="k values whose instances are also run with replanning on")
+    ap.add_argument("--replan-planner", choices=("cells4", "astar8"), default="cells4",
+                    help="cells4: 4-connected cell paths (MAPF moves); astar8: cpad.planning."
+                         "GridAStar (8-connected, shortened: not bound by the 4-connected "
+                         "lower bound)")
+    ap.add_argument("--replan-resolution", type=float, default=0.25,
+                    help="[m] raster of the planning map (astar8 plans on it)")
+    ap.add_argument("--replan-penalty", type=float, default=20.0,
+                    help="[m/m] improve()'s extra cost inside a contested region")
+    ap.add_argument("--replan-bound", type=float, default=1e6,
+                    help="[s] improve()'s expected-wait bound (large: replan only robots "
+                         "named in blocking problems)")
+    ap.add_argument("--replan-endpoint-weight", type=float, default=10.0,
+                    help="[m] extra cost of crossing any agent's start or goal cell on a "
+                         "replan (improve's density x weight); 0: only improve's own "
+                         "penalties on the problem's region")
+    ap.add_argument("--replan-time-budget", type=float, default=10.0,
+                    help="[s] CPU per instance, checked between improve() calls")
     args = ap.parse_args(argv)
     if args.radius * 2 + args.margin > 1.0 + 1e-9:
         ap.error("2 * radius + margin must be at most 1 m: agents on neighbouring cells "
@@ -353,13 +618,30 @@ def main(argv=None) -> int:
                   f"soc_ratio={sub.get('soc_ratio', c.get('soc_ratio'))} | lacam "
                   f"soc_ratio={lac.get('soc_ratio')} makespan={lac.get('makespan')} "
                   f"cpu={lac.get('cpu_s')}s", flush=True)
+            if "replanned" in row:
+                rp = row["replanned"]
+                print(f"  replanned: feasible={rp['feasible']} success={rp['success']} "
+                      f"blocking_pairs {row['blocking_pairs']} -> {rp['blocking_pairs']} "
+                      f"changes={rp['changes']} attempts={rp['attempts']} "
+                      f"stopped={rp['stopped']} soc_ratio={rp.get('soc_ratio')} "
+                      f"makespan={rp.get('makespan')} cpu={rp['replan_cpu_s']}s", flush=True)
     result = {
         "benchmark": "mapf",
         "settings": {"radius_m": args.radius, "margin_m": args.margin,
                      "stopping_distance_m": args.stopping_distance, "speed_mps": 1.0,
                      "accel_mps2": args.accel, "dt_s": args.dt, "repeat": args.repeat,
                      "deadlock_timeout_s": args.deadlock_timeout,
-                     "lower_bound": "sum of 4-connected shortest path lengths [m = s]"},
+                     "lower_bound": "sum of 4-connected shortest path lengths [m = s]",
+                     "replanning": {
+                         "k": args.replan_k, "planner": args.replan_planner,
+                         "map_resolution_m": args.replan_resolution,
+                         "penalty_m_per_m": args.replan_penalty, "bound_s": args.replan_bound,
+                         "endpoint_weight_m": args.replan_endpoint_weight,
+                         "calls": "one improve(robots=[r], max_rounds=1) per robot named in "
+                                  "a blocking problem, passes until no change",
+                         "time_budget_cpu_s_per_instance": args.replan_time_budget,
+                         "what": "cpad.planning.improve on a fresh cpad.build of the same "
+                                 "paths, then the same executor settings"}},
         "pymapf": pymapf_note,
         "by_k": summarise(rows),
         "instances": rows,
