@@ -135,7 +135,7 @@ class Path:
         """Arc length of the closest point of the path to ``point``, searched in ``[s_min, s_max]``."""
         q = np.asarray(point, dtype=float)
         s_max = self.length if s_max is None else s_max
-        a, b = self._pts[:-1], self._pts[1:]
+        a = self._pts[:-1]
         t = np.einsum("ij,ij->i", q - a, self._dirs)
         t = np.clip(t, 0.0, self._seg_len)
         s = np.clip(self._s[:-1] + t, s_min, s_max)

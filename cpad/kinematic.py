@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .geometry import Path
 from .vehicle import Pose, VehicleCapabilities, VehicleState, VehicleStatus
 

@@ -58,8 +58,6 @@ class MissionController:
         self._pending: Path | None = None
         self._paused_until = -math.inf
         self._last_t: float | None = None
-        self._started = False
-        self._waiting = False
 
     @property
     def path(self) -> Path:
@@ -71,7 +69,6 @@ class MissionController:
         if secs:  # until the first decision, do not pass the first hold point
             self.vehicle.hold(secs[0].hold_s)
             self._limit = secs[0].hold_s
-        self._started = True
 
     def pause(self, t: float, duration: float) -> None:
         """A random pause (an operator, a sensor glitch): stop now and stay stopped a while."""

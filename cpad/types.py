@@ -4,7 +4,7 @@ observations. All frozen; JSON-ready through ``to_dict`` / ``from_dict``."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Hashable, Sequence
 

@@ -18,7 +18,6 @@ a search without stuck states proves every interleaving reaches the end (no dead
 
 from __future__ import annotations
 
-import itertools
 from collections import deque
 from dataclasses import dataclass, field
 

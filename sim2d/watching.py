@@ -24,11 +24,9 @@ Scenario table (all optional)::
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 
 __all__ = ["MotionStructure", "attach_motion_structure"]
 
