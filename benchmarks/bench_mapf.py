@@ -311,7 +311,7 @@ def endpoint_density(grid: M.GridMap, coord) -> Callable[[np.ndarray], np.ndarra
     return density
 
 
-def replan(coord, grid: M.GridMap, args) -> tuple[Any, int, int, str]:
+def replan(coord, grid: M.GridMap, args) -> dict:
     """Run :func:`cpad.planning.improve` on ``coord`` (in place), one robot named in a blocking
     problem per call (``robots=[r]``, ``max_rounds=1``), in passes over those robots until a pass
     keeps no change, no blocking problem is left, or ``--replan-time-budget`` CPU seconds are
@@ -323,8 +323,9 @@ def replan(coord, grid: M.GridMap, args) -> tuple[Any, int, int, str]:
     (``KeyError`` in ``coord.region``). Such a call is counted (``stale_region_errors``) and
     skipped; the coordination is consistent then (the rejected path was undone).
 
-    Returns (report of the last call, changes kept, stale-region errors, why it stopped:
-    "resolved", "no_change" or "budget"). Attempts are in ``args._attempts``.
+    Returns ``changes`` kept, planning ``attempts`` (a lower bound: a faulted call counts one),
+    ``stale_region_errors`` and why it
+    ``stopped``: "resolved", "no_change" or "budget".
     """
     from cpad.planning import GridAStar, improve
 
@@ -333,18 +334,15 @@ def replan(coord, grid: M.GridMap, args) -> tuple[Any, int, int, str]:
     planner = CellPlanner4(grid) if args.replan_planner == "cells4" else \
         (lambda r: GridAStar(r, resolution=args.replan_resolution))
     t0 = time.process_time()
-    changes = errors = attempts = 0
-    rep = None
+    out = {"changes": 0, "attempts": 0, "stale_region_errors": 0}
     while True:
         named = sorted({r for p in coord.problems if p.blocking for r in p.robots}, key=str)
         if not named:
-            args._attempts = attempts
-            return rep, changes, errors, "resolved"
+            return out | {"stopped": "resolved"}
         changed = False
         for r in named:
             if time.process_time() - t0 > args.replan_time_budget:
-                args._attempts = attempts
-                return rep, changes, errors, "budget"
+                return out | {"stopped": "budget"}
             if r not in coord.paths:
                 continue
             before = coord.paths[r]
@@ -352,17 +350,17 @@ def replan(coord, grid: M.GridMap, args) -> tuple[Any, int, int, str]:
                 rep = improve(coord, planner, cmap, robots=[r], bound=args.replan_bound,
                               density=density, weight=args.replan_endpoint_weight,
                               penalty=args.replan_penalty, max_rounds=1, time_budget=5.0)
-                attempts += rep.attempts
-                changes += len(rep.changes)
+                out["attempts"] += rep.attempts
+                out["changes"] += len(rep.changes)
                 changed |= bool(rep.changes)
             except KeyError:
-                errors += 1
+                out["stale_region_errors"] += 1
+                out["attempts"] += 1  # at least the rejected one
                 if coord.paths[r] is not before:  # a kept change before the fault
-                    changes += 1
+                    out["changes"] += 1
                     changed = True
         if not changed:
-            args._attempts = attempts
-            return rep, changes, errors, "no_change"
+            return out | {"stopped": "no_change"}
 
 
 def replan_figures(build: Callable[[], Any], grid: M.GridMap, lb: int, args) -> dict:
@@ -371,14 +369,11 @@ def replan_figures(build: Callable[[], Any], grid: M.GridMap, lb: int, args) -> 
     for _ in range(max(1, args.repeat)):
         coord = build()
         t0 = time.process_time()
-        rep, changes, errors, stop = replan(coord, grid, args)
-        attempts = args._attempts
+        stats = replan(coord, grid, args)
         ts.append(time.process_time() - t0)
     bf = blocking_figures(coord)
     out: dict[str, Any] = {
-        "feasible": coord.feasible, "changes": changes, "attempts": attempts,
-        "stale_region_errors": errors,
-        "replan_cpu_s": round(statistics.median(ts), 4), "stopped": stop,
+        "feasible": coord.feasible, **stats, "replan_cpu_s": round(statistics.median(ts), 4),
         "blocking_problems": bf["blocking_problems"], "blocking_pairs": bf["blocking_pairs"],
         "path_length_sum": round(sum(p.length for p in coord.paths.values()), 3)}
     if coord.feasible:
@@ -580,7 +575,9 @@ def main(argv=None) -> int:
                          "GridAStar (8-connected, shortened: not bound by the 4-connected "
                          "lower bound)")
     ap.add_argument("--replan-resolution", type=float, default=0.25,
-                    help="[m] raster of the planning map (astar8 plans on it)")
+                    help="[m] raster of the planning map (astar8 plans on it; at 0.25 or "
+                         "0.5 no raster centre in a one-cell corridor fits a 0.45 m disc, so "
+                         "astar8 cannot use such corridors: use 1.0 with astar8)")
     ap.add_argument("--replan-penalty", type=float, default=20.0,
                     help="[m/m] improve()'s extra cost inside a contested region")
     ap.add_argument("--replan-bound", type=float, default=1e6,
