@@ -150,8 +150,11 @@ def _contested_penalties(coord: Any, robot: RobotId, ids: Iterable[int],
     """Bands over the other party's stretch of each region: where this robot would meet it."""
     out: list[Penalty] = []
     rr = coord.footprints[robot].radius
+    current = coord._lookup()[0]
     for rid in ids:
-        reg = coord.region(rid)
+        reg = current.get(rid)
+        if reg is None:  # re-created under a new id by an undone replan: its band is gone
+            continue
         other = reg.other(robot)
         iv = reg.interval(other)
         if other in coord.obstacles:
@@ -241,8 +244,10 @@ def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | N
             n_block = len(blocking())
             coord.replace_path(r, res.path, progress=prog or None)
             after = sum(expected_times(coord).values())
-            better = (after <= before - min_gain) if why != "problem" else \
-                (len(blocking()) < n_block or after <= before - min_gain)
+            # never trade a blocking problem for time: a kept plan may not add any
+            n_after = len(blocking())
+            better = n_after <= n_block and (
+                after <= before - min_gain or (why == "problem" and n_after < n_block))
             if better:
                 rep.changes.append(Change(r, old, res.path, before, after, why))
                 changed = True
