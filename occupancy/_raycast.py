@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["traverse", "free_cell_ids"]
+__all__ = ["traverse", "free_cell_ids", "mark_free_cells"]
 
 # [cells] A crossing this close to a grid corner is taken as exactly through it, so that rounding
 # in the crossing's other coordinate cannot step into a cell the ray only grazes and miss the
@@ -113,8 +113,9 @@ def traverse(u0, v0, u1, v1, *, with_start: bool = True):
     return np.concatenate(rays), np.concatenate(us), np.concatenate(vs), np.concatenate(ts)
 
 
-def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.ndarray:
-    """Flat ids of the cells entered at the crossings of the ``a`` axis, last one optionally left out.
+def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> list[np.ndarray]:
+    """Flat ids of the cells entered at the crossings of the ``a`` axis, last one optionally left out
+    (one ``int32`` array per group of rays).
 
     Along one ray both the ``a`` index and the ``b`` coordinate of the k-th crossing are affine in
     k, hence affine in the flat position ``g`` of that crossing in the output: the whole axis is a
@@ -136,7 +137,8 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
     n = n - drop_last
     db = dt * (b1 - b0)
     b_at0 = b0 + t0 * (b1 - b0)
-    ia0 = fa0 + step
+    step_i = np.where(pos, 1, -1).astype(np.intp)
+    ia0_i = fa0.astype(np.intp) + step_i
     down = db < 0
     b_max_cell = float(np.floor(max(b0.max(initial=0.0), b1.max(initial=0.0))))
     parts = []
@@ -144,12 +146,18 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
         if not grp.any():
             continue
         ng = n[grp]
-        start = (np.cumsum(ng) - ng).astype(float)
-        g = np.arange(int(ng.sum()), dtype=float)
-        dbg, stg = db[grp], step[grp]
+        start_i = np.cumsum(ng) - ng
+        start = start_i.astype(float)
+        total = int(ng.sum())
+        g = np.arange(total, dtype=float)
+        dbg = db[grp]
         snap = -_SNAP if falling else _SNAP
-        b = np.repeat(b_at0[grp] + snap - start * dbg, ng) + g * np.repeat(dbg, ng)
-        const = (ia0[grp] - start * stg) * a_stride
+        b = np.repeat(b_at0[grp] + snap - start * dbg, ng)
+        b += g * np.repeat(dbg, ng)
+        # The a index is an integer affine in g: integer arithmetic gives the same ids as float
+        # (int32 wraps modulo 2**32 only in intermediates; every id fits the window).
+        stg = step_i[grp]
+        const = (ia0_i[grp] - start_i * stg) * a_stride
         # Clamp to the coordinate range so the snap can never step outside the window (an id
         # off the window's edge would wrap into the next row).
         if falling:
@@ -161,12 +169,11 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> np.nda
         ib = b.astype(np.int32)
         if b_stride != 1:
             ib *= b_stride
-        ia = (np.repeat(const, ng) + g * np.repeat(stg * a_stride, ng)).astype(np.int32)
+        ia = np.repeat(const.astype(np.int32), ng)
+        ia += np.arange(total, dtype=np.int32) * np.repeat((stg * a_stride).astype(np.int32), ng)
         ia += ib
         parts.append(ia)
-    if not parts:
-        return np.zeros(0, dtype=np.int32)
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+    return parts
 
 
 def _t_last(a0, a1) -> np.ndarray:
@@ -180,6 +187,20 @@ def _t_last(a0, a1) -> np.ndarray:
     return np.where(n > 0, t, -1.0)
 
 
+def _free_parts(u0, v0, u1, v1, width: int) -> list[np.ndarray]:
+    """The flat ids of :func:`free_cell_ids`, as a few ``int32`` arrays (not concatenated)."""
+    u0, v0, u1, v1 = _prepare(u0, v0, u1, v1)
+    # The end cell is entered at the last crossing of whichever axis crosses last: drop that one.
+    tlx, tly = _t_last(u0, u1), _t_last(v0, v1)
+    # A tie is a corner, where both crossings enter the end cell: drop both.
+    drop_x = (tlx >= 0) & (tlx >= tly)
+    drop_y = (tly >= 0) & (tly >= tlx)
+    keep = (tlx >= 0) | (tly >= 0)
+    start = (v0[keep].astype(np.int32) * width + u0[keep].astype(np.int32)).astype(np.int32)
+    return ([start] + _axis_ids(u0, u1, v0, v1, drop_x, 1, width)
+            + _axis_ids(v0, v1, u0, u1, drop_y, width, 1))
+
+
 def free_cell_ids(u0, v0, u1, v1, width: int) -> np.ndarray:
     """Flat ids ``iv * width + iu`` of the cells each segment passes through before its end cell.
 
@@ -188,14 +209,15 @@ def free_cell_ids(u0, v0, u1, v1, width: int) -> np.ndarray:
     must be non-negative (cell units inside the caller's window). Ids repeat across rays; callers
     deduplicate (the once-per-scan rule).
     """
-    u0, v0, u1, v1 = _prepare(u0, v0, u1, v1)
-    # The end cell is entered at the last crossing of whichever axis crosses last: drop that one.
-    tlx, tly = _t_last(u0, u1), _t_last(v0, v1)
-    # A tie is a corner, where both crossings enter the end cell: drop both.
-    drop_x = (tlx >= 0) & (tlx >= tly)
-    drop_y = (tly >= 0) & (tly >= tlx)
-    ids_x = _axis_ids(u0, u1, v0, v1, drop_x, 1, width)
-    ids_y = _axis_ids(v0, v1, u0, u1, drop_y, width, 1)
-    keep = (tlx >= 0) | (tly >= 0)
-    start = (v0[keep].astype(np.int32) * width + u0[keep].astype(np.int32)).astype(np.int32)
-    return np.concatenate([start, ids_x, ids_y])
+    return np.concatenate(_free_parts(u0, v0, u1, v1, width))
+
+
+def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:
+    """Set, in the 2-D boolean ``mask`` (rows ``v``, columns ``u``), the cells of
+    :func:`free_cell_ids` (width: ``mask.shape[1]``); no id array of the whole scan is built."""
+    if mask.ndim != 2 or mask.dtype != bool or not mask.flags.c_contiguous:
+        raise ValueError(f"mask must be a C-contiguous 2-D bool array, got {mask.dtype} "
+                         f"{mask.shape}")
+    flat = mask.reshape(-1)
+    for ids in _free_parts(u0, v0, u1, v1, mask.shape[1]):
+        flat[ids.astype(np.intp)] = True  # an intp index scatters faster than int32

@@ -49,7 +49,7 @@ import numpy as np
 
 from cpad.types import Observation
 
-from ._raycast import free_cell_ids
+from ._raycast import mark_free_cells
 from .spec import GridSpec
 from .static_map import StaticMap, _exit_parameter
 
@@ -58,7 +58,7 @@ __all__ = ["SensorModel", "DynamicModel", "Scan", "ScanUpdate", "OccupancyGrid",
 
 log = logging.getLogger(__name__)
 
-_RAY_CHUNK = 512  # beams per ray-casting batch
+_RAY_CHUNK = 2048  # beams per ray-casting batch (a 1080-beam scan in one)
 
 
 def logit(p: float) -> float:
@@ -497,9 +497,10 @@ class OccupancyGrid:
             lens = np.hypot(leu - lu0, lev - lv0)
             su0 = lu0 + (leu - lu0) * (rho / lens)
             sv0 = lv0 + (lev - lv0) * (rho / lens)
+        free_2d = free_mask.reshape(wh, ww)
         for c in range(0, leu.size, _RAY_CHUNK):
             sl = slice(c, c + _RAY_CHUNK)
-            free_mask[free_cell_ids(su0[sl], sv0[sl], leu[sl], lev[sl], ww)] = True
+            mark_free_cells(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask &= ~hit_mask  # occupied wins
