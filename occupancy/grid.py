@@ -503,7 +503,7 @@ class OccupancyGrid:
             mark_free_cells(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
-        free_mask &= ~hit_mask  # occupied wins
+        free_mask[hit_local] = False  # occupied wins
         hit_l = np.flatnonzero(hit_mask)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
@@ -529,8 +529,8 @@ class OccupancyGrid:
         hit_range = np.hypot(hit_l % ww + 0.5 - lu0, hit_l // ww + 0.5 - lv0)  # [cells]
         moving_hit = self._classify_hits(hit_g, not_through, hit_range * spacing <= 1.0)
         window = (slice(v_lo, v_lo + wh), slice(u_lo, u_lo + ww))
-        self._apply(window, free_mask.reshape(wh, ww), hit_mask.reshape(wh, ww),
-                    hit_l[~moving_hit], hit_l[moving_hit], hit_g[moving_hit])
+        self._apply(window, free_mask.reshape(wh, ww), hit_l[~moving_hit], hit_l[moving_hit],
+                    hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
         observations, reported = self._group(moving_g, t, (x, y),
                                              hit_range[moving_hit] * spacing)
@@ -567,10 +567,11 @@ class OccupancyGrid:
             iy, ix = hit_g // W, hit_g % W
             neigh = np.full(hit_g.size, -np.inf, dtype=np.float32)
             seen = np.ones(hit_g.size, dtype=bool)
+            cols = [np.clip(ix + dx, 0, W - 1) for dx in range(-m, m + 1)]
             for dy in range(-m, m + 1):
                 yy = np.clip(iy + dy, 0, H - 1) * W
-                for dx in range(-m, m + 1):
-                    nb = yy + np.clip(ix + dx, 0, W - 1)
+                for col in cols:
+                    nb = yy + col
                     neigh = np.maximum(neigh, ls[nb])
                     seen &= obs[nb]
             # No static obstacle next to it, and no unknown cell either: a surface at the edge of
@@ -582,8 +583,8 @@ class OccupancyGrid:
         still_moving = (ld[hit_g] > 0.0) & (l_s <= logit(sm.occupied_threshold))
         return confident_free | still_moving
 
-    def _apply(self, window, free_w: np.ndarray, hit_w: np.ndarray, static_l: np.ndarray,
-               moving_l: np.ndarray, moving_g: np.ndarray) -> None:
+    def _apply(self, window, free_w: np.ndarray, static_l: np.ndarray, moving_l: np.ndarray,
+               moving_g: np.ndarray) -> None:
         """Update both layers inside the scan's window: dense arithmetic on the window (cheaper
         than scattering ~1e5 free cells), the values stay within their clamping bounds.
 
@@ -593,8 +594,9 @@ class OccupancyGrid:
         f32 = np.float32
         ls = self._ls[window]
         ld = self._ld[window]
-        delta_s = free_w.astype(f32) * f32(sm.l_miss)
-        delta_d = free_w.astype(f32) * f32(logit(dm.p_miss))
+        # bool times a float32 scalar: one pass, the same values as a cast then a multiply.
+        delta_s = np.multiply(free_w, f32(sm.l_miss), dtype=f32)
+        delta_d = np.multiply(free_w, f32(logit(dm.p_miss)), dtype=f32)
         ds, dd = delta_s.ravel(), delta_d.ravel()
         ds[static_l] = sm.l_hit
         dd[static_l] = logit(dm.p_static_hit)
@@ -606,10 +608,8 @@ class OccupancyGrid:
         np.clip(ld, f32(logit(dm.p_min)), f32(logit(dm.p_max)), out=ld)
         obs = self._observed[window]
         obs |= free_w
-        if moving_l.size:
-            hit_w = hit_w.copy()
-            hit_w.ravel()[moving_l] = False
-        obs |= hit_w
+        ww = free_w.shape[1]
+        obs[static_l // ww, static_l % ww] = True  # the hits that are not motion
 
     def _group(self, moving_g: np.ndarray, t: float, sensor: tuple[float, float],
                beam_gap: np.ndarray | None = None) -> tuple[list[Observation], np.ndarray]:
