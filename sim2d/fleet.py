@@ -891,14 +891,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         out["in_process"] = _summary(ref)
         out["equal"] = same
         ok = ok and same
-    print(f"{name}: {len(coord.paths)} kinematic vehicles, sim {res.sim_time:.1f} s in "
-          f"{res.wall_time:.1f} s wall, arrived {sum(res.arrived.values())}/{len(res.arrived)}, "
-          f"collisions {res.collisions}, region violations {res.region_violations}, "
-          f"deadlock {res.deadlock}" + (f", equal to in-process: {out['equal']}"
-                                         if a.compare else ""))
-    if a.json:
-        pathlib.Path(a.json).write_text(json.dumps(out, indent=1, default=str))
-    return 0 if ok else 1
+    return _report(a, out, ok, f"{name}: {len(coord.paths)} kinematic vehicles", res.sim_time,
+                   res.wall_time, sum(res.arrived.values()), len(res.arrived), res.collisions,
+                   res.region_violations, res.deadlock)
 
 
 def _main_world(a: argparse.Namespace) -> int:
@@ -936,11 +931,17 @@ def _main_world(a: argparse.Namespace) -> int:
         ok = ok and not diffs
         for d in diffs:
             print(f"cpad fleet: differs: {d}", file=sys.stderr)
-    print(f"{scn.name}: {len(res['robots'])} vehicles in the sim2d world, "
-          f"sim {res['sim_time']:.1f} s in {f['wall_time']:.1f} s wall, arrived {arrived}/{len(res['robots'])}, "
-          f"collisions {res['collisions']}, region violations {res['region_violations']}, "
-          f"deadlock {res['deadlock']}" + (f", equal to in-process: {out['equal']}"
-                                           if a.compare else ""))
+    return _report(a, out, ok, f"{scn.name}: {len(res['robots'])} vehicles in the sim2d world",
+                   res["sim_time"], f["wall_time"], arrived, len(res["robots"]), res["collisions"],
+                   res["region_violations"], res["deadlock"])
+
+
+def _report(a: argparse.Namespace, out: dict, ok: bool, what: str, sim: float, wall: float,
+            arrived: int, n: int, collisions: int, violations: int, deadlock: bool) -> int:
+    """The one-line outcome of ``cpad fleet`` (and its JSON); the exit status."""
+    print(f"{what}, sim {sim:.1f} s in {wall:.1f} s wall, arrived {arrived}/{n}, "
+          f"collisions {collisions}, region violations {violations}, deadlock {deadlock}"
+          + (f", equal to in-process: {out['equal']}" if a.compare else ""))
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(out, indent=1, default=str))
     return 0 if ok else 1
