@@ -292,17 +292,8 @@ class CellPlanner4:
         return done(PlanStatus.EXACT, path, c)
 
 
-def endpoint_density(grid: M.GridMap, coord) -> Callable[[np.ndarray], np.ndarray]:
-    """A cost field for ``improve``'s ``density``: 1 on every agent's start and goal cell, 0
-    elsewhere. With ``weight`` w, crossing such a cell costs w metres more, so a replanned path
-    goes around the other agents' starts and goals where a detour is cheaper than w per cell (a
-    robot's own start and goal are on every path of its own: a constant, no effect on its
-    choice)."""
-    mask = np.zeros((grid.height, grid.width))
-    for p in coord.paths.values():
-        for x, y in (p.start, p.goal):
-            mask[int(math.floor(y)), int(math.floor(x))] = 1.0
-
+def _cell_field(grid: M.GridMap, mask: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``density(points)``: the value of ``mask[y, x]`` of the cell under each point."""
     def density(points: np.ndarray) -> np.ndarray:
         q = np.asarray(points, dtype=float).reshape(-1, 2)
         ix = np.clip(np.floor(q[:, 0]).astype(int), 0, grid.width - 1)
@@ -311,56 +302,157 @@ def endpoint_density(grid: M.GridMap, coord) -> Callable[[np.ndarray], np.ndarra
     return density
 
 
-def replan(coord, grid: M.GridMap, args) -> dict:
-    """Run :func:`cpad.planning.improve` on ``coord`` (in place), one robot named in a blocking
-    problem per call (``robots=[r]``, ``max_rounds=1``), in passes over those robots until a pass
-    keeps no change, no blocking problem is left, or ``--replan-time-budget`` CPU seconds are
-    spent (checked between calls).
+def endpoint_mask(grid: M.GridMap, coord, goal_weight: float, start_weight: float) -> np.ndarray:
+    """Extra cost [m per crossed cell], ``[y, x]``: ``goal_weight`` on every agent's goal cell
+    (an agent parks there for good: crossing it forces an order, and two such orders can form
+    a cycle), ``start_weight`` on every start cell (crossing it chains the crosser's first
+    critical section to the starter's), the larger where a cell is both. A robot's own start
+    and goal lie on all of its paths: a constant, no effect on its choice."""
+    mask = np.zeros((grid.height, grid.width))
+    for p in coord.paths.values():
+        for (x, y), w in ((p.start, start_weight), (p.goal, goal_weight)):
+            iy, ix = int(math.floor(y)), int(math.floor(x))
+            mask[iy, ix] = max(mask[iy, ix], w)
+    return mask
 
-    One call per robot works around a fault of ``improve``: after it rejects a candidate it
-    restores the old path with ``replace_path``, which gives the restored regions new ids, and
-    the next candidate of the same round then names a region id that no longer exists
-    (``KeyError`` in ``coord.region``). Such a call is counted (``stale_region_errors``) and
-    skipped; the coordination is consistent then (the rejected path was undone).
 
-    Returns ``changes`` kept, planning ``attempts`` (a lower bound: a faulted call counts one),
-    ``stale_region_errors`` and why it
+def endpoint_density(grid: M.GridMap, coord, goal_weight: float,
+                     start_weight: float) -> Callable[[np.ndarray], np.ndarray]:
+    """:func:`endpoint_mask` as a cost field for ``improve``'s ``density`` (with ``weight``
+    1)."""
+    return _cell_field(grid, endpoint_mask(grid, coord, goal_weight, start_weight))
+
+
+def _n_blocking(coord) -> int:
+    return sum(p.blocking for p in coord.problems)
+
+
+def _cells_of(grid: M.GridMap, path) -> np.ndarray:
+    """Flat indices of the cells a 4-connected cell path visits."""
+    pts = path.resample(0.5).points if path.length > 2 * PARKED_STUB else path.points
+    c = np.floor(pts).astype(int)
+    return np.unique(c[:, 1] * grid.width + c[:, 0])
+
+
+def endpoint_aware_paths(coord, grid: M.GridMap, planner, goal_weight: float,
+                         start_weight: float, use_weight: float, passes: int) -> dict:
+    """Individual paths that keep off other agents' endpoints and, with ``use_weight`` > 0,
+    spread out: each robot in turn (``passes`` times over the fleet) gets its cheapest path
+    with :func:`endpoint_mask` plus ``use_weight`` metres per other robot whose current path
+    visits a cell (a congestion price, as in negotiated-congestion routing: shared stretches
+    make long critical sections, where robots wait for each other). Every path is still
+    planned alone and coordinated by :func:`cpad.build`; nothing is reserved in time.
+    Returns robot -> (N, 2) waypoints [m]; robots parked on their start keep their stub."""
+    from cpad.planning import CostModel
+
+    endp = endpoint_mask(grid, coord, goal_weight, start_weight).ravel()
+    cur = dict(coord.paths)
+    use = np.zeros(grid.width * grid.height)
+    cells = {r: _cells_of(grid, p) for r, p in cur.items()}
+    for c in cells.values():
+        use[c] += 1
+    movable = [r for r, p in cur.items() if p.length > 2 * PARKED_STUB]
+    for _ in range(max(1, passes) if use_weight > 0 else 1):
+        for r in movable:
+            use[cells[r]] -= 1
+            mask = (endp + use_weight * use).reshape(grid.height, grid.width)
+            res = planner.plan(cur[r].start, cur[r].goal, None,
+                               CostModel(1.0, _cell_field(grid, mask)))
+            if res:
+                cur[r] = res.path
+                cells[r] = _cells_of(grid, res.path)
+            use[cells[r]] += 1
+    return {r: p.points for r, p in cur.items()}
+
+
+def movers_first(coord) -> list:
+    """Robots named in blocking problems, the ones whose path runs into the other robot's
+    start or goal first: for a pair where one robot starts (or parks) inside the region and the
+    other only crosses it, the crosser gets the replan (the starter or parker cannot move its
+    endpoints); then by the number of blocking problems naming it, then by name."""
+    mover: Counter = Counter()
+    named: Counter = Counter()
+    for p in coord.problems:
+        if not p.blocking:
+            continue
+        for r in p.robots:
+            named[r] += 1
+        if p.region is None or len(p.robots) != 2:
+            continue
+        try:
+            reg = coord.region(p.region)
+        except KeyError:
+            continue
+        for r in p.robots:
+            iv, L = reg.interval(r), coord.paths[r].length
+            if iv.lo > 1e-6 and iv.hi < L - 1e-6:  # crosses: neither starts nor parks in it
+                mover[r] += 1
+    return sorted(named, key=lambda r: (-mover[r], -named[r], str(r)))
+
+
+def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = None) -> tuple:
+    """Replan the robots of an infeasible coordination; returns ``(coordination, counts)``.
+
+    1. Endpoint-aware paths (when ``build`` is given and ``--replan-start-weights`` is not
+       empty): for each start weight, every robot's cheapest 4-connected path with other
+       agents' goal cells at ``--replan-goal-weight`` and start cells at that weight, and one
+       fresh :func:`cpad.build`; the weight leaving the fewest blocking problems (then the
+       shortest paths) is kept if it leaves fewer than the fixed paths.
+    2. :func:`cpad.planning.improve` on the robots still named in blocking problems, one call
+       per robot (``robots=[r]``, ``max_rounds=1``) in :func:`movers_first` order, the same
+       cost field as its ``density``, in passes until a pass keeps no change, no blocking
+       problem is left, or ``--replan-time-budget`` CPU seconds (both steps) are spent
+       (checked between calls).
+
+    Counts: ``changes`` kept by ``improve``, planner ``attempts`` and ``unchanged`` plans,
+    ``endpoint_aware`` (step 1 kept: its start weight, blocking problems before/after),
     ``stopped``: "resolved", "no_change" or "budget".
     """
-    from cpad.planning import GridAStar, improve
+    from cpad.planning import GridAStar, expected_times, improve
 
+    t0 = time.process_time()
     cmap = CellMap(grid, args.replan_resolution)
-    density = endpoint_density(grid, coord) if args.replan_endpoint_weight > 0 else None
     planner = CellPlanner4(grid) if args.replan_planner == "cells4" else \
         (lambda r: GridAStar(r, resolution=args.replan_resolution))
-    t0 = time.process_time()
-    out = {"changes": 0, "attempts": 0, "stale_region_errors": 0}
+    cells = CellPlanner4(grid)
+    out: dict[str, Any] = {"changes": 0, "attempts": 0, "unchanged": 0, "endpoint_aware": None}
+    start_w = 0.0
+    if build is not None and args.replan_start_weights and not coord.feasible:
+        best = None
+        for ws, wu in itertools.product(args.replan_start_weights, args.replan_use_weights):
+            paths = endpoint_aware_paths(coord, grid, cells, args.replan_goal_weight, ws, wu,
+                                         args.replan_use_passes)
+            c = build(paths)
+            # fewest blocking problems, then the fleet's expected time (waits included)
+            key = (_n_blocking(c), sum(expected_times(c).values()))
+            if best is None or key < best[0]:
+                best = (key, (ws, wu), c)
+        if best[0][0] < _n_blocking(coord):
+            out["endpoint_aware"] = {"start_weight": best[1][0], "use_weight": best[1][1],
+                                     "blocking_before": _n_blocking(coord),
+                                     "blocking_after": best[0][0]}
+            start_w, coord = best[1][0], best[2]
+    w_goal = args.replan_goal_weight
+    density = endpoint_density(grid, coord, w_goal, start_w) if (w_goal or start_w) else None
     while True:
-        named = sorted({r for p in coord.problems if p.blocking for r in p.robots}, key=str)
+        named = movers_first(coord)
         if not named:
-            return out | {"stopped": "resolved"}
+            return coord, out | {"stopped": "resolved"}
         changed = False
         for r in named:
             if time.process_time() - t0 > args.replan_time_budget:
-                return out | {"stopped": "budget"}
+                return coord, out | {"stopped": "budget"}
             if r not in coord.paths:
                 continue
-            before = coord.paths[r]
-            try:
-                rep = improve(coord, planner, cmap, robots=[r], bound=args.replan_bound,
-                              density=density, weight=args.replan_endpoint_weight,
-                              penalty=args.replan_penalty, max_rounds=1, time_budget=5.0)
-                out["attempts"] += rep.attempts
-                out["changes"] += len(rep.changes)
-                changed |= bool(rep.changes)
-            except KeyError:
-                out["stale_region_errors"] += 1
-                out["attempts"] += 1  # at least the rejected one
-                if coord.paths[r] is not before:  # a kept change before the fault
-                    out["changes"] += 1
-                    changed = True
+            rep = improve(coord, planner, cmap, robots=[r], bound=args.replan_bound,
+                          density=density, weight=1.0, penalty=args.replan_penalty,
+                          max_rounds=1, time_budget=5.0)
+            out["attempts"] += rep.attempts
+            out["unchanged"] += rep.unchanged
+            out["changes"] += len(rep.changes)
+            changed |= bool(rep.changes)
         if not changed:
-            return out | {"stopped": "no_change"}
+            return coord, out | {"stopped": "no_change"}
 
 
 def replan_figures(build: Callable[[], Any], grid: M.GridMap, lb: int, args) -> dict:
@@ -369,7 +461,7 @@ def replan_figures(build: Callable[[], Any], grid: M.GridMap, lb: int, args) -> 
     for _ in range(max(1, args.repeat)):
         coord = build()
         t0 = time.process_time()
-        stats = replan(coord, grid, args)
+        coord, stats = replan(coord, grid, args, build)
         ts.append(time.process_time() - t0)
     bf = blocking_figures(coord)
     out: dict[str, Any] = {
@@ -583,10 +675,17 @@ def main(argv=None) -> int:
     ap.add_argument("--replan-bound", type=float, default=1e6,
                     help="[s] improve()'s expected-wait bound (large: replan only robots "
                          "named in blocking problems)")
-    ap.add_argument("--replan-endpoint-weight", type=float, default=10.0,
-                    help="[m] extra cost of crossing any agent's start or goal cell on a "
-                         "replan (improve's density x weight); 0: only improve's own "
-                         "penalties on the problem's region")
+    ap.add_argument("--replan-goal-weight", type=float, default=1000.0,
+                    help="[m] extra cost of crossing another agent's goal cell on a replan")
+    ap.add_argument("--replan-start-weights", type=float, nargs="*", default=[10.0, 100.0, 1000.0],
+                    help="[m] extra costs of crossing another agent's start cell tried by the "
+                         "endpoint-aware step (the fewest blocking problems wins; none: skip "
+                         "that step, improve() alone with start weight 0)")
+    ap.add_argument("--replan-use-weights", type=float, nargs="+", default=[0.0, 1.0, 3.0],
+                    help="[m] congestion prices (per other robot's path on a cell) tried with "
+                         "each start weight by the endpoint-aware step")
+    ap.add_argument("--replan-use-passes", type=int, default=2,
+                    help="passes over the fleet of the congestion-priced step")
     ap.add_argument("--replan-time-budget", type=float, default=10.0,
                     help="[s] CPU per instance, checked between improve() calls")
     args = ap.parse_args(argv)
@@ -633,9 +732,14 @@ def main(argv=None) -> int:
                          "k": args.replan_k, "planner": args.replan_planner,
                          "map_resolution_m": args.replan_resolution,
                          "penalty_m_per_m": args.replan_penalty, "bound_s": args.replan_bound,
-                         "endpoint_weight_m": args.replan_endpoint_weight,
-                         "calls": "one improve(robots=[r], max_rounds=1) per robot named in "
-                                  "a blocking problem, passes until no change",
+                         "goal_weight_m": args.replan_goal_weight,
+                         "start_weights_m": args.replan_start_weights,
+                         "use_weights_m": args.replan_use_weights,
+                         "use_passes": args.replan_use_passes,
+                         "calls": "endpoint-aware paths of every robot and one cpad.build per "
+                                  "start weight (kept if fewer blocking problems), then one "
+                                  "improve(robots=[r], max_rounds=1) per robot named in a "
+                                  "blocking problem, movers first, passes until no change",
                          "time_budget_cpu_s_per_instance": args.replan_time_budget,
                          "what": "cpad.planning.improve on a fresh cpad.build of the same "
                                  "paths, then the same executor settings"}},

@@ -10,6 +10,7 @@ virtual path at its typical speed). A crude, deterministic estimate that ranks p
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -138,7 +139,8 @@ class ImproveReport:
     changes: list[Change] = field(default_factory=list)
     problems: list[Problem] = field(default_factory=list)
     over_bound: dict[RobotId, float] = field(default_factory=dict)
-    attempts: int = 0
+    attempts: int = 0    # planner calls
+    unchanged: int = 0   # of them, plans identical to the robot's path (nothing to evaluate)
 
     @property
     def resolved(self) -> bool:
@@ -168,6 +170,46 @@ def _contested_penalties(coord: Any, robot: RobotId, ids: Iterable[int],
         r = rr + ro + coord.margin
         out += penalties_along(pts, r, per_metre, spacing=0.5 * r)
     return out
+
+
+def _same_points(a: Path, b: Path) -> bool:
+    return a.points.shape == b.points.shape and bool(np.allclose(a.points, b.points))
+
+
+def _undo_point(coord: Any, robot: RobotId, old: Path,
+                progress: Mapping[RobotId, float]) -> Callable[[], None]:
+    """A callable that puts ``coord`` back as it is now, after a trial ``replace_path``.
+
+    On a :class:`cpad.Coordination` (a dataclass whose ``replace_path`` rebinds its lists and
+    sets or pops entries of its dicts, never mutating the region, section, checkpoint or plan
+    values themselves) a shallow copy of every field restores the exact state: the same region
+    ids, priorities, sections and problems, at no rebuild cost; the spatial index's set of
+    replaced robots is restored with it. Any other coordination object is undone by a second
+    ``replace_path`` with the old path (new region ids, priorities recomputed).
+    """
+    if not (dataclasses.is_dataclass(coord) and hasattr(coord, "_cache")):
+        return lambda: coord.replace_path(robot, old, progress=progress or None)
+    saved = {}
+    for f in dataclasses.fields(coord):
+        v = getattr(coord, f.name)
+        saved[f.name] = dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v
+    idx = saved.get("_index")
+    stale = set(idx.stale) if idx is not None and hasattr(idx, "stale") else None
+
+    def restore() -> None:
+        for name, v in saved.items():
+            if isinstance(v, dict):
+                getattr(coord, name).clear()
+                getattr(coord, name).update(v)
+            elif isinstance(v, list):
+                setattr(coord, name, list(v))
+            else:
+                setattr(coord, name, v)
+        if stale is not None:
+            idx.stale.clear()
+            idx.stale.update(stale)
+        coord._cache = None
+    return restore
 
 
 def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | None = None,
@@ -223,6 +265,9 @@ def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | N
                     cands.append((math.inf, r, "problem", ids))
         cands.sort(key=lambda c: (-c[0], str(c[1])))
         changed = False
+        # The fleet's figures only change when a plan is kept (rejected ones are undone exactly).
+        before = sum(expected_times(coord).values())
+        n_block = len(blocking())
         for _, r, why, ids in cands:
             if (r, why, tuple(ids)) in tried:
                 continue
@@ -240,8 +285,10 @@ def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | N
             if not res or res.status is not PlanStatus.EXACT:
                 log.info("improve: no plan for %r (%s)", r, res.status.value)
                 continue
-            before = sum(expected_times(coord).values())
-            n_block = len(blocking())
+            if s0 <= 0 and _same_points(res.path, old):
+                rep.unchanged += 1  # the planner found the path the robot already has
+                continue
+            undo = _undo_point(coord, r, old, prog)
             coord.replace_path(r, res.path, progress=prog or None)
             after = sum(expected_times(coord).values())
             # never trade a blocking problem for time: a kept plan may not add any
@@ -252,7 +299,7 @@ def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | N
                 rep.changes.append(Change(r, old, res.path, before, after, why))
                 changed = True
                 break  # waits of everyone changed: re-rank
-            coord.replace_path(r, old, progress=prog or None)
+            undo()
         if not changed:
             break
     rep.problems = blocking()
