@@ -33,18 +33,32 @@ Figures per k (10, 25, 50, 100):
 * CPU times (``time.process_time``, medians of ``--repeat`` runs): planning (BFS paths and
   :func:`cpad.build`), the execution (the whole simulation) and the arbiter's share of it.
 
-Replanning on (``--replan-k``, default k = 10, 25, 50): each such instance is built again and
-:func:`cpad.planning.improve` replans the robots named in blocking problems (one call per robot,
-passes until a pass keeps nothing, no blocking problem is left, or ``--replan-time-budget`` CPU
-seconds per instance), on a :class:`CellMap` of the grid (1 cell = 1 m, ``bounds = (0, 0, W,
-H)``, blocked cells inflated by the radius) with :class:`CellPlanner4` (4-connected cell paths,
-the MAPF moves, so the lower bound stays one) or, with ``--replan-planner astar8``,
-:class:`cpad.planning.GridAStar`. The cost: length, ``improve``'s penalty on the problem's region,
-and ``--replan-endpoint-weight`` metres per crossed start or goal cell of any agent. A kept
-replan must lower the number of blocking problems or the fleet's expected time. The result is
-executed with the same executor settings. Per k, ``replanned`` gives the share feasible after
-replanning, ``success_all``, ``soc_ratio_median``, ``makespan_median``, replanning CPU time, the
-blocking pairs before and left, and the fixed-path figures of the same instances beside them.
+Replanning on (``--replan-k``, default k = 10, 25, 50): each such instance is built again and,
+when infeasible, replanned within ``--replan-time-budget`` CPU seconds (see :func:`replan`), on
+a :class:`CellMap` of the grid (1 cell = 1 m, ``bounds = (0, 0, W, H)``) with
+:class:`CellPlanner4` (4-connected cell paths, the MAPF moves, so the lower bound stays one).
+Every robot keeps one individual path, coordinated by :func:`cpad.build` and the CPAD runtime;
+nothing is reserved in space-time. Three steps, each kept only where it lowers the number of
+blocking problems:
+
+1. endpoint-aware paths: every robot's cheapest path with other agents' goal cells at
+   ``--replan-goal-weight`` metres (they park there for good) and start cells at one of
+   ``--replan-start-weights``, with a congestion price of one of ``--replan-use-weights``
+   metres per other robot's path on a cell (shared stretches merge regions into long critical
+   sections); one :func:`cpad.build` per weight pair, the fewest blocking problems (then the
+   lowest expected fleet time) wins;
+2. negotiated repair (``--replan-history-weight``): the robots a blocking problem says should
+   go round something (the one crossing the other's start or goal, robots pinning a start
+   inside a critical section) get a growing price on those cells and are replanned together,
+   one build per round, until ``--replan-repair-share`` of the budget;
+3. :func:`cpad.planning.improve` on the robots still named in blocking problems (movers
+   first), with step 1's cost field as its density; with ``--replan-planner astar8``,
+   :class:`cpad.planning.GridAStar` plans this step instead.
+
+The result is executed with the same executor settings. Per k, ``replanned`` gives the share
+feasible after replanning, ``success_all``, ``soc_ratio_median``, ``makespan_median``,
+replanning CPU time, the blocking pairs before and left, and the fixed-path figures of the same
+instances beside them.
 
 Baselines in the same run: the ``fixed`` policy (the lower-priority agent always waits until
 the other has passed) on the feasible instances, and pymapf's LaCAM (pure Python, first
@@ -54,7 +68,9 @@ makespan [steps] are in the same units (one step = one cell = 1 s).
     python benchmarks/bench_mapf.py [--k 10 25 50 100] [--repeat 3] [--scenarios NAME ...]
                                     [--skip-infeasible-runs] [--no-lacam]
                                     [--replan-k 10 25 50] [--replan-planner cells4|astar8]
-                                    [--replan-endpoint-weight 10] [--replan-time-budget 10]
+                                    [--replan-goal-weight 1000] [--replan-start-weights 10 100 1000]
+                                    [--replan-use-weights 0 1 3] [--replan-history-weight 20]
+                                    [--replan-time-budget 10]
 
 About 3 minutes on one core with the defaults.
 
@@ -390,23 +406,126 @@ def movers_first(coord) -> list:
     return sorted(named, key=lambda r: (-mover[r], -named[r], str(r)))
 
 
+def _crosses(coord, reg, r) -> bool:
+    """``r`` passes through region ``reg``: it neither starts nor parks inside it."""
+    iv = reg.interval(r)
+    return iv.lo > 1e-6 and iv.hi < coord.paths[r].length - 1e-6
+
+
+def _stretch_cells(grid: M.GridMap, coord, reg, who) -> np.ndarray:
+    """Flat indices of the cells of ``who``'s stretch of region ``reg``."""
+    p, iv = coord.paths[who], reg.interval(who)
+    lo, hi = max(0.0, iv.lo), min(p.length, iv.hi)
+    q = p.slice(lo, hi).resample(0.5).points if hi > lo else p.point_at(lo)[None, :]
+    c = np.floor(q).astype(int)
+    return np.unique(c[:, 1] * grid.width + c[:, 0])
+
+
+def repair_movers(coord, grid: M.GridMap) -> dict:
+    """Who should go round what, for each blocking problem: robot -> cells to price.
+
+    A region of a blocking pair where one robot crosses and the other starts or parks: the
+    crosser, round the other's stretch (both, round each other's, when neither crosses). Two
+    robots whose first sections share a region: also every robot crossing either one's start
+    cell (that crossing is what pins the start inside a critical section), round that start.
+    A cycle of forced orders: every robot of it that crosses a region of the cycle."""
+    out: dict = {}
+
+    def add(r, cells):
+        out[r] = np.union1d(out.get(r, np.zeros(0, dtype=int)), cells)
+
+    for p in coord.problems:
+        if not p.blocking or p.region is None:
+            continue
+        try:
+            reg = coord.region(p.region)
+        except KeyError:
+            continue
+        pair = [r for r in (reg.a, reg.b) if r in coord.paths]
+        if len(pair) == 2:
+            movers = [r for r in pair if _crosses(coord, reg, r)] or pair
+            for r in movers:
+                add(r, _stretch_cells(grid, coord, reg, reg.other(r)))
+        if p.kind.value != "start_in_region":
+            continue
+        for x in p.robots:
+            secs = coord.sections.get(x) or []
+            if not secs:
+                continue
+            for rid in secs[0].regions:
+                g = coord.region(rid)
+                z = g.other(x)
+                if g.obstacle or g.interval(x).lo > 1e-6 or z in p.robots:
+                    continue
+                if _crosses(coord, g, z):
+                    add(z, _stretch_cells(grid, coord, g, x))
+    return out
+
+
+def repair_paths(coord, grid: M.GridMap, planner, build: Callable[[dict], Any],
+                 endpoints: np.ndarray, use_weight: float, history_weight: float,
+                 deadline: float) -> tuple:
+    """Negotiated repair of the blocking problems left, as in negotiated-congestion routing:
+    each round, every robot :func:`repair_movers` names gets ``history_weight`` metres more on
+    the cells it should go round (a history that only grows), all of them are replanned alone
+    (``endpoints`` + congestion + own history) and the fleet is built again. Rounds stop when
+    none is left or at ``deadline`` (process time [s]); the build with the fewest blocking
+    problems is returned: ``(coordination, rounds)``."""
+    from cpad.planning import CostModel
+
+    W, H = grid.width, grid.height
+    history: dict = {}
+    best, cur, rounds = coord, coord, 0
+    while _n_blocking(cur) and time.process_time() < deadline:
+        movers = repair_movers(cur, grid)
+        if not movers:
+            break
+        for r, cells in movers.items():
+            history.setdefault(r, np.zeros(W * H))[cells] += history_weight
+        visits = {r: _cells_of(grid, p) for r, p in cur.paths.items()}
+        use = np.zeros(W * H)
+        for c in visits.values():
+            use[c] += 1
+        paths = {r: p.points for r, p in cur.paths.items()}
+        for r in sorted(movers, key=str):
+            p = cur.paths[r]
+            if p.length <= 2 * PARKED_STUB:
+                continue
+            u = use.copy()
+            u[visits[r]] -= 1
+            mask = (endpoints + use_weight * u + history[r]).reshape(H, W)
+            res = planner.plan(p.start, p.goal, None, CostModel(1.0, _cell_field(grid, mask)))
+            if res:
+                paths[r] = res.path.points
+        cur = build(paths)
+        rounds += 1
+        if _n_blocking(cur) < _n_blocking(best):
+            best = cur
+    return best, rounds
+
+
 def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = None) -> tuple:
-    """Replan the robots of an infeasible coordination; returns ``(coordination, counts)``.
+    """Replan the robots of an infeasible coordination; returns ``(coordination, counts)``
+    (``coord`` itself is changed in place by step 3 only).
 
     1. Endpoint-aware paths (when ``build`` is given and ``--replan-start-weights`` is not
-       empty): for each start weight, every robot's cheapest 4-connected path with other
-       agents' goal cells at ``--replan-goal-weight`` and start cells at that weight, and one
-       fresh :func:`cpad.build`; the weight leaving the fewest blocking problems (then the
-       shortest paths) is kept if it leaves fewer than the fixed paths.
-    2. :func:`cpad.planning.improve` on the robots still named in blocking problems, one call
-       per robot (``robots=[r]``, ``max_rounds=1``) in :func:`movers_first` order, the same
-       cost field as its ``density``, in passes until a pass keeps no change, no blocking
-       problem is left, or ``--replan-time-budget`` CPU seconds (both steps) are spent
-       (checked between calls).
+       empty): :func:`endpoint_aware_paths` for each pair of start and use weights, one fresh
+       ``build`` each; the fewest blocking problems, then the lowest summed
+       :func:`cpad.planning.expected_times`, is kept if it leaves fewer than ``coord``.
+    2. :func:`repair_paths` (``--replan-history-weight`` > 0) until ``--replan-repair-share``
+       of the budget.
+    3. :func:`cpad.planning.improve` on the robots still named in blocking problems, one call
+       per robot (``robots=[r]``, ``max_rounds=1``) in :func:`movers_first` order (the budget
+       is checked between calls), step 1's cost field as its ``density``, in passes until a
+       pass keeps no change, no blocking problem is left, or ``--replan-time-budget`` CPU
+       seconds (all steps) are spent. ``improve`` undoes a rejected plan exactly, so one call
+       over many robots would be safe too (the stale region ids it once raised ``KeyError`` on
+       are gone since commit dc31ea1); per-robot calls keep the movers-first order.
 
     Counts: ``changes`` kept by ``improve``, planner ``attempts`` and ``unchanged`` plans,
-    ``endpoint_aware`` (step 1 kept: its start weight, blocking problems before/after),
-    ``stopped``: "resolved", "no_change" or "budget".
+    ``endpoint_aware`` (step 1 kept: its weights, blocking problems before/after),
+    ``repair`` (rounds, blocking problems before/after), ``stopped``: "resolved",
+    "no_change" or "budget".
     """
     from cpad.planning import GridAStar, expected_times, improve
 
@@ -415,8 +534,9 @@ def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = N
     planner = CellPlanner4(grid) if args.replan_planner == "cells4" else \
         (lambda r: GridAStar(r, resolution=args.replan_resolution))
     cells = CellPlanner4(grid)
-    out: dict[str, Any] = {"changes": 0, "attempts": 0, "unchanged": 0, "endpoint_aware": None}
-    start_w = 0.0
+    out: dict[str, Any] = {"changes": 0, "attempts": 0, "unchanged": 0, "endpoint_aware": None,
+                           "repair": None}
+    start_w = use_w = 0.0
     if build is not None and args.replan_start_weights and not coord.feasible:
         best = None
         for ws, wu in itertools.product(args.replan_start_weights, args.replan_use_weights):
@@ -432,6 +552,16 @@ def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = N
                                      "blocking_before": _n_blocking(coord),
                                      "blocking_after": best[0][0]}
             start_w, coord = best[1][0], best[2]
+            use_w = best[1][1]
+    if build is not None and args.replan_history_weight > 0 and not coord.feasible:
+        n0 = _n_blocking(coord)
+        deadline = t0 + args.replan_repair_share * args.replan_time_budget
+        coord, rounds = repair_paths(coord, grid, cells, build,
+                                     endpoint_mask(grid, coord, args.replan_goal_weight,
+                                                   start_w).ravel(),
+                                     use_w, args.replan_history_weight, deadline)
+        out["repair"] = {"rounds": rounds, "blocking_before": n0,
+                         "blocking_after": _n_blocking(coord)}
     w_goal = args.replan_goal_weight
     density = endpoint_density(grid, coord, w_goal, start_w) if (w_goal or start_w) else None
     while True:
@@ -600,6 +730,9 @@ def summarise(rows: list[dict]) -> dict:
                 "replan_cpu_s_median": _median([x["replan_cpu_s"] for x in rp]),
                 "replan_cpu_s_max": max(x["replan_cpu_s"] for x in rp),
                 "changes_median": _median([x["changes"] for x in rp]),
+                "endpoint_aware_kept": sum(x.get("endpoint_aware") is not None for x in rp),
+                "repair_rounds_median": _median([(x.get("repair") or {}).get("rounds", 0)
+                                                 for x in rp]),
                 "blocking_pairs_before_median":
                     _median([r["blocking_pairs"] for r in grp if "replanned" in r]),
                 "blocking_pairs_left_median": _median([x["blocking_pairs"] for x in rp]),
@@ -686,6 +819,12 @@ def main(argv=None) -> int:
                          "each start weight by the endpoint-aware step")
     ap.add_argument("--replan-use-passes", type=int, default=2,
                     help="passes over the fleet of the congestion-priced step")
+    ap.add_argument("--replan-history-weight", type=float, default=20.0,
+                    help="[m] per repair round on the cells a robot named in a blocking "
+                         "problem should go round (0: no repair step)")
+    ap.add_argument("--replan-repair-share", type=float, default=0.7,
+                    help="share of --replan-time-budget after which the repair step stops "
+                         "and improve() takes the rest")
     ap.add_argument("--replan-time-budget", type=float, default=10.0,
                     help="[s] CPU per instance, checked between improve() calls")
     args = ap.parse_args(argv)
@@ -718,6 +857,7 @@ def main(argv=None) -> int:
                 rp = row["replanned"]
                 print(f"  replanned: feasible={rp['feasible']} success={rp['success']} "
                       f"blocking_pairs {row['blocking_pairs']} -> {rp['blocking_pairs']} "
+                      f"endpoint_aware={rp.get('endpoint_aware')} repair={rp.get('repair')} "
                       f"changes={rp['changes']} attempts={rp['attempts']} "
                       f"stopped={rp['stopped']} soc_ratio={rp.get('soc_ratio')} "
                       f"makespan={rp.get('makespan')} cpu={rp['replan_cpu_s']}s", flush=True)
@@ -736,6 +876,8 @@ def main(argv=None) -> int:
                          "start_weights_m": args.replan_start_weights,
                          "use_weights_m": args.replan_use_weights,
                          "use_passes": args.replan_use_passes,
+                         "history_weight_m": args.replan_history_weight,
+                         "repair_share_of_budget": args.replan_repair_share,
                          "calls": "endpoint-aware paths of every robot and one cpad.build per "
                                   "start weight (kept if fewer blocking problems), then one "
                                   "improve(robots=[r], max_rounds=1) per robot named in a "

@@ -242,3 +242,52 @@ def test_improve_keeps_plan_when_no_gain():
     assert rep.changes == []
     assert coord.paths["b"] == old
     assert "b" in rep.over_bound and not rep.resolved
+
+
+def test_improve_undoes_rejected_plan_exactly():
+    """A rejected replan leaves the coordination as it was: the same region ids, priorities,
+    sections, problems and plans (not a rebuild with new ids)."""
+    occ = np.zeros((100, 200), dtype=bool)
+    occ[:, 0:95] = True
+    occ[:, 105:] = True
+    occ[40:60, :] = False
+    m = ArrayMap(occ)
+    coord = cpad.build({"a": [(7, 5), (13, 5)], "b": [(10, 1), (10, 9)]}, 0.3,
+                       speeds={"a": 0.5, "b": 1.0}, priorities=["a", "b"])
+    before = coord.to_dict()
+    ids = [r.id for r in coord.regions]
+    rep = improve(coord, GridAStar(0.3), m, bound=0.5, max_rounds=3)
+    assert rep.changes == [] and rep.attempts == 1 and rep.unchanged == 0  # tried, rejected
+    assert [r.id for r in coord.regions] == ids
+    assert coord.to_dict() == before
+    # the undone coordination still updates incrementally like a fresh one
+    coord.replace_path("b", [(10, 1), (10, 9.5)])
+    fresh = cpad.build({"a": [(7, 5), (13, 5)], "b": [(10, 1), (10, 9.5)]}, 0.3,
+                       speeds={"a": 0.5, "b": 1.0}, priorities=["a", "b"])
+    assert [(r.a, r.b, r.on_a, r.on_b) for r in coord.regions] == \
+        [(r.a, r.b, r.on_a, r.on_b) for r in fresh.regions]
+    assert [p.kind for p in coord.problems] == [p.kind for p in fresh.problems]
+
+
+class _SamePath:
+    """A planner that always returns the robot's current path (a straight segment)."""
+
+    def __init__(self, path):
+        self.path, self.calls = path, 0
+
+    def plan(self, start, goal, map=None, cost=None, *, time_budget=1.0, seed=0):
+        from cpad.planning import PlanResult
+        self.calls += 1
+        return PlanResult(PlanStatus.EXACT, self.path, self.path.length, 0.0)
+
+
+def test_improve_skips_plan_identical_to_current_path():
+    coord = cpad.build({"a": [(7, 5), (13, 5)], "b": [(10, 1), (10, 9.5)]}, 0.4, margin=0.2,
+                       speeds={"a": 0.5, "b": 1.0}, priorities=["a", "b"])
+    p = _SamePath(coord.paths["b"])
+    calls = []
+    orig = coord.replace_path
+    coord.replace_path = lambda *a, **kw: calls.append(a) or orig(*a, **kw)
+    rep = improve(coord, p, None, robots=["b"], bound=0.5)
+    assert p.calls == 1 and rep.attempts == 1 and rep.unchanged == 1
+    assert calls == [] and rep.changes == []
