@@ -33,7 +33,7 @@ Figures per k (10, 25, 50, 100):
 * CPU times (``time.process_time``, medians of ``--repeat`` runs): planning (BFS paths and
   :func:`cpad.build`), the execution (the whole simulation) and the arbiter's share of it.
 
-Replanning on (``--replan-k``, default k = 10, 25, 50): each such instance is built again and,
+Replanning on (``--replan-k``, default every k): each such instance is built again and,
 when infeasible, replanned within ``--replan-time-budget`` CPU seconds (see :func:`replan`), on
 a :class:`CellMap` of the grid (1 cell = 1 m, ``bounds = (0, 0, W, H)``) with
 :class:`CellPlanner4` (4-connected cell paths, the MAPF moves, so the lower bound stays one).
@@ -67,8 +67,9 @@ makespan [steps] are in the same units (one step = one cell = 1 s).
 
     python benchmarks/bench_mapf.py [--k 10 25 50 100] [--repeat 3] [--scenarios NAME ...]
                                     [--skip-infeasible-runs] [--no-lacam]
-                                    [--replan-k 10 25 50] [--replan-planner cells4|astar8]
-                                    [--replan-goal-weight 1000] [--replan-start-weights 10 100 1000]
+                                    [--replan-k 10 25 50 100] [--replan-planner cells4|astar8]
+                                    [--replan-goal-weight 1000]
+                                    [--replan-start-weights 10 100 1000]
                                     [--replan-use-weights 0 1 3] [--replan-history-weight 20]
                                     [--replan-time-budget 10]
 
@@ -491,12 +492,13 @@ def repair_paths(coord, grid: M.GridMap, planner, build: Callable[[dict], Any],
             p = cur.paths[r]
             if p.length <= 2 * PARKED_STUB:
                 continue
-            u = use.copy()
-            u[visits[r]] -= 1
-            mask = (endpoints + use_weight * u + history[r]).reshape(H, W)
+            use[visits[r]] -= 1
+            mask = (endpoints + use_weight * use + history[r]).reshape(H, W)
             res = planner.plan(p.start, p.goal, None, CostModel(1.0, _cell_field(grid, mask)))
             if res:
                 paths[r] = res.path.points
+                visits[r] = _cells_of(grid, res.path)
+            use[visits[r]] += 1
         cur = build(paths)
         rounds += 1
         if _n_blocking(cur) < _n_blocking(best):
@@ -793,7 +795,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-lacam", action="store_true")
     ap.add_argument("--skip-infeasible-runs", action="store_true",
                     help="do not execute the instances the builder calls infeasible")
-    ap.add_argument("--replan-k", type=int, nargs="*", default=[10, 25, 50],
+    ap.add_argument("--replan-k", type=int, nargs="*", default=[10, 25, 50, 100],
                     help="k values whose instances are also run with replanning on")
     ap.add_argument("--replan-planner", choices=("cells4", "astar8"), default="cells4",
                     help="cells4: 4-connected cell paths (MAPF moves); astar8: cpad.planning."

@@ -221,7 +221,9 @@ def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | N
     named in blocking problems, with penalties on their contested regions; keep a new path only
     if the fleet's summed expected time drops by at least ``min_gain`` [s] (or, for a blocking
     problem, the number of blocking problems drops). Kept paths go through
-    ``coord.replace_path`` (incremental); rejected ones are undone the same way.
+    ``coord.replace_path`` (incremental); a rejected one is undone exactly (the coordination's
+    fields as they were before the trial, see :func:`_undo_point`), and a plan identical to
+    the robot's current path is not tried at all (``ImproveReport.unchanged``).
 
     Parameters
     ----------
