@@ -37,6 +37,7 @@ class HistogramDensity:
         wx = np.minimum(cell, x1 - (x0 + cell * np.arange(self.nx)))
         wy = np.minimum(cell, y1 - (y0 + cell * np.arange(self.ny)))
         self.area = np.outer(wy, wx)
+        self.counts = np.zeros((self.ny, self.nx))
         self.table = np.zeros((self.ny, self.nx))
 
     def _index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,12 +51,16 @@ class HistogramDensity:
         return (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
 
     def fit(self, xy: Any) -> "HistogramDensity":
+        self.counts = np.zeros((self.ny, self.nx))
+        return self.add(xy)
+
+    def add(self, xy: Any) -> "HistogramDensity":
+        """Count more points (online use: the same as fitting on all of them at once)."""
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         xy = xy[self._inside(xy)]
-        counts = np.zeros((self.ny, self.nx))
-        np.add.at(counts, self._index(xy), 1.0)
-        counts += self.alpha
-        self.table = counts / (counts.sum() * self.area)
+        np.add.at(self.counts, self._index(xy), 1.0)
+        c = self.counts + self.alpha
+        self.table = c / (c.sum() * self.area)
         return self
 
     def density(self, xy: Any) -> np.ndarray:

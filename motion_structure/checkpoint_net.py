@@ -12,7 +12,11 @@ point one value per channel —
 - ``"uncertainty"``: :meth:`VirtualPathModel.uncertainty` [1/m^2];
 - ``"crossing"``: the mixture weighted by each kernel's speed across the path,
   ``sum_k (w_k / T) p_k(x) |v_k . n(x)|`` [1/(m s)] (its integral along the stretch is the
-  expected crossing rate).
+  expected crossing rate);
+- ``"live"`` (beyond the paper, which reads the learned map only): the objects the model saw
+  in its last batch (:attr:`VirtualPathModel.last_seen`), each moved on at its velocity for
+  ``horizon`` seconds, ``sum_j exp(-dist(x, seg_j)^2 / (2 live_sigma^2))`` with ``seg_j`` the
+  segment it sweeps [objects]: who is about to come by, beside where people usually go.
 
 With ``transform="log"`` each value becomes ``log10(floor + value)`` (the mixture spans
 orders of magnitude); the features are then standardised with the training set's mean and
@@ -30,10 +34,32 @@ import numpy as np
 
 from ._io import read_json, write_json
 
-__all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc"]
+__all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values"]
 
 FORMAT = "cpad.motion_structure.checkpoint_network/1"
-CHANNELS = ("uncertainty", "crossing")
+CHANNELS = ("uncertainty", "crossing", "live")
+MAP_CHANNELS = ("uncertainty", "crossing")
+
+
+def live_values(points: Any, positions: Any, velocities: Any, horizon: float,
+                sigma: float) -> np.ndarray:
+    """The ``"live"`` channel at each point, (N,) [objects]: objects at ``positions`` (J, 2)
+    [m] moving at ``velocities`` (J, 2) [m/s] sweep ``p -> p + v * horizon``; each adds a
+    Gaussian of its segment's distance to the point, of spread ``sigma`` [m]."""
+    x = np.asarray(points, dtype=float).reshape(-1, 2)
+    a = np.asarray(positions, dtype=float).reshape(-1, 2)
+    d = np.asarray(velocities, dtype=float).reshape(-1, 2) * float(horizon)
+    out = np.zeros(len(x))
+    if len(a) == 0 or len(x) == 0:
+        return out
+    L2 = np.einsum("ij,ij->i", d, d)
+    rows = max(1, 2_000_000 // len(a))
+    for i in range(0, len(x), rows):
+        r = x[i:i + rows, None, :] - a[None, :, :]                      # (n, J, 2)
+        u = np.clip(np.einsum("njk,jk->nj", r, d) / np.maximum(L2, 1e-12), 0.0, 1.0)
+        e = r - u[..., None] * d[None]
+        out[i:i + rows] = np.exp(-0.5 * np.einsum("njk,njk->nj", e, e) / sigma ** 2).sum(axis=1)
+    return out
 
 
 def stretch_samples(p0: Any, p1: Any, samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -120,6 +146,10 @@ class CheckpointNetwork:
         Keep every weight >= 0: more uncertainty never argues against a checkpoint (the
         paper's "weighted sum of uncertainty"; it also keeps the many strongly correlated
         features from trading signs when the training stretches are few).
+    horizon : float
+        Look-ahead of the ``"live"`` channel [s] (the decision's "within the next ...").
+    live_sigma : float
+        Spread of the ``"live"`` channel around each object's swept segment [m].
 
     Examples
     --------
@@ -133,9 +163,10 @@ class CheckpointNetwork:
     True
     """
 
-    def __init__(self, samples: int = 9, channels: Sequence[str] = CHANNELS, *,
+    def __init__(self, samples: int = 9, channels: Sequence[str] = MAP_CHANNELS, *,
                  stretch: float = 2.0, transform: str = "log", floor: float = 1e-4,
-                 l2: float = 1e-2, nonnegative: bool = True):
+                 l2: float = 1e-2, nonnegative: bool = True, horizon: float = 10.0,
+                 live_sigma: float = 1.0):
         if not (isinstance(samples, int) and samples >= 2):
             raise ValueError(f"samples must be an int >= 2, got {samples!r}")
         channels = tuple(channels)
@@ -150,6 +181,10 @@ class CheckpointNetwork:
             raise ValueError(f"l2 must be non-negative, got {l2!r}")
         if not (stretch > 0 and math.isfinite(stretch)):
             raise ValueError(f"stretch must be a positive length [m], got {stretch!r}")
+        for name, v in (("horizon", horizon), ("live_sigma", live_sigma)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        self.horizon, self.live_sigma = float(horizon), float(live_sigma)
         self.stretch = float(stretch)
         self.nonnegative = bool(nonnegative)
         self.samples, self.channels, self.transform = samples, channels, transform
@@ -165,9 +200,12 @@ class CheckpointNetwork:
         return self.samples * len(self.channels)
 
     # -- features -------------------------------------------------------------------------
-    def features(self, model: Any, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    def features(self, model: Any, points: np.ndarray, normals: np.ndarray, *,
+                 live: tuple[Any, Any] | None = None) -> np.ndarray:
         """(M, n_features) transformed features of stretches sampled at ``points``
-        (M, samples, 2) with path normals ``normals`` (M, samples, 2)."""
+        (M, samples, 2) with path normals ``normals`` (M, samples, 2). The ``"live"``
+        channel reads ``live = (positions, velocities)``, by default the model's
+        :attr:`~VirtualPathModel.last_seen`."""
         pts = np.asarray(points, dtype=float)
         nrm = np.asarray(normals, dtype=float)
         if pts.ndim != 3 or pts.shape[1:] != (self.samples, 2) or nrm.shape != pts.shape:
@@ -180,13 +218,18 @@ class CheckpointNetwork:
             cols.append(model.uncertainty(flat).reshape(m, self.samples))
         if "crossing" in self.channels:
             cols.append(model.crossing_density(flat, nrm.reshape(-1, 2)).reshape(m, self.samples))
+        if "live" in self.channels:
+            pos, vel = model.last_seen[1:] if live is None else live
+            cols.append(live_values(flat, pos, vel, self.horizon, self.live_sigma)
+                        .reshape(m, self.samples))
         raw = np.concatenate(cols, axis=1)
         return np.log10(self.floor + raw) if self.transform == "log" else raw
 
-    def stretch_features(self, model: Any, p0: Any, p1: Any) -> np.ndarray:
+    def stretch_features(self, model: Any, p0: Any, p1: Any, *,
+                         live: tuple[Any, Any] | None = None) -> np.ndarray:
         """Features of straight stretches ``p0[i] -> p1[i]``."""
         pts, nrm = stretch_samples(p0, p1, self.samples)
-        return self.features(model, pts, nrm)
+        return self.features(model, pts, nrm, live=live)
 
     # -- training -------------------------------------------------------------------------
     def _check_xy(self, X: Any, y: Any = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -306,7 +349,8 @@ class CheckpointNetwork:
         return {"format": FORMAT, "samples": self.samples, "channels": list(self.channels),
                 "stretch": self.stretch,
                 "transform": self.transform, "floor": self.floor, "l2": self.l2,
-                "nonnegative": self.nonnegative,
+                "nonnegative": self.nonnegative, "horizon": self.horizon,
+                "live_sigma": self.live_sigma,
                 "mean": self.mean.tolist(), "std": self.std.tolist(), "w": self.w.tolist(),
                 "b": self.b, "threshold": self.threshold}
 
@@ -318,7 +362,9 @@ class CheckpointNetwork:
             net = cls(int(d["samples"]), tuple(d["channels"]), stretch=float(d["stretch"]),
                       transform=d["transform"],
                       floor=float(d["floor"]), l2=float(d["l2"]),
-                      nonnegative=bool(d.get("nonnegative", True)))
+                      nonnegative=bool(d.get("nonnegative", True)),
+                      horizon=float(d.get("horizon", 10.0)),
+                      live_sigma=float(d.get("live_sigma", 1.0)))
             n = net.n_features
             net.mean = np.array(d["mean"], float).reshape(n)
             net.std = np.array(d["std"], float).reshape(n)

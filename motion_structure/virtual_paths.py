@@ -234,6 +234,7 @@ class VirtualPathModel:
         self._buf: list[tuple[np.ndarray, ...]] = []   # new kernels not merged yet
         self._nbuf = 0
         self._cache: dict[str, Any] = {}
+        self._seen: tuple[float, np.ndarray, np.ndarray] | None = None
 
     # -- parameters -----------------------------------------------------------------------
     @staticmethod
@@ -272,6 +273,19 @@ class VirtualPathModel:
         return KernelSet(_ro(self._mu), _ro(self._S), _ro(ang), _ro(a), _ro(b), _ro(self._w),
                          _ro(self._v))
 
+    @property
+    def last_seen(self) -> tuple[float | None, np.ndarray, np.ndarray]:
+        """What the last batch showed: ``(t, positions (N, 2) [m], velocities (N, 2) [m/s])``.
+
+        A velocity comes from the object's match with the batch before (0 for an object seen
+        for the first time, or after a gap longer than ``max_dt``). ``t`` is None before the
+        first batch. The checkpoint network's ``"live"`` channel reads it.
+        """
+        if self._seen is None:
+            return None, np.zeros((0, 2)), np.zeros((0, 2))
+        t, p, v = self._seen
+        return t, p.copy(), v.copy()
+
     # -- learning -------------------------------------------------------------------------
     def update(self, batch: Sequence[Observation], *, t: float | None = None) -> int:
         """Learn from one batch (everything seen at one time); returns the number of new
@@ -304,6 +318,8 @@ class VirtualPathModel:
             raise ValueError(f"batches must arrive in time order: t={t} after t={self.t_last}")
         prev, t0 = self._prev, self.t_last
         self._prev, self.t_last = cur, t
+        vel = np.zeros((len(cur), 2))
+        self._seen = (t, cur[:, :2].copy(), vel)
         if t0 is None:
             return 0
         dt = t - t0
@@ -317,6 +333,7 @@ class VirtualPathModel:
         i, j = self._match(prev[:, :2], cur[:, :2], self.max_speed * dt)
         if len(i) == 0:
             return 0
+        vel[j] = (cur[j, :2] - prev[i, :2]) / dt
         self.add_pairs(prev[i, :2], cur[j, :2], dt, 0.5 * (prev[i, 2] + cur[j, 2]))
         return len(i)
 
@@ -330,11 +347,12 @@ class VirtualPathModel:
         return self
 
     def fit_arrays(self, t: Any, xy: Any, size: Any = 0.5, *,
-                   frame_times: Any = None) -> "VirtualPathModel":
+                   frame_times: Any = None, finalize: bool = True) -> "VirtualPathModel":
         """Learn from flat arrays, one row per observation (``t`` [s], ``xy`` [m], ``size``
         [m]), grouped into batches by equal ``t``; ``frame_times`` lists every frame's time,
         including frames where nobody was seen (default: the distinct ``t``). The same result
-        as :meth:`update` on the equivalent batches, then :meth:`finalize`; returns self."""
+        as :meth:`update` on the equivalent batches, then :meth:`finalize` (unless
+        ``finalize=False``: online use, more batches to come); returns self."""
         t = np.asarray(t, dtype=float).reshape(-1)
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         sz = np.broadcast_to(np.asarray(size, dtype=float), t.shape)
@@ -349,7 +367,8 @@ class VirtualPathModel:
         hi = np.searchsorted(t, frames, side="right")
         for tt, a, b in zip(frames.tolist(), lo.tolist(), hi.tolist()):
             self._step(tt, np.column_stack([xy[a:b], sz[a:b]]))
-        self.finalize()
+        if finalize:
+            self.finalize()
         return self
 
     @staticmethod

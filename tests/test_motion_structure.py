@@ -453,3 +453,70 @@ def test_baselines_integrate_to_one(make, corridor):
     gx, gy = np.arange(x0 + h / 2, x1, h), np.arange(y0 + h / 2, y1, h)
     pts = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
     assert d.density(pts).sum() * h * h == pytest.approx(1.0, abs=0.01)
+
+
+# -- online use: what the model saw last, the live channel ----------------------------------
+def test_last_seen_gives_positions_and_matched_velocities():
+    m = VirtualPathModel(bounds=BOUNDS)
+    assert m.last_seen[0] is None and m.last_seen[1].shape == (0, 2)
+    m.update([Observation(0.0, (0.0, 0.0)), Observation(0.0, (5.0, 5.0))])
+    t, pos, vel = m.last_seen
+    assert t == 0.0 and np.allclose(vel, 0.0)           # nobody matched yet
+    m.update([Observation(0.5, (0.5, 0.0)), Observation(0.5, (5.0, 4.0)),
+              Observation(0.5, (-8.0, -8.0))])           # the third is new
+    t, pos, vel = m.last_seen
+    assert t == 0.5
+    assert np.allclose(pos, [(0.5, 0.0), (5.0, 4.0), (-8.0, -8.0)])
+    assert np.allclose(vel, [(1.0, 0.0), (0.0, -2.0), (0.0, 0.0)])
+
+
+def test_live_values_follow_the_swept_segment():
+    from motion_structure.checkpoint_net import live_values
+
+    pos, vel = np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]])
+    v = live_values([(5.0, 0.0), (5.0, 2.0), (-3.0, 0.0), (12.0, 0.0)], pos, vel, 10.0, 1.0)
+    assert v[0] == pytest.approx(1.0)                    # on the path it will sweep
+    assert v[1] == pytest.approx(math.exp(-2.0))         # 2 m beside it
+    assert v[2] == pytest.approx(math.exp(-4.5))         # behind it: distance to its start
+    assert v[3] == pytest.approx(math.exp(-2.0))         # beyond the horizon's end
+    assert live_values([(0.0, 0.0)], np.zeros((0, 2)), np.zeros((0, 2)), 10.0, 1.0)[0] == 0.0
+
+
+def test_live_channel_sees_who_is_coming(tmp_path):
+    m = VirtualPathModel(bounds=BOUNDS)
+    # One person 6 m left of a stretch across y = 0 at x = 0, walking towards it.
+    m.update([Observation(0.0, (-6.0, 0.0))])
+    m.update([Observation(0.5, (-5.5, 0.0))])
+    net = CheckpointNetwork(samples=3, channels=("uncertainty", "live"), horizon=10.0)
+    toward = net.stretch_features(m, [(0.0, -1.0)], [(0.0, 1.0)])
+    away = net.stretch_features(m, [(0.0, -1.0)], [(0.0, 1.0)],
+                                live=(np.array([[-5.5, 0.0]]), np.array([[-1.0, 0.0]])))
+    assert toward.shape == (1, 6)
+    assert (toward[0, 3:] > away[0, 3:] + 2).all()       # log10 units
+    X = np.vstack([toward, away] * 20) + np.random.default_rng(0).normal(0, 0.01, (40, 6))
+    y = np.array([True, False] * 20)
+    net.fit(X, y)
+    f = tmp_path / "net.json"
+    net.save(f)
+    again = CheckpointNetwork.load(f)
+    assert (again.horizon, again.live_sigma, again.channels) == (10.0, 1.0, ("uncertainty", "live"))
+    assert np.allclose(again.decision_function(X), net.decision_function(X))
+
+
+def test_online_learning_in_chunks_equals_one_fit(corridor):
+    t, xy = np.asarray(corridor.t), np.asarray(corridor.xy)
+    whole = VirtualPathModel(bounds=BOUNDS).fit_arrays(t, xy, corridor.size)
+    cut = float(np.median(t))
+    part = VirtualPathModel(bounds=BOUNDS)
+    part.fit_arrays(t[t < cut], xy[t < cut], corridor.size, finalize=False)
+    part.fit_arrays(t[t >= cut], xy[t >= cut], corridor.size)
+    assert len(part) == len(whole)
+    assert np.allclose(part.kernels.centre, whole.kernels.centre)
+    assert part.observed_time == pytest.approx(whole.observed_time)
+
+
+def test_histogram_add_equals_fit(corridor):
+    xy = np.asarray(corridor.xy)
+    a = HistogramDensity(BOUNDS, alpha=0.5).fit(xy)
+    b = HistogramDensity(BOUNDS, alpha=0.5).fit(xy[:100]).add(xy[100:])
+    assert np.allclose(a.table, b.table)
