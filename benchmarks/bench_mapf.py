@@ -46,7 +46,8 @@ blocking problems:
    ``--replan-start-weights``, with a congestion price of one of ``--replan-use-weights``
    metres per other robot's path on a cell (shared stretches merge regions into long critical
    sections); one :func:`cpad.build` per weight pair, the fewest blocking problems (then the
-   lowest expected fleet time) wins;
+   lowest expected fleet time) wins, or a candidate with a lower expected time and a few
+   blocking problems that step 2 makes feasible;
 2. negotiated repair (``--replan-history-weight``): the robots a blocking problem says should
    go round something (the one crossing the other's start or goal, robots pinning a start
    inside a critical section) get a growing price on those cells and are replanned together,
@@ -73,7 +74,8 @@ makespan [steps] are in the same units (one step = one cell = 1 s).
                                     [--replan-use-weights 0 1 3] [--replan-history-weight 20]
                                     [--replan-time-budget 10]
 
-About 3 minutes on one core with the defaults.
+About 4.5 minutes (wall, 2 shared cores) with the defaults; replanning at k = 100 takes its
+whole budget (10 s CPU per instance and repeat).
 
 The last line of stdout is one JSON object with all the figures.
 """
@@ -513,7 +515,10 @@ def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = N
     1. Endpoint-aware paths (when ``build`` is given and ``--replan-start-weights`` is not
        empty): :func:`endpoint_aware_paths` for each pair of start and use weights, one fresh
        ``build`` each; the fewest blocking problems, then the lowest summed
-       :func:`cpad.planning.expected_times`, is kept if it leaves fewer than ``coord``.
+       :func:`cpad.planning.expected_times`, is kept if it leaves fewer than ``coord``. When
+       that one is feasible, up to ``--replan-finish-tries`` candidates with a lower expected
+       time and at most ``--replan-finish-blocking`` blocking problems are repaired (step 2,
+       half the budget between them) and the fastest that ends feasible is kept instead.
     2. :func:`repair_paths` (``--replan-history-weight`` > 0) until ``--replan-repair-share``
        of the budget.
     3. :func:`cpad.planning.improve` on the robots still named in blocking problems, one call
@@ -525,7 +530,8 @@ def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = N
        are gone since commit dc31ea1); per-robot calls keep the movers-first order.
 
     Counts: ``changes`` kept by ``improve``, planner ``attempts`` and ``unchanged`` plans,
-    ``endpoint_aware`` (step 1 kept: its weights, blocking problems before/after),
+    ``endpoint_aware`` (step 1 kept: its weights, blocking problems before/after, whether it
+    was a candidate repaired to feasible),
     ``repair`` (rounds, blocking problems before/after), ``stopped``: "resolved",
     "no_change" or "budget".
     """
@@ -539,29 +545,45 @@ def replan(coord, grid: M.GridMap, args, build: Callable[[dict], Any] | None = N
     out: dict[str, Any] = {"changes": 0, "attempts": 0, "unchanged": 0, "endpoint_aware": None,
                            "repair": None}
     start_w = use_w = 0.0
+    budget = args.replan_time_budget
+
+    def repair(c, ws, wu, deadline):
+        mask = endpoint_mask(grid, c, args.replan_goal_weight, ws).ravel()
+        return repair_paths(c, grid, cells, build, mask, wu, args.replan_history_weight,
+                            deadline)
+
     if build is not None and args.replan_start_weights and not coord.feasible:
-        best = None
+        cands = []  # (blocking problems, expected fleet time [s], (ws, wu), coordination)
         for ws, wu in itertools.product(args.replan_start_weights, args.replan_use_weights):
-            paths = endpoint_aware_paths(coord, grid, cells, args.replan_goal_weight, ws, wu,
-                                         args.replan_use_passes)
-            c = build(paths)
-            # fewest blocking problems, then the fleet's expected time (waits included)
-            key = (_n_blocking(c), sum(expected_times(c).values()))
-            if best is None or key < best[0]:
-                best = (key, (ws, wu), c)
-        if best[0][0] < _n_blocking(coord):
-            out["endpoint_aware"] = {"start_weight": best[1][0], "use_weight": best[1][1],
+            c = build(endpoint_aware_paths(coord, grid, cells, args.replan_goal_weight, ws, wu,
+                                           args.replan_use_passes))
+            cands.append((_n_blocking(c), sum(expected_times(c).values()), (ws, wu), c))
+        # fewest blocking problems, then the fleet's expected time (waits included)
+        cands.sort(key=lambda x: x[:2])
+        best, finished = cands[0], None
+        if best[0] == 0 and args.replan_history_weight > 0:
+            # Candidates that look faster but keep a few blocking problems: repaired, one kept
+            # if it ends feasible with a lower expected time.
+            tries = sorted((x for x in cands if 0 < x[0] <= args.replan_finish_blocking
+                            and x[1] < best[1]), key=lambda x: x[1])[:args.replan_finish_tries]
+            for n, _, (ws, wu), c in tries:
+                deadline = min(t0 + args.replan_repair_share * budget,
+                               time.process_time() + budget / (2 * args.replan_finish_tries))
+                if time.process_time() >= deadline:
+                    break
+                fixed, _ = repair(c, ws, wu, deadline)
+                et = sum(expected_times(fixed).values())
+                if fixed.feasible and et < best[1]:
+                    best, finished = (0, et, (ws, wu), fixed), n
+        if best[0] < _n_blocking(coord):
+            out["endpoint_aware"] = {"start_weight": best[2][0], "use_weight": best[2][1],
                                      "blocking_before": _n_blocking(coord),
-                                     "blocking_after": best[0][0]}
-            start_w, coord = best[1][0], best[2]
-            use_w = best[1][1]
+                                     "blocking_after": best[0] if finished is None
+                                     else finished, "repaired_to_feasible": finished is not None}
+            (start_w, use_w), coord = best[2], best[3]
     if build is not None and args.replan_history_weight > 0 and not coord.feasible:
         n0 = _n_blocking(coord)
-        deadline = t0 + args.replan_repair_share * args.replan_time_budget
-        coord, rounds = repair_paths(coord, grid, cells, build,
-                                     endpoint_mask(grid, coord, args.replan_goal_weight,
-                                                   start_w).ravel(),
-                                     use_w, args.replan_history_weight, deadline)
+        coord, rounds = repair(coord, start_w, use_w, t0 + args.replan_repair_share * budget)
         out["repair"] = {"rounds": rounds, "blocking_before": n0,
                          "blocking_after": _n_blocking(coord)}
     w_goal = args.replan_goal_weight
@@ -824,6 +846,12 @@ def main(argv=None) -> int:
     ap.add_argument("--replan-history-weight", type=float, default=20.0,
                     help="[m] per repair round on the cells a robot named in a blocking "
                          "problem should go round (0: no repair step)")
+    ap.add_argument("--replan-finish-blocking", type=int, default=5,
+                    help="when an endpoint-aware candidate is feasible, candidates with a lower "
+                         "expected fleet time and at most this many blocking problems are "
+                         "repaired too, and one kept if it ends feasible and still faster")
+    ap.add_argument("--replan-finish-tries", type=int, default=3,
+                    help="at most this many such candidates, each with half the budget / tries")
     ap.add_argument("--replan-repair-share", type=float, default=0.7,
                     help="share of --replan-time-budget after which the repair step stops "
                          "and improve() takes the rest")
@@ -880,6 +908,8 @@ def main(argv=None) -> int:
                          "use_passes": args.replan_use_passes,
                          "history_weight_m": args.replan_history_weight,
                          "repair_share_of_budget": args.replan_repair_share,
+                         "finish_blocking": args.replan_finish_blocking,
+                         "finish_tries": args.replan_finish_tries,
                          "calls": "endpoint-aware paths of every robot and one cpad.build per "
                                   "start weight (kept if fewer blocking problems), then one "
                                   "improve(robots=[r], max_rounds=1) per robot named in a "
