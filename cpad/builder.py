@@ -13,11 +13,12 @@ per-robot mission plans.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -213,6 +214,33 @@ class Coordination:
         return cls.from_dict(json.loads(text))
 
     # -- incremental update ----------------------------------------------------------------
+    def snapshot(self) -> Callable[[], None]:
+        """A callable that puts the coordination back exactly as it is now (same region ids,
+        priorities, sections, checkpoints, problems and plans): for trying a
+        :meth:`replace_path` and undoing it at no rebuild cost.
+
+        Cheap because :meth:`replace_path` rebinds the lists and sets or pops dict entries, never
+        mutating a region, section, checkpoint or plan value: a shallow copy of every field
+        (and of the spatial index's set of replaced robots) is the whole state.
+        """
+        saved = {f.name: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v)
+                 for f in dataclasses.fields(self) for v in (getattr(self, f.name),)}
+        idx = self._index
+        stale = set(idx.stale) if idx is not None else None
+
+        def restore() -> None:
+            for name, v in saved.items():
+                if isinstance(v, dict):
+                    getattr(self, name).clear()
+                    getattr(self, name).update(v)
+                else:
+                    setattr(self, name, list(v) if isinstance(v, list) else v)
+            if stale is not None:
+                idx.stale.clear()
+                idx.stale.update(stale)
+            self._cache = None
+        return restore
+
     def replace_path(self, robot: RobotId, path: Path | Any, *,
                      progress: Mapping[RobotId, float] | None = None) -> "Coordination":
         """Swap ``robot``'s path and update the coordination in place, touching only the

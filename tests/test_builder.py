@@ -275,6 +275,22 @@ def test_replace_path_matches_a_full_rebuild():
     assert key(c) == key(ref2)
 
 
+
+def test_snapshot_undoes_a_replacement_exactly():
+    paths = {"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)], "c": [(0, 3), (10, 3)]}
+    c = cpad.build(paths, fp(*paths), margin=MARGIN)
+    before = c.to_json()
+    restore = c.snapshot()
+    c.replace_path("b", Path([(5, -5), (5, -2), (12, -2), (12, 5)]))
+    assert c.to_json() != before
+    restore()
+    assert c.to_json() == before                     # same region ids, priorities, plans
+    # and the restored coordination still updates like a fresh one
+    c.replace_path("c", Path([(12, 6), (12, -6)]))
+    ref = cpad.build({**paths, "c": [(12, 6), (12, -6)]}, fp(*paths), margin=MARGIN)
+    assert sorted((r.a, r.b) for r in c.regions) == sorted((r.a, r.b) for r in ref.regions)
+
+
 # -- properties --------------------------------------------------------------------------------
 
 @st.composite

@@ -10,7 +10,6 @@ virtual path at its typical speed). A crude, deterministic estimate that ranks p
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -178,38 +177,14 @@ def _same_points(a: Path, b: Path) -> bool:
 
 def _undo_point(coord: Any, robot: RobotId, old: Path,
                 progress: Mapping[RobotId, float]) -> Callable[[], None]:
-    """A callable that puts ``coord`` back as it is now, after a trial ``replace_path``.
-
-    On a :class:`cpad.Coordination` (a dataclass whose ``replace_path`` rebinds its lists and
-    sets or pops entries of its dicts, never mutating the region, section, checkpoint or plan
-    values themselves) a shallow copy of every field restores the exact state: the same region
-    ids, priorities, sections and problems, at no rebuild cost; the spatial index's set of
-    replaced robots is restored with it. Any other coordination object is undone by a second
-    ``replace_path`` with the old path (new region ids, priorities recomputed).
-    """
-    if not (dataclasses.is_dataclass(coord) and hasattr(coord, "_cache")):
-        return lambda: coord.replace_path(robot, old, progress=progress or None)
-    saved = {}
-    for f in dataclasses.fields(coord):
-        v = getattr(coord, f.name)
-        saved[f.name] = dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v
-    idx = saved.get("_index")
-    stale = set(idx.stale) if idx is not None and hasattr(idx, "stale") else None
-
-    def restore() -> None:
-        for name, v in saved.items():
-            if isinstance(v, dict):
-                getattr(coord, name).clear()
-                getattr(coord, name).update(v)
-            elif isinstance(v, list):
-                setattr(coord, name, list(v))
-            else:
-                setattr(coord, name, v)
-        if stale is not None:
-            idx.stale.clear()
-            idx.stale.update(stale)
-        coord._cache = None
-    return restore
+    """A callable that puts ``coord`` back as it is now, after a trial ``replace_path``:
+    :meth:`cpad.Coordination.snapshot` (exact, no rebuild), or for any other coordination
+    object a second ``replace_path`` with the old path (new region ids, priorities
+    recomputed)."""
+    snap = getattr(coord, "snapshot", None)
+    if snap is not None:
+        return snap()
+    return lambda: coord.replace_path(robot, old, progress=progress or None)
 
 
 def improve(coord: Any, planner: Any, map: Any, *, robots: Iterable[RobotId] | None = None,
