@@ -9,28 +9,39 @@ Protocols, per held-out scene:
 The map of a site is the bounding box of all its scenes, padded by 0.5 m (the map is known a
 priori); every density is normalised over it.
 
+Hyper-parameters of every method (the model's kernel ``scale`` and ``max_extent``, with
+``merge_threshold=0.8``; the histogram's pseudo-count; the KDE's bandwidth) and the checkpoint
+networks are chosen on inner folds of the training data that mirror the outer protocol: leave
+one training scene out when there are several (loso on zara and students), else its first 70 %
+against the rest.
+
 Figures per held-out part:
 
 - ``nll``: mean negative log-likelihood per observation [nats] of the virtual-path density
   (``VirtualPathModel.density``) against a uniform density over the map, a 1 m histogram
-  (pseudo-count chosen on training data) and a binned Gaussian KDE (bandwidth chosen on
-  training data). Hyper-parameters of every method (the model's kernel ``scale`` and
-  ``max_extent`` too, with ``merge_threshold=0.8``) are chosen on an inner split of the
-  training data: fit on its first 70 %, score on the rest.
-- ``checkpoint``: ROC-AUC of the checkpoint network for "at least one person crosses this
-  2 m stretch within the next 10 s", on 2 m stretches of random straight paths through the
-  map at random start times in the held-out part (more paths for sparse scenes, until 100
-  positives or 4000 paths); the network is trained on labelled
-  stretches of the training data (mixture fitted on the first 70 % of it, labels from the
-  rest; threshold on a held-apart 30 % of those stretches), and tested with the mixture
-  fitted on all the training data. The baseline is the same linear network fed with the 1 m
-  histogram's values along the stretch.
+  and a binned Gaussian KDE.
+- ``checkpoint`` (static protocol, the paper's): ROC-AUC of the checkpoint network for "at
+  least one person crosses this 2 m stretch within the next 10 s", on 2 m stretches of random
+  straight paths through the map at random start times in the held-out part (more paths for
+  sparse scenes, until 100 positives or 4000 paths). The network reads the mixture learned
+  from the training data only; it is trained on labelled stretches of each inner fold's scored
+  part (mixture fitted on the fold's fit part), 70 % to fit, 30 % for the threshold. The
+  baseline is the same linear network fed with the 1 m histogram's values along the stretch.
+  ``auc_static_oracle``: each test stretch scored by its exact crossing probability in the
+  held-out part itself (over a uniform start time) -- what a perfect static map of the
+  held-out part would reach, an upper bound for any method that reads a map only.
+- ``checkpoint_online`` (what the map-watching agent does in service): the same decision,
+  but the mixture keeps learning online from the held-out part's frames up to each stretch's
+  start time (never after it), and the network also reads the ``"live"`` channel (the people
+  of the last frame, moved on at their matched velocities for 10 s). The histogram baseline
+  learns online the same way and reads the same live channel.
 - ``timing``: learning the whole of students001 and evaluating the mixture at 10^6 points
   (medians of several runs), beside the KDE's fit and evaluation.
 
 Prints progress lines, then one JSON object on the last line.
 
-    python benchmarks/eval_virtual_paths.py [--quick] [--seed 0]
+    python benchmarks/eval_virtual_paths.py [--quick] [--seed 0] [--scenes zara/zara01,...]
+                                            [--protocols loso,temporal] [--no-timing]
 """
 
 from __future__ import annotations
@@ -49,12 +60,14 @@ from _data import data_dir  # noqa: E402
 
 from motion_structure import (CheckpointNetwork, Trajectories, VirtualPathModel,  # noqa: E402
                               crossing_labels, load_edinburgh, load_ucy, roc_auc)
+from motion_structure.checkpoint_net import crossing_probability  # noqa: E402
 from motion_structure.baselines import GaussianKDE, HistogramDensity  # noqa: E402
-from motion_structure.checkpoint_net import stretch_samples  # noqa: E402
+from motion_structure.checkpoint_net import live_values, stretch_samples  # noqa: E402
 
 HORIZON = 10.0     # [s]
 STRETCH = 2.0      # [m]
 EDINBURGH_PERIOD = 0.4  # [s] Edinburgh is subsampled to the UCY rate for learning
+LIVE_CHANNELS = ("uncertainty", "crossing", "live")
 
 
 def load_sites(root: pathlib.Path) -> dict[str, dict[str, Trajectories]]:
@@ -102,14 +115,26 @@ def fit_model(tr: Trajectories, bounds, params: dict) -> VirtualPathModel:
                                                                 frame_times=frames)
 
 
-def choose(train: Trajectories, bounds) -> dict:
-    """Hyper-parameters of every method from an inner 70/30 split of the training data."""
-    a, b = train.split(0.7)
-    s_nll = [nll(fit_model(a, bounds, p).density(b.xy)) for p in MODEL_GRID]
+def inner_folds(parts: list[Trajectories]) -> list[tuple[Trajectories, Trajectories]]:
+    """Inner (fit, score) splits of the training data, mirroring the outer protocol: leave one
+    training scene out when there are several, else its first 70 % against the rest."""
+    if len(parts) >= 2:
+        return [(concat([q for j, q in enumerate(parts) if j != i]), p) for i, p in enumerate(parts)]
+    return [parts[0].split(0.7)]
+
+
+def choose(folds, bounds) -> dict:
+    """Hyper-parameters of every method: least NLL per observation pooled over the folds."""
+    n = sum(len(b) for _, b in folds)
+
+    def pooled(make) -> float:
+        return sum(len(b) * nll(make(a).density(b.xy)) for a, b in folds) / n
+
+    s_nll = [pooled(lambda a: fit_model(a, bounds, p)) for p in MODEL_GRID]
     alphas = [0.01, 0.1, 0.5, 1.0, 2.0, 5.0]
-    h_nll = [nll(HistogramDensity(bounds, alpha=al).fit(a.xy).density(b.xy)) for al in alphas]
+    h_nll = [pooled(lambda a: HistogramDensity(bounds, alpha=al).fit(a.xy)) for al in alphas]
     bws = [0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.2, 1.6]
-    k_nll = [nll(GaussianKDE(bounds, bandwidth=h).fit(a.xy).density(b.xy)) for h in bws]
+    k_nll = [pooled(lambda a: GaussianKDE(bounds, bandwidth=h).fit(a.xy)) for h in bws]
     return {"model": MODEL_GRID[int(np.argmin(s_nll))], "alpha": alphas[int(np.argmin(h_nll))],
             "bandwidth": bws[int(np.argmin(k_nll))]}
 
@@ -147,52 +172,148 @@ def labelled(tr: Trajectories, bounds, n_paths: int, rng, min_positives: int = 1
     while drawn < max_paths:
         p0, p1, idx = random_stretches(bounds, n_paths, rng)
         start = rng.uniform(t_lo, max(t_lo, t_hi), n_paths)[idx]
-        parts.append((p0, p1, crossing_labels(*seg, p0, p1, start, HORIZON)))
+        parts.append((p0, p1, start, crossing_labels(*seg, p0, p1, start, HORIZON)))
         drawn += n_paths
-        if sum(int(p[2].sum()) for p in parts) >= min_positives:
+        if sum(int(p[3].sum()) for p in parts) >= min_positives:
             break
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
-def hist_features(hist: HistogramDensity, p0, p1, samples: int, floor: float) -> np.ndarray:
-    pts, _ = stretch_samples(p0, p1, samples)
-    return np.log10(floor + hist.density(pts.reshape(-1, 2)).reshape(len(p0), samples))
+def static_oracle_auc(tr: Trajectories, p0, p1, y) -> float:
+    """ROC-AUC of each stretch's exact crossing probability in ``tr`` itself (over a uniform
+    start time, :func:`crossing_probability`): what a perfect static map of the held-out part
+    would score, an upper bound for any method that reads a map only (up to the sampling of
+    the labels' start times)."""
+    t_lo, t_hi = float(tr.t[0]), float(tr.t[-1]) - HORIZON
+    prob = crossing_probability(*tr.segments(max_dt=2.0), p0, p1, t_lo, max(t_lo, t_hi), HORIZON)
+    return roc_auc(prob, y)
 
 
-def checkpoint_eval(train: Trajectories, test: Trajectories, bounds, hp: dict, rng, n_paths: int):
-    inner_a, inner_b = train.split(0.7)
-    m_inner = fit_model(inner_a, bounds, hp["model"])
-    h_inner = HistogramDensity(bounds, alpha=hp["alpha"]).fit(inner_a.xy)
-    p0, p1, y = labelled(inner_b, bounds, n_paths, rng)
-    n_fit = int(0.7 * len(y))
-    perm = rng.permutation(len(y))
-    fi, vi = perm[:n_fit], perm[n_fit:]
-    net = CheckpointNetwork()
-    X = net.stretch_features(m_inner, p0, p1)
-    net.fit(X[fi], y[fi])
-    net.choose_threshold(X[vi], y[vi])
-    hnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty",))
-    Xh = hist_features(h_inner, p0, p1, net.samples, net.floor)
-    hnet.fit(Xh[fi], y[fi])
-    hnet.choose_threshold(Xh[vi], y[vi])
-    # Test: mixture and histogram on all the training data, stretches in the held-out part.
-    m = fit_model(train, bounds, hp["model"])
-    h = HistogramDensity(bounds, alpha=hp["alpha"]).fit(train.xy)
-    q0, q1, yt = labelled(test, bounds, n_paths, rng)
-    Xt = net.stretch_features(m, q0, q1)
-    pred = net.predict(Xt)
-    Xht = hist_features(h, q0, q1, net.samples, net.floor)
-    tp = int((pred & yt).sum())
-    return {"stretches": int(len(yt)), "positive_rate": round(float(yt.mean()), 4),
-            "auc": round(roc_auc(net.decision_function(Xt), yt), 4),
-            "auc_histogram_1m": round(roc_auc(hnet.decision_function(Xht), yt), 4),
-            "recall_at_threshold": round(tp / max(int(yt.sum()), 1), 4),
+def hist_features(hist: HistogramDensity, p0, p1, net: CheckpointNetwork,
+                  live=None) -> np.ndarray:
+    """The histogram's values along each stretch (and the same ``"live"`` channel as the
+    network's when ``live = (positions, velocities)`` is given), log-transformed."""
+    pts, _ = stretch_samples(p0, p1, net.samples)
+    flat = pts.reshape(-1, 2)
+    cols = [hist.density(flat).reshape(len(p0), net.samples)]
+    if live is not None:
+        cols.append(live_values(flat, *live, net.horizon, net.live_sigma).reshape(len(p0), net.samples))
+    return np.log10(net.floor + np.concatenate(cols, axis=1))
+
+
+def _scores(net, hnet, X, Xh, y) -> dict:
+    pred = net.predict(X)
+    tp = int((pred & y).sum())
+    return {"auc": round(roc_auc(net.decision_function(X), y), 4),
+            "auc_histogram_1m": round(roc_auc(hnet.decision_function(Xh), y), 4),
+            "recall_at_threshold": round(tp / max(int(y.sum()), 1), 4),
             "precision_at_threshold": round(tp / max(int(pred.sum()), 1), 4),
-            "checkpoint_rate": round(float(pred.mean()), 4)}, m
+            "checkpoint_rate": round(float(pred.mean()), 4)}
 
 
-def evaluate(train: Trajectories, test: Trajectories, bounds, rng, n_paths: int) -> dict:
-    hp = choose(train, bounds)
+def _train_pair(net, hnet, X, Xh, y, rng) -> None:
+    """Fit on 70 % of the labelled stretches, threshold on the other 30 %."""
+    perm = rng.permutation(len(y))
+    fi, vi = perm[:int(0.7 * len(y))], perm[int(0.7 * len(y)):]
+    for n, F in ((net, X), (hnet, Xh)):
+        n.fit(F[fi], y[fi])
+        n.choose_threshold(F[vi], y[vi])
+
+
+def checkpoint_eval(folds, train: Trajectories, test: Trajectories, bounds, hp: dict, rng,
+                    n_paths: int) -> tuple[dict, dict]:
+    """Both protocols. Static: the network reads the mixture learned from ``train`` only.
+    Online (what the map-watching agent does): it reads the mixture learned from ``train`` and,
+    online, from the held-out part up to each stretch's start time, plus the ``"live"``
+    channel; the histogram baseline learns online the same way and reads the same live
+    channel. The networks are trained on labelled stretches of every inner fold's scored part
+    (mixture fitted on the fold's fit part), 70 % to fit and 30 % for the threshold."""
+    net = CheckpointNetwork()
+    hnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty",))
+    onet = CheckpointNetwork(channels=LIVE_CHANNELS, horizon=HORIZON)
+    ohnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty", "live"), horizon=HORIZON)
+    F: list[list[np.ndarray]] = [[], [], [], [], []]
+
+    def features(fit_on: Trajectories, scored: Trajectories, model=None, hist=None):
+        m = model or fit_model(fit_on, bounds, hp["model"])
+        h = hist or HistogramDensity(bounds, alpha=hp["alpha"]).fit(fit_on.xy)
+        p0, p1, st, y = labelled(scored, bounds, n_paths, rng)
+        Xo, Xho = online_features(m, h, scored, p0, p1, st, onet, ohnet)
+        return (net.stretch_features(m, p0, p1), hist_features(h, p0, p1, net), Xo, Xho, y,
+                (p0, p1))
+
+    for fa, fb in folds:
+        for k, v in enumerate(features(fa, fb)[:5]):
+            F[k].append(v)
+    X, Xh, Xo, Xho, y = (np.concatenate(f) for f in F)
+    _train_pair(net, hnet, X, Xh, y, rng)
+    _train_pair(onet, ohnet, Xo, Xho, y, rng)
+    # Test: mixture and histogram on all the training data, stretches in the held-out part.
+    X, Xh, Xo, Xho, yt, (q0, q1) = features(train, test)
+    static = {"stretches": int(len(yt)), "positive_rate": round(float(yt.mean()), 4)}
+    static |= _scores(net, hnet, X, Xh, yt)
+    static["auc_static_oracle"] = round(static_oracle_auc(test, q0, q1, yt), 4)
+    return static, _scores(onet, ohnet, Xo, Xho, yt)
+
+
+def _after(tr: Trajectories, t_last: float | None) -> Trajectories:
+    """``tr`` on a clock that starts after ``t_last`` (a held-out scene of its own clock
+    follows the training scenes with a gap that breaks the chain of matches)."""
+    if t_last is None or tr.t[0] > t_last:
+        return tr
+    off = t_last + 100.0 - float(tr.t[0])
+    frames = tr.notes.get("frame_times")
+    notes = dict(tr.notes)
+    if frames is not None:
+        notes["frame_times"] = np.asarray(frames) + off
+    return Trajectories(tr.t + off, tr.track, tr.xy, tr.size, tr.source, notes, tr.period)
+
+
+def online_features(model: VirtualPathModel, hist: HistogramDensity, future: Trajectories,
+                    p0, p1, start, net: CheckpointNetwork, hnet: CheckpointNetwork):
+    """Online protocol: copies of ``model`` and ``hist`` keep learning from ``future``'s frames
+    in time order, as the map-watching agent does; each stretch gets its features from what
+    they knew at its start time (frames at or before it), with the ``"live"`` channel read
+    from the objects of the last frame (none when it is more than ``max_dt`` old)."""
+    shifted = _after(future, model.t_last)
+    off = float(shifted.t[0] - future.t[0])
+    start = np.asarray(start, float) + off
+    m = VirtualPathModel.from_dict(model.to_dict())
+    h = HistogramDensity(hist.bounds, cell=hist.cell, alpha=hist.alpha)
+    h.counts = hist.counts.copy()
+    h.add(np.zeros((0, 2)))
+    frames = shifted.notes.get("frame_times")
+    frames = np.unique(np.concatenate([shifted.t, [] if frames is None else frames]))
+    frames = frames[(frames >= shifted.t[0]) & (frames <= shifted.t[-1])]
+    lo = np.searchsorted(shifted.t, frames, side="left")
+    hi = np.searchsorted(shifted.t, frames, side="right")
+    g = np.searchsorted(frames, start, side="right") - 1      # last frame at or before start
+    X = np.empty((len(p0), net.n_features))
+    Xh = np.empty((len(p0), hnet.n_features))
+    order = np.argsort(g, kind="stable")
+    groups, first = np.unique(g[order], return_index=True)
+    done = -1
+    for k, gi in enumerate(groups.tolist()):
+        idx = order[first[k]:(first[k + 1] if k + 1 < len(first) else len(order))]
+        if gi > done:
+            rows = slice(lo[done + 1], hi[gi])
+            m.fit_arrays(shifted.t[rows], shifted.xy[rows], shifted.size,
+                         frame_times=frames[done + 1:gi + 1], finalize=False)
+            h.add(shifted.xy[rows])
+            done = gi
+        t_seen, pos, vel = m.last_seen
+        if t_seen is None or float(start[idx].min()) - t_seen > m.max_dt:
+            pos, vel = np.zeros((0, 2)), np.zeros((0, 2))
+        X[idx] = net.stretch_features(m, p0[idx], p1[idx], live=(pos, vel))
+        Xh[idx] = hist_features(h, p0[idx], p1[idx], net, live=(pos, vel))
+    return X, Xh
+
+
+def evaluate(parts: list[Trajectories], test: Trajectories, bounds, rng, n_paths: int) -> dict:
+    """``parts``: the training scenes (one for the temporal protocol)."""
+    train = parts[0] if len(parts) == 1 else concat(parts)
+    folds = inner_folds(parts)
+    hp = choose(folds, bounds)
     t = time.perf_counter()
     m = fit_model(train, bounds, hp["model"])
     fit_s = time.perf_counter() - t
@@ -209,7 +330,8 @@ def evaluate(train: Trajectories, test: Trajectories, bounds, rng, n_paths: int)
     }
     others = [v for k, v in res["nll"].items() if k != "virtual_paths"]
     res["nll"]["beats_all_baselines"] = bool(res["nll"]["virtual_paths"] < min(others))
-    res["checkpoint"], _ = checkpoint_eval(train, test, bounds, hp, rng, n_paths)
+    res["checkpoint"], res["checkpoint_online"] = checkpoint_eval(folds, train, test, bounds, hp,
+                                                                  rng, n_paths)
     return res
 
 
@@ -243,11 +365,20 @@ def timings(students001: Trajectories, bounds, repeats: int) -> dict:
             "repeats": repeats}
 
 
+def report(key: str, proto: str, r: dict) -> None:
+    c, o = r["checkpoint"], r["checkpoint_online"]
+    print(f"{key} {proto}: nll {r['nll']} | static auc {c['auc']} (hist {c['auc_histogram_1m']}, "
+          f"oracle {c['auc_static_oracle']}) | online auc {o['auc']} (hist {o['auc_histogram_1m']})",
+          flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer paths and repeats")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--protocols", default="loso,temporal")
+    ap.add_argument("--scenes", default="", help="comma-separated site/scene keys (default all)")
+    ap.add_argument("--no-timing", action="store_true")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     n_paths = 150 if args.quick else 400
@@ -260,34 +391,40 @@ def main(argv: list[str] | None = None) -> int:
         bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
         for name, scene in scenes.items():
             key = f"{site}/{name}"
+            if args.scenes and key not in args.scenes.split(","):
+                continue
             out["scenes"][key] = {}
             if "loso" in args.protocols:
-                train = concat([s for n, s in scenes.items() if n != name])
-                r = evaluate(train, scene, bounds, rng, n_paths)
+                r = evaluate([s for n, s in scenes.items() if n != name], scene, bounds, rng,
+                             n_paths)
                 out["scenes"][key]["loso"] = r
-                print(f"{key} loso: nll {r['nll']} auc {r['checkpoint']['auc']} "
-                      f"(hist {r['checkpoint']['auc_histogram_1m']})", flush=True)
+                report(key, "loso", r)
             if "temporal" in args.protocols:
                 a, b = scene.split(0.6)
-                r = evaluate(a, b, bounds, rng, n_paths)
+                r = evaluate([a], b, bounds, rng, n_paths)
                 out["scenes"][key]["temporal_60_40"] = r
-                print(f"{key} temporal: nll {r['nll']} auc {r['checkpoint']['auc']} "
-                      f"(hist {r['checkpoint']['auc_histogram_1m']})", flush=True)
-    st = sites["students"]["students001"]
-    sb = st.bounds(0.5)
-    out["timing"] = timings(st, sb, 3 if args.quick else 5)
-    print(f"timing: {out['timing']}", flush=True)
+                report(key, "temporal", r)
+    if not args.no_timing:
+        st = sites["students"]["students001"]
+        out["timing"] = timings(st, st.bounds(0.5), 3 if args.quick else 5)
+        print(f"timing: {out['timing']}", flush=True)
     rows = [r for sc in out["scenes"].values() for r in sc.values()]
-    out["summary"] = {
-        "parts": len(rows),
-        "nll_beats_all_baselines": sum(r["nll"]["beats_all_baselines"] for r in rows),
-        "auc_min": min(r["checkpoint"]["auc"] for r in rows),
-        "auc_median": float(np.median([r["checkpoint"]["auc"] for r in rows])),
-        "auc_histogram_median": float(np.median([r["checkpoint"]["auc_histogram_1m"] for r in rows])),
-        "auc_at_least_0.85": sum(r["checkpoint"]["auc"] >= 0.85 for r in rows),
-        "learn_under_2s": out["timing"]["learn_students001_s"] < 2.0,
-        "eval_under_0.5s": out["timing"]["eval_1e6_points_s"] < 0.5,
-    }
+    summary = {"parts": len(rows),
+               "nll_beats_all_baselines": sum(r["nll"]["beats_all_baselines"] for r in rows)}
+    for name in ("checkpoint", "checkpoint_online") if rows else ():
+        auc = [r[name]["auc"] for r in rows]
+        summary[name] = {
+            "auc_min": min(auc), "auc_median": float(np.median(auc)),
+            "auc_histogram_median": float(np.median([r[name]["auc_histogram_1m"] for r in rows])),
+            "auc_at_least_0.85": sum(a >= 0.85 for a in auc),
+            "beats_histogram": sum(r[name]["auc"] > r[name]["auc_histogram_1m"] for r in rows)}
+    if rows:
+        summary["checkpoint"]["static_oracle_at_least_0.85"] = sum(
+            r["checkpoint"]["auc_static_oracle"] >= 0.85 for r in rows)
+    if "timing" in out:
+        summary["learn_under_2s"] = out["timing"]["learn_students001_s"] < 2.0
+        summary["eval_under_0.5s"] = out["timing"]["eval_1e6_points_s"] < 0.5
+    out["summary"] = summary
     print(json.dumps(out))
     return 0
 

@@ -34,7 +34,8 @@ import numpy as np
 
 from ._io import read_json, write_json
 
-__all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values"]
+__all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values",
+           "crossing_probability"]
 
 FORMAT = "cpad.motion_structure.checkpoint_network/1"
 CHANNELS = ("uncertainty", "crossing", "live")
@@ -97,19 +98,53 @@ def crossing_labels(t0: np.ndarray, t1: np.ndarray, q0: np.ndarray, q1: np.ndarr
     t0, t1, q0, q1 = t0[keep], t1[keep], q0[keep], q1[keep]
     if len(t0) == 0:
         return out
+    rows = max(1, 4_000_000 // len(t0))
+    for i in range(0, len(p0), rows):
+        inter = _proper_intersections(p0[i:i + rows], p1[i:i + rows], q0, q1)
+        s = start[i:i + rows, None]
+        live = (t1[None] >= s) & (t0[None] <= s + horizon)
+        out[i:i + rows] = (inter & live).any(axis=1)
+    return out
 
+
+def _proper_intersections(p0, p1, q0, q1) -> np.ndarray:
+    """(M, S) bool: stretch ``p0[i] -> p1[i]`` properly intersects move ``q0[j] -> q1[j]``."""
     def orient(a, b, c):
         return ((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
                 - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
 
+    A, B, C, D = p0[:, None, :], p1[:, None, :], q0[None], q1[None]
+    return (orient(A, B, C) * orient(A, B, D) < 0) & (orient(C, D, A) * orient(C, D, B) < 0)
+
+
+def crossing_probability(t0: np.ndarray, t1: np.ndarray, q0: np.ndarray, q1: np.ndarray,
+                         p0: np.ndarray, p1: np.ndarray, t_lo: float, t_hi: float,
+                         horizon: float) -> np.ndarray:
+    """Exact probability that :func:`crossing_labels` is true for each stretch at a start
+    time drawn uniformly from ``[t_lo, t_hi]``: the measure of the start times ``s`` with a
+    crossing move in ``[s, s + horizon]`` (the union of ``[t0 - horizon, t1]`` over the moves
+    that cross the stretch) over ``t_hi - t_lo``, (M,). The best score any static map of these
+    very motions could give a stretch.
+    """
+    p0, p1 = np.asarray(p0, float).reshape(-1, 2), np.asarray(p1, float).reshape(-1, 2)
+    out = np.zeros(len(p0))
+    span = float(t_hi) - float(t_lo)
+    if len(t0) == 0 or len(p0) == 0 or not span > 0:
+        return out
     rows = max(1, 4_000_000 // len(t0))
     for i in range(0, len(p0), rows):
-        A, B = p0[i:i + rows, None, :], p1[i:i + rows, None, :]
-        C, D = q0[None], q1[None]
-        inter = ((orient(A, B, C) * orient(A, B, D) < 0) & (orient(C, D, A) * orient(C, D, B) < 0))
-        s = start[i:i + rows, None]
-        live = (t1[None] >= s) & (t0[None] <= s + horizon)
-        out[i:i + rows] = (inter & live).any(axis=1)
+        inter = _proper_intersections(p0[i:i + rows], p1[i:i + rows], q0, q1)
+        for r, row in enumerate(inter):
+            js = np.flatnonzero(row)
+            if len(js) == 0:
+                continue
+            lo = np.clip(t0[js] - horizon, t_lo, t_hi)
+            hi = np.clip(t1[js], t_lo, t_hi)
+            o = np.argsort(lo, kind="stable")
+            lo, hi = lo[o], hi[o]
+            reach = np.maximum.accumulate(hi)
+            prev = np.r_[t_lo, reach[:-1]]
+            out[i + r] = float(np.maximum(0.0, hi - np.maximum(lo, prev)).sum()) / span
     return out
 
 

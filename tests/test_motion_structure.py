@@ -520,3 +520,20 @@ def test_histogram_add_equals_fit(corridor):
     a = HistogramDensity(BOUNDS, alpha=0.5).fit(xy)
     b = HistogramDensity(BOUNDS, alpha=0.5).fit(xy[:100]).add(xy[100:])
     assert np.allclose(a.table, b.table)
+
+
+def test_crossing_probability_matches_sampled_labels():
+    from motion_structure.checkpoint_net import crossing_probability
+
+    # Two crossings of the stretch x = 0, |y| < 1: at t in [10, 11] and [14, 15]; one miss.
+    t0, t1 = np.array([10.0, 14.0, 12.0]), np.array([11.0, 15.0, 13.0])
+    q0 = np.array([[-1.0, 0.0], [1.0, 0.5], [-1.0, 5.0]])
+    q1 = np.array([[1.0, 0.0], [-1.0, 0.5], [1.0, 5.0]])
+    p0, p1 = np.array([[0.0, -1.0], [3.0, -1.0]]), np.array([[0.0, 1.0], [3.0, 1.0]])
+    # start in [0, 20], horizon 3: crossed for s in [7, 11] u [11, 15] -> 8 s of 20
+    prob = crossing_probability(t0, t1, q0, q1, p0, p1, 0.0, 20.0, 3.0)
+    assert prob == pytest.approx([8.0 / 20.0, 0.0])
+    s = np.random.default_rng(1).uniform(0.0, 20.0, 20000)
+    hits = crossing_labels(t0, t1, q0, q1, np.repeat(p0[:1], len(s), 0),
+                           np.repeat(p1[:1], len(s), 0), s, 3.0)
+    assert hits.mean() == pytest.approx(prob[0], abs=0.01)
