@@ -231,13 +231,23 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
         # halves the memory traffic of the dense block.
         W = _monomial_weights(mu[kk], inv[kk], origin).astype(np.float32)
         P = _monomials(points[pid] - origin).astype(np.float32)
+        # In place, a few passes over the block: near = (1 + q)^-1.5 - taylor(q) inside
+        # the cutoff (q < r2c), 0 outside.
         q = P @ W
         np.maximum(q, 0.0, out=q)
-        e = np.minimum(q - np.float32(r2c), np.float32(0.0))
+        e = q - np.float32(r2c)
+        inside = e < 0.0
+        np.minimum(e, 0.0, out=e)
         q += np.float32(1.0)
-        near = np.float32(1.0) / (q * np.sqrt(q))
-        near -= np.float32(c0) + e * (np.float32(c1) + np.float32(c2) * e)
-        near[e == 0.0] = 0.0
+        near = np.sqrt(q)
+        near *= q
+        np.reciprocal(near, out=near)
+        q = e * np.float32(c2)         # reuse the name: the Taylor polynomial
+        q += np.float32(c1)
+        q *= e
+        q += np.float32(c0)
+        near -= q
+        near *= inside
         out[pid] += near @ coef[kk].astype(np.float32)
     return out
 
