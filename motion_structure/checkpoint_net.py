@@ -26,6 +26,7 @@ in the units of the (transformed, unstandardised) features.
 
 from __future__ import annotations
 
+import logging
 import math
 import pathlib
 from typing import Any, Sequence
@@ -36,6 +37,8 @@ from ._io import read_json, write_json
 
 __all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values",
            "crossing_probability"]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "cpad.motion_structure.checkpoint_network/1"
 CHANNELS = ("uncertainty", "crossing", "live")
@@ -311,6 +314,10 @@ class CheckpointNetwork:
         bounds = [(0.0, None) if self.nonnegative else (None, None)] * Z.shape[1] + [(None, None)]
         res = minimize(loss, np.zeros(Z.shape[1] + 1), jac=True, method="L-BFGS-B", bounds=bounds)
         self.w, self.b = res.x[:-1], float(res.x[-1])
+        if self.nonnegative and not (self.w > 1e-9).any():
+            log.warning("checkpoint network: every weight is 0 -- more uncertainty never made a "
+                        "crossing more likely in these %d stretches, so it decides the same "
+                        "everywhere (the map does not describe these data)", len(y))
         self.threshold = 0.5
         return self
 

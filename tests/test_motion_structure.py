@@ -537,3 +537,12 @@ def test_crossing_probability_matches_sampled_labels():
     hits = crossing_labels(t0, t1, q0, q1, np.repeat(p0[:1], len(s), 0),
                            np.repeat(p1[:1], len(s), 0), s, 3.0)
     assert hits.mean() == pytest.approx(prob[0], abs=0.01)
+
+
+def test_network_says_when_no_feature_helps(caplog):
+    X = np.linspace(0.0, 1.0, 200)[:, None].repeat(2, axis=1)
+    y = X[:, 0] < 0.5                        # more "uncertainty", fewer crossings
+    with caplog.at_level("WARNING", logger="motion_structure.checkpoint_net"):
+        net = CheckpointNetwork(samples=2, channels=("uncertainty",)).fit(X, y)
+    assert np.allclose(net.weights, 0.0)
+    assert "every weight is 0" in caplog.text
