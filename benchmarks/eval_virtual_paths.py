@@ -47,6 +47,7 @@ Prints progress lines, then one JSON object on the last line.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import pathlib
@@ -60,9 +61,9 @@ from _data import data_dir  # noqa: E402
 
 from motion_structure import (CheckpointNetwork, Trajectories, VirtualPathModel,  # noqa: E402
                               crossing_labels, load_edinburgh, load_ucy, roc_auc)
-from motion_structure.checkpoint_net import crossing_probability  # noqa: E402
 from motion_structure.baselines import GaussianKDE, HistogramDensity  # noqa: E402
-from motion_structure.checkpoint_net import live_values, stretch_samples  # noqa: E402
+from motion_structure.checkpoint_net import (crossing_probability, live_values,  # noqa: E402
+                                             stretch_samples)
 
 HORIZON = 10.0     # [s]
 STRETCH = 2.0      # [m]
@@ -279,9 +280,7 @@ def online_features(model: VirtualPathModel, hist: HistogramDensity, future: Tra
     off = float(shifted.t[0] - future.t[0])
     start = np.asarray(start, float) + off
     m = VirtualPathModel.from_dict(model.to_dict())
-    h = HistogramDensity(hist.bounds, cell=hist.cell, alpha=hist.alpha)
-    h.counts = hist.counts.copy()
-    h.add(np.zeros((0, 2)))
+    h = copy.deepcopy(hist)
     frames = shifted.notes.get("frame_times")
     frames = np.unique(np.concatenate([shifted.t, [] if frames is None else frames]))
     frames = frames[(frames >= shifted.t[0]) & (frames <= shifted.t[-1])]

@@ -33,6 +33,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ._geometry import segment_sq_distances
 from ._io import read_json, write_json
 
 __all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values",
@@ -56,13 +57,10 @@ def live_values(points: Any, positions: Any, velocities: Any, horizon: float,
     out = np.zeros(len(x))
     if len(a) == 0 or len(x) == 0:
         return out
-    L2 = np.einsum("ij,ij->i", d, d)
     rows = max(1, 2_000_000 // len(a))
     for i in range(0, len(x), rows):
-        r = x[i:i + rows, None, :] - a[None, :, :]                      # (n, J, 2)
-        u = np.clip(np.einsum("njk,jk->nj", r, d) / np.maximum(L2, 1e-12), 0.0, 1.0)
-        e = r - u[..., None] * d[None]
-        out[i:i + rows] = np.exp(-0.5 * np.einsum("njk,njk->nj", e, e) / sigma ** 2).sum(axis=1)
+        d2 = segment_sq_distances(x[i:i + rows], a, d)
+        out[i:i + rows] = np.exp(-0.5 * d2 / sigma ** 2).sum(axis=1)
     return out
 
 

@@ -54,6 +54,7 @@ import numpy as np
 from cpad.types import Observation, ObstaclePath
 
 from . import _cauchy
+from ._geometry import segment_sq_distances
 from ._io import read_json, write_json
 
 __all__ = ["VirtualPathModel", "KernelSet", "VirtualPath"]
@@ -134,13 +135,8 @@ def _densify(points: np.ndarray, step: float) -> np.ndarray:
 
 def _polyline_distance(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance of each point to a polyline, and the polyline's overall direction."""
-    a, b = line[:-1], line[1:]
-    d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    t = np.clip(np.einsum("pij,ij->pi", points[:, None, :] - a[None], d) / L2, 0.0, 1.0)
-    foot = a[None] + t[..., None] * d[None]
-    dist = np.hypot(*(points[:, None, :] - foot).transpose(2, 0, 1)).min(axis=1)
-    return dist, line[-1] - line[0]
+    d2 = segment_sq_distances(points, line[:-1], np.diff(line, axis=0))
+    return np.sqrt(d2.min(axis=1)), line[-1] - line[0]
 
 
 class VirtualPathModel:
