@@ -320,6 +320,16 @@ class _Clock:
         self.pool = ThreadPoolExecutor(max_workers=min(32, max(2, len(self.robots))))
         self._radius = np.array([self.coord.footprints[r].radius for r in self.robots])
 
+    def _inject_faults(self, t: float) -> None:
+        """Kill the vehicles and restart the arbiter whose scheduled times have come."""
+        for r, tk in list(self.kill.items()):
+            if t >= tk:
+                self.hub.kill(f"vehicle-{r}")
+                del self.kill[r]
+        while self.restarts and t >= self.restarts[0]:
+            self.restarts.pop(0)
+            self.hub.restart_arbiter()
+
     # -- requests --------------------------------------------------------------------------
     def _ask(self, key: str, payload: bytes) -> bytes | None:
         try:
@@ -464,13 +474,7 @@ class _Clock:
         t, step = 0.0, 0
         try:
             while t <= self.t_max:
-                for r, tk in list(self.kill.items()):
-                    if t >= tk:
-                        self.hub.kill(f"vehicle-{r}")
-                        del self.kill[r]
-                while self.restarts and t >= self.restarts[0]:
-                    self.restarts.pop(0)
-                    self.hub.restart_arbiter()
+                self._inject_faults(t)
                 self._phase(step, t, "report")
                 while True:
                     step_events = self._decide(step, t)
@@ -638,13 +642,7 @@ class _WorldClock(_Clock):
         try:
             while world.t < scn.duration and not done() and not deadlock:
                 t = world.t
-                for r, tk in list(self.kill.items()):
-                    if t >= tk:
-                        self.hub.kill(f"vehicle-{r}")
-                        del self.kill[r]
-                while self.restarts and t >= self.restarts[0]:
-                    self.restarts.pop(0)
-                    self.hub.restart_arbiter()
+                self._inject_faults(t)
                 due = [r for r in robots if r not in started and t + 1e-9 >= self.delay[r]]
                 if due:
                     self._phase(step, t, "start", self._ticks(step, t, "start", due))
