@@ -118,18 +118,20 @@ def _exact(points: np.ndarray, mu: np.ndarray, inv: np.ndarray, coef: np.ndarray
 
 def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndarray, *,
                 cutoff: float = 1.0, exact: bool | None = None,
-                max_grid_nodes: int = 250_000, _h: float = 0.35, _cell: float | None = None) -> np.ndarray:
+                max_grid_nodes: int = 250_000, _h: float = 0.25, _cell: float | None = None) -> np.ndarray:
     """``sum_k coef[k] * g_k(x)`` at every point, (N,) or (N, C) for (K,) or (K, C) ``coef``.
 
-    For large inputs the profile of each kernel is split at Mahalanobis radius ``cutoff``
-    into a smooth *far* part (the profile outside, its second-order Taylor polynomial in
-    ``d2`` inside; see :func:`_far`), tabulated on a regular grid of spacing
-    ``b_min / 2`` and interpolated by cubic splines, and a *near* part ``g - far``, which
-    vanishes outside the cutoff ellipse and is evaluated exactly: points are sorted into
-    cells, and each cell's points are evaluated as one dense block against the kernels whose
-    cutoff ellipse's bounding box meets the cell. The result agrees with the brute-force sum to
-    about 1e-3 of its largest value (measured on real models); ``exact=True`` forces the brute-force sum, ``None``
-    picks it when N * K is small.
+    For large inputs the kernels are grouped by half-width ``b`` into octaves; each octave is
+    tabulated on a regular grid of spacing ``_h`` times its smallest half-width, resampled onto
+    the finest grid by cubic splines and summed there, and one more cubic-spline pass reads the
+    points. A kernel whose half-width the grid resolves (spacing <= ``_h * b``) is tabulated
+    whole. The grid is capped at ``max_grid_nodes``; a kernel too narrow for the capped grid is
+    split at Mahalanobis radius ``cutoff`` into a smooth *far* part (the profile outside, its
+    second-order Taylor polynomial in ``d2`` inside; see :func:`_far`), which is tabulated,
+    and a *near* part ``g - far``, which vanishes outside the cutoff ellipse and is evaluated
+    exactly (see :func:`_add_near`). The result agrees with the brute-force sum to a few 1e-4
+    of its largest value (measured on real models); ``exact=True`` forces the brute-force sum,
+    ``None`` picks it when N * K is small.
 
     Parameters
     ----------
@@ -137,7 +139,8 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
     mu : (K, 2) kernel centres [m]
     S : (K, 3) shape matrices
     coef : (K,) or (K, C) per-kernel coefficients
-    cutoff : Mahalanobis radius of the near field
+    cutoff : smallest Mahalanobis radius of the near field of kernels too narrow for the grid
+        (widened when the grid is coarse, so that their far part is resolved too)
     """
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     coef = np.asarray(coef, dtype=float)
@@ -149,10 +152,6 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
         return _exact(points, mu, inv, coef)
     from scipy import ndimage
 
-    r2c = cutoff * cutoff
-    # Far field: kernels grouped by half-width into octaves, each tabulated on a grid of its
-    # own spacing (half its smallest half-width), resampled onto the finest grid by cubic
-    # splines and summed there; one more cubic-spline pass reads the points.
     _, _, b = axes_from_shape(S)
     lo = np.array([points[:, 0].min(), points[:, 1].min()])
     hi = np.array([points[:, 0].max(), points[:, 1].max()])
@@ -160,6 +159,13 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
     floor_h = max(1e-3, math.sqrt(float(span[0] * span[1]) / max_grid_nodes))
     b0 = float(b.min())
     level = np.minimum(np.floor(np.log2(b / b0)).astype(int), 3)
+    spacing = np.maximum(_h * b0 * 2.0 ** level, floor_h)
+    split = spacing > _h * b * (1.0 + 1e-9)
+    if split.any():
+        # The far part varies on the scale of (cutoff * b): widen the cutoff until the grid
+        # resolves that scale as well as it resolves the kernels tabulated whole.
+        cutoff = max(cutoff, float(np.max(spacing[split] / (_h * b[split]))))
+    r2c = cutoff * cutoff
     nch = 1 if coef.ndim == 1 else coef.shape[1]
     pad = 3
 
@@ -167,26 +173,24 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
         nx = int(math.ceil(span[0] / h)) + 1 + 2 * pad
         ny = int(math.ceil(span[1] / h)) + 1 + 2 * pad
         g0 = lo - pad * h
-        return g0, nx, ny
+        return g0, np.stack(np.meshgrid(g0[0] + h * np.arange(nx), g0[1] + h * np.arange(ny),
+                                        indexing="xy"), axis=-1).reshape(-1, 2), nx, ny
 
-    h_f = max(_h * b0, floor_h)
-    g0f, nxf, nyf = grid(h_f)
-    fine_nodes = None
+    h_f = float(spacing.min())
+    g0f, fine_nodes, nxf, nyf = grid(h_f)
     total = np.zeros((nch, nyf, nxf))
     for lev in np.unique(level):
-        ks = level == lev
-        h = max(_h * b0 * 2.0 ** lev, floor_h)
-        g0, nx, ny = grid(h)
-        nodes = np.stack(np.meshgrid(g0[0] + h * np.arange(nx), g0[1] + h * np.arange(ny),
-                                     indexing="xy"), axis=-1).reshape(-1, 2)
-        vals = _exact(nodes, mu[ks], inv[ks], coef[ks], far_r2=r2c).reshape(ny, nx, nch)
+        h = float(spacing[level == lev][0])
+        g0, nodes, nx, ny = grid(h) if h != h_f else (g0f, fine_nodes, nxf, nyf)
+        vals = np.zeros((len(nodes), nch))
+        for part, r2 in ((~split, None), (split, r2c)):
+            ks = (level == lev) & part
+            if ks.any():
+                vals += _exact(nodes, mu[ks], inv[ks], coef[ks], far_r2=r2).reshape(len(nodes), nch)
+        vals = vals.reshape(ny, nx, nch)
         if h == h_f:
             total += np.moveaxis(vals, -1, 0)
             continue
-        if fine_nodes is None:
-            fine_nodes = np.stack(np.meshgrid(g0f[0] + h_f * np.arange(nxf),
-                                              g0f[1] + h_f * np.arange(nyf), indexing="xy"),
-                                  axis=-1).reshape(-1, 2)
         fc = np.stack([(fine_nodes[:, 1] - g0[1]) / h, (fine_nodes[:, 0] - g0[0]) / h])
         for c in range(nch):
             total[c] += ndimage.map_coordinates(vals[..., c], fc, order=3,
@@ -194,11 +198,25 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
     fc = np.stack([(points[:, 1] - g0f[1]) / h_f, (points[:, 0] - g0f[0]) / h_f])
     far = [ndimage.map_coordinates(total[c], fc, order=3, mode="nearest") for c in range(nch)]
     out = far[0] if coef.ndim == 1 else np.stack(far, axis=1)
-    # Near field: dense blocks of (points in a cell) x (kernels whose cutoff box meets it).
+    if split.any():
+        _add_near(out, points, mu[split], S[split], inv[split], coef[split], cutoff, lo, span,
+                  _cell)
+    return out
+
+
+def _add_near(out: np.ndarray, points: np.ndarray, mu: np.ndarray, S: np.ndarray,
+              inv: np.ndarray, coef: np.ndarray, cutoff: float, lo: np.ndarray,
+              span: np.ndarray, cell: float | None) -> None:
+    """Add the near parts ``g - far`` of kernels to ``out`` in place.
+
+    Points are sorted into cells, and each cell's points are evaluated as one dense block
+    against the kernels whose cutoff ellipse's bounding box meets the cell."""
+    n, k = len(points), len(mu)
+    r2c = cutoff * cutoff
     hx, hy = cutoff * np.sqrt(S[:, 0]), cutoff * np.sqrt(S[:, 2])
     # Cells about a third of a typical cutoff box: fewer wasted pairs, few enough blocks.
-    cell = _cell or max(0.35 * float(np.median(np.maximum(hx, hy))),
-                        math.sqrt(float(span[0] * span[1]) * 1000 / n), 1e-3)
+    cell = cell or max(0.35 * float(np.median(np.maximum(hx, hy))),
+                       math.sqrt(float(span[0] * span[1]) * 1000 / n), 1e-3)
     ncx, ncy = int(span[0] // cell) + 1, int(span[1] // cell) + 1
     cx = np.minimum(((points[:, 0] - lo[0]) / cell).astype(np.int64), ncx - 1)
     cy = np.minimum(((points[:, 1] - lo[1]) / cell).astype(np.int64), ncy - 1)
@@ -249,7 +267,6 @@ def profile_sum(points: np.ndarray, mu: np.ndarray, S: np.ndarray, coef: np.ndar
         near -= q
         near *= inside
         out[pid] += near @ coef[kk].astype(np.float32)
-    return out
 
 
 def rect_polygon(bounds: tuple[float, float, float, float]) -> np.ndarray:

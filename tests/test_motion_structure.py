@@ -75,15 +75,18 @@ def test_whole_plane_mass_outside_ellipse():
     assert m[0] == pytest.approx(1.0, abs=1e-5)
 
 
-def test_fast_mixture_matches_brute_force():
+@pytest.mark.parametrize("max_grid_nodes", [250_000, 8_000, 2_000])
+def test_fast_mixture_matches_brute_force(max_grid_nodes):
+    # 250,000 nodes resolve every kernel (all tabulated whole); with 8,000 or 2,000 nodes
+    # the narrow ones are split and take the exact near-field path.
     rng = np.random.default_rng(3)
     mu, S, *_ = _random_kernels(rng, 120)
     coef = rng.uniform(0.1, 1.0, (120, 2))
     pts = rng.uniform(-1, 16, (60_000, 2))
-    fast = _cauchy.profile_sum(pts, mu, S, coef, exact=False)
+    fast = _cauchy.profile_sum(pts, mu, S, coef, exact=False, max_grid_nodes=max_grid_nodes)
     exact = _cauchy.profile_sum(pts, mu, S, coef, exact=True)
     assert fast.shape == (60_000, 2)
-    assert np.abs(fast - exact).max() <= 5e-3 * exact.max()
+    assert np.abs(fast - exact).max() <= 1e-3 * exact.max()
 
 
 # -- the model on synthetic lanes ------------------------------------------------------------
