@@ -9,6 +9,11 @@ of at least one crossing within ``horizon`` seconds, ``1 - exp(-E)``, with
 Overlapping flagged windows join into one :class:`FlaggedStretch`. A replan is requested when
 a stretch expects more than ``replan_crossings`` crossings within the horizon.
 
+When the network reads what is seen now (a ``"live"`` or ``"tracks"`` channel), the agent
+also runs a multi-object :class:`~motion_structure.tracking.Tracker` on the same batches
+(positions only; observations' ``track_id`` are not needed) and feeds its confirmed tracks,
+predicted to the time of the assessment, to the network.
+
 Each stretch carries the virtual paths that cross it as :class:`cpad.ObstaclePath` — the
 learned lane through the kernels that carry most of the crossing flow (or, when that lane
 does not reach the robot's path, the kernel's own axis, extended across the path) — ready for
@@ -36,6 +41,7 @@ from cpad.geometry import Interval, Path
 from cpad.types import Observation, ObstaclePath
 
 from .checkpoint_net import CheckpointNetwork
+from .tracking import Tracker
 from .virtual_paths import VirtualPath, VirtualPathModel
 
 __all__ = ["FlaggedStretch", "ObstacleReport", "MapWatchingAgent"]
@@ -139,6 +145,9 @@ class MapWatchingAgent:
         Most virtual paths attached to one stretch.
     hysteresis : float
         A flagged stretch stays flagged until its risk drops this far below the threshold.
+    tracker : Tracker, optional
+        Follows the observed objects for a network with a live channel (a default
+        :class:`Tracker` when None); unused otherwise (:attr:`tracker` is then None).
     """
 
     def __init__(self, model: VirtualPathModel | None = None,
@@ -146,9 +155,13 @@ class MapWatchingAgent:
                  stride: float = 1.0, horizon: float = 10.0, risk_threshold: float = 0.5,
                  replan_crossings: float = 3.0, assess_every: int = 10,
                  on_report: Callable[[ObstacleReport], None] | None = None,
-                 max_obstacles: int = 3, hysteresis: float = 0.1):
+                 max_obstacles: int = 3, hysteresis: float = 0.1,
+                 tracker: Tracker | None = None):
         self.model = model if model is not None else VirtualPathModel()
         self.network = network
+        self.tracker: Tracker | None = None
+        if network is not None and network.live_input:
+            self.tracker = tracker if tracker is not None else Tracker()
         self.stretch = float(stretch if stretch is not None else
                              (network.stretch if network is not None else 2.0))
         for name, v in (("stretch", self.stretch), ("stride", stride), ("horizon", horizon),
@@ -204,6 +217,8 @@ class MapWatchingAgent:
         if self._pending_t is None:
             return []
         self.model.update(self._pending, t=self._pending_t)
+        if self.tracker is not None:
+            self.tracker.observe(self._pending, t=self._pending_t, kinds=self.model.kinds)
         self._pending, self._pending_t = [], None
         self._since += 1
         if self._since >= self.assess_every:
@@ -285,7 +300,9 @@ class MapWatchingAgent:
         wts[[0, -1]] *= 0.5
         expected = self.horizon * (cross @ wts) * L
         if self.network is not None:
-            risk = self.network.predict_proba(self.network.features(self.model, pts, nrm))
+            live = self.tracker.tracks() if self.tracker is not None else None   # at t
+            risk = self.network.predict_proba(self.network.features(self.model, pts, nrm,
+                                                                    live=live))
             thr = self.network.threshold
         else:
             risk = 1.0 - np.exp(-expected)

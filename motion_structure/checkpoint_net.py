@@ -17,6 +17,17 @@ point one value per channel —
   in its last batch (:attr:`VirtualPathModel.last_seen`), each moved on at its velocity for
   ``horizon`` seconds, ``sum_j exp(-dist(x, seg_j)^2 / (2 live_sigma^2))`` with ``seg_j`` the
   segment it sweeps [objects]: who is about to come by, beside where people usually go.
+- ``"tracks"`` (beyond the paper): the same question asked of a multi-object tracker's
+  confirmed tracks (:class:`~motion_structure.tracking.TrackSet`), with their uncertainty:
+  each track is predicted at constant velocity over the horizon, its position covariance
+  growing with its velocity's uncertainty and a white-noise acceleration ``live_accel``
+  [m/s^2]; the value is the expected number of tracks that come within reach of the point,
+  ``sum_j max_tau E[g(p_j(tau) - x)]`` with ``g(d) = exp(-|d|^2 / (2 live_sigma^2))`` (a soft
+  disc of radius about ``live_sigma``), in closed form
+  ``live_sigma^2 / sqrt(det(C + live_sigma^2 I)) * exp(-d^T (C + live_sigma^2 I)^-1 d / 2)``
+  for the predicted mean offset ``d`` and covariance ``C`` [tracks]. A track known exactly
+  gives back the ``"live"`` value of its swept segment; an uncertain one spreads (and
+  lowers) its contribution. :func:`track_values` computes it.
 
 With ``transform="log"`` each value becomes ``log10(floor + value)`` (the mixture spans
 orders of magnitude); the features are then standardised with the training set's mean and
@@ -37,12 +48,13 @@ from ._geometry import segment_sq_distances
 from ._io import read_json, write_json
 
 __all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values",
-           "crossing_probability"]
+           "track_values", "crossing_probability"]
 
 log = logging.getLogger(__name__)
 
 FORMAT = "cpad.motion_structure.checkpoint_network/1"
-CHANNELS = ("uncertainty", "crossing", "live")
+CHANNELS = ("uncertainty", "crossing", "live", "tracks")
+LIVE_INPUT = ("live", "tracks")
 MAP_CHANNELS = ("uncertainty", "crossing")
 
 
@@ -62,6 +74,89 @@ def live_values(points: Any, positions: Any, velocities: Any, horizon: float,
         d2 = segment_sq_distances(x[i:i + rows], a, d)
         out[i:i + rows] = np.exp(-0.5 * d2 / sigma ** 2).sum(axis=1)
     return out
+
+
+def track_values(points: Any, tracks: Any, horizon: float, reach: float, *,
+                 accel_noise: float = 0.5, step: float = 0.5, mode: str = "pass",
+                 min_speed: float = 0.3) -> np.ndarray:
+    """The ``"tracks"`` channel at each point, (N,) [tracks]: how many of ``tracks`` (a
+    :class:`~motion_structure.tracking.TrackSet`) are expected to come within ``reach`` [m]
+    of the point within ``horizon`` [s] after ``tracks.t``.
+
+    Each track is predicted at constant velocity at times ``0, step, ..., horizon`` [s] with
+    :func:`~motion_structure.tracking.predict_tracks` (white-noise acceleration
+    ``accel_noise`` [m/s^2]); at each time its expected soft-disc overlap with the point is
+    ``o(tau) = E[exp(-|p(tau) - x|^2 / (2 reach^2))]`` in [0, 1], in closed form
+    ``reach^2 / sqrt(det(C + reach^2 I)) * exp(-d^T (C + reach^2 I)^-1 d / 2)`` for the
+    predicted mean offset ``d`` and position covariance ``C``. ``mode``:
+
+    - ``"pass"``: the expected number of passes, ``integral o(tau) dtau`` over the time one
+      pass takes, ``sqrt(2 pi) reach / max(|v|, min_speed)`` [s]: uncertainty along the
+      track only shifts when it passes, uncertainty across it lowers and widens the value;
+    - ``"peak"``: ``max_tau o(tau)``.
+
+    Both give, for a track known exactly, ``exp(-dist^2 / (2 reach^2))`` of the point's
+    distance to the swept segment (away from the segment's ends for ``"pass"``), i.e.
+    :func:`live_values`.
+    """
+    from .tracking import predict_tracks
+
+    for name, v in (("horizon", horizon), ("reach", reach), ("step", step),
+                    ("min_speed", min_speed)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+    if not (math.isfinite(accel_noise) and accel_noise >= 0):
+        raise ValueError(f"accel_noise must be a non-negative finite number, got {accel_noise!r}")
+    if mode not in ("pass", "peak"):
+        raise ValueError(f"mode must be 'pass' or 'peak', got {mode!r}")
+    x = np.asarray(points, dtype=float).reshape(-1, 2)
+    out = np.zeros(len(x))
+    if len(tracks) == 0 or len(x) == 0:
+        return out
+    n_steps = int(math.ceil(horizon / step))
+    tau = np.linspace(0.0, horizon, n_steps + 1)
+    mean, cov = predict_tracks(tracks.position, tracks.velocity, tracks.covariance, tau,
+                               accel_noise)
+    mean, cov = mean.reshape(-1, 2), cov.reshape(-1, 2, 2)          # (J T, ...)
+    r2 = float(reach) ** 2
+    a, b, c = cov[:, 0, 0] + r2, cov[:, 0, 1], cov[:, 1, 1] + r2     # C + reach^2 I
+    det = a * c - b * b
+    ia, ib, ic = c / det, -b / det, a / det
+    scale = r2 / np.sqrt(det)
+    J, T = len(tracks), len(tau)
+    if mode == "pass":
+        # Trapezoid weights over tau [s], over one pass's duration [s].
+        w = np.full(T, horizon / n_steps)
+        w[[0, -1]] *= 0.5
+        speed = np.maximum(np.hypot(tracks.velocity[:, 0], tracks.velocity[:, 1]), min_speed)
+        scale = (scale.reshape(J, T) * w[None, :] * (speed / (math.sqrt(2 * math.pi) * reach))[:, None]).reshape(-1)
+    rows = max(1, 4_000_000 // (J * T))
+    for i in range(0, len(x), rows):
+        d0 = x[i:i + rows, None, 0] - mean[None, :, 0]               # (n, J T)
+        d1 = x[i:i + rows, None, 1] - mean[None, :, 1]
+        g = (scale * np.exp(-0.5 * (ia * d0 * d0 + 2.0 * ib * d0 * d1 + ic * d1 * d1))
+             ).reshape(len(d0), J, T)
+        out[i:i + rows] = (g.sum(axis=2) if mode == "pass" else g.max(axis=2)).sum(axis=1)
+    return out
+
+
+def _as_tracks(live: Any) -> Any:
+    """A TrackSet from a :class:`~motion_structure.tracking.Tracker`, a TrackSet, or
+    ``(positions, velocities)`` (known exactly: zero covariance)."""
+    from .tracking import Tracker, TrackSet
+
+    if isinstance(live, Tracker):
+        return live.tracks()
+    if isinstance(live, TrackSet):
+        return live
+    pos, vel = live
+    pos = np.asarray(pos, float).reshape(-1, 2)
+    vel = np.asarray(vel, float).reshape(-1, 2)
+    if pos.shape != vel.shape:
+        raise ValueError(f"live positions and velocities differ in shape: {pos.shape} vs {vel.shape}")
+    n = len(pos)
+    return TrackSet(None, np.arange(n), pos, vel, np.zeros((n, 4, 4)), np.ones(n, int),
+                    np.zeros(n), np.zeros(n), np.ones(n, bool), 0.0)
 
 
 def stretch_samples(p0: Any, p1: Any, samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +266,8 @@ class CheckpointNetwork:
     stretch : float
         Length of the stretches it is trained on and applied to [m].
     channels : sequence of str
-        Mixture values read at each point: ``"uncertainty"`` and/or ``"crossing"``.
+        Values read at each point: the map's ``"uncertainty"`` and ``"crossing"``, what is
+        seen now: ``"live"`` and ``"tracks"`` (module docstring).
     transform : {"log", "linear"}
         ``log10(floor + value)`` or the raw values.
     floor : float
@@ -185,7 +281,14 @@ class CheckpointNetwork:
     horizon : float
         Look-ahead of the ``"live"`` channel [s] (the decision's "within the next ...").
     live_sigma : float
-        Spread of the ``"live"`` channel around each object's swept segment [m].
+        Spread of the ``"live"`` channel around each object's swept segment, and reach of
+        the ``"tracks"`` channel [m].
+    live_accel : float
+        White-noise acceleration with which the ``"tracks"`` channel predicts tracks
+        [m/s^2] (how fast people are expected to change their velocity).
+    live_mode : {"pass", "peak"}
+        How the ``"tracks"`` channel sums a track's predicted overlaps over the horizon
+        (:func:`track_values`).
 
     Examples
     --------
@@ -202,7 +305,7 @@ class CheckpointNetwork:
     def __init__(self, samples: int = 9, channels: Sequence[str] = MAP_CHANNELS, *,
                  stretch: float = 2.0, transform: str = "log", floor: float = 1e-4,
                  l2: float = 1e-2, nonnegative: bool = True, horizon: float = 10.0,
-                 live_sigma: float = 1.0):
+                 live_sigma: float = 1.0, live_accel: float = 0.5, live_mode: str = "pass"):
         if not (isinstance(samples, int) and samples >= 2):
             raise ValueError(f"samples must be an int >= 2, got {samples!r}")
         channels = tuple(channels)
@@ -220,7 +323,14 @@ class CheckpointNetwork:
         for name, v in (("horizon", horizon), ("live_sigma", live_sigma)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if not (isinstance(live_accel, (int, float)) and math.isfinite(live_accel)
+                and live_accel >= 0):
+            raise ValueError(f"live_accel must be a non-negative finite number, got {live_accel!r}")
         self.horizon, self.live_sigma = float(horizon), float(live_sigma)
+        self.live_accel = float(live_accel)
+        if live_mode not in ("pass", "peak"):
+            raise ValueError(f"live_mode must be 'pass' or 'peak', got {live_mode!r}")
+        self.live_mode = live_mode
         self.stretch = float(stretch)
         self.nonnegative = bool(nonnegative)
         self.samples, self.channels, self.transform = samples, channels, transform
@@ -236,12 +346,21 @@ class CheckpointNetwork:
         return self.samples * len(self.channels)
 
     # -- features -------------------------------------------------------------------------
+    @property
+    def live_input(self) -> bool:
+        """Whether the network reads what is seen now (a ``"live"`` or ``"tracks"`` channel)."""
+        return any(c in LIVE_INPUT for c in self.channels)
+
     def features(self, model: Any, points: np.ndarray, normals: np.ndarray, *,
-                 live: tuple[Any, Any] | None = None) -> np.ndarray:
+                 live: Any = None) -> np.ndarray:
         """(M, n_features) transformed features of stretches sampled at ``points``
-        (M, samples, 2) with path normals ``normals`` (M, samples, 2). The ``"live"``
-        channel reads ``live = (positions, velocities)``, by default the model's
-        :attr:`~VirtualPathModel.last_seen`."""
+        (M, samples, 2) with path normals ``normals`` (M, samples, 2).
+
+        ``live`` feeds the ``"live"`` and ``"tracks"`` channels: a
+        :class:`~motion_structure.tracking.TrackSet` (or a ``Tracker``: its current
+        confirmed tracks), or ``(positions, velocities)`` (taken as exact); by default the
+        model's :attr:`~VirtualPathModel.last_seen`. The ``"live"`` channel reads only the
+        positions and velocities."""
         pts = np.asarray(points, dtype=float)
         nrm = np.asarray(normals, dtype=float)
         if pts.ndim != 3 or pts.shape[1:] != (self.samples, 2) or nrm.shape != pts.shape:
@@ -254,15 +373,24 @@ class CheckpointNetwork:
             cols.append(model.uncertainty(flat).reshape(m, self.samples))
         if "crossing" in self.channels:
             cols.append(model.crossing_density(flat, nrm.reshape(-1, 2)).reshape(m, self.samples))
+        if self.live_input:
+            ts = _as_tracks(model.last_seen[1:] if live is None else live)
         if "live" in self.channels:
-            pos, vel = model.last_seen[1:] if live is None else live
-            cols.append(live_values(flat, pos, vel, self.horizon, self.live_sigma)
-                        .reshape(m, self.samples))
+            cols.append(live_values(flat, ts.position, ts.velocity, self.horizon,
+                                    self.live_sigma).reshape(m, self.samples))
+        if "tracks" in self.channels:
+            cols.append(self.track_values(flat, ts).reshape(m, self.samples))
         raw = np.concatenate(cols, axis=1)
         return np.log10(self.floor + raw) if self.transform == "log" else raw
 
+    def track_values(self, points: Any, tracks: Any) -> np.ndarray:
+        """The ``"tracks"`` channel (raw, untransformed) of this network's horizon, reach and
+        prediction noise at ``points`` (N, 2) [m], (N,) [tracks]."""
+        return track_values(points, _as_tracks(tracks), self.horizon, self.live_sigma,
+                            accel_noise=self.live_accel, mode=self.live_mode)
+
     def stretch_features(self, model: Any, p0: Any, p1: Any, *,
-                         live: tuple[Any, Any] | None = None) -> np.ndarray:
+                         live: Any = None) -> np.ndarray:
         """Features of straight stretches ``p0[i] -> p1[i]``."""
         pts, nrm = stretch_samples(p0, p1, self.samples)
         return self.features(model, pts, nrm, live=live)
@@ -390,7 +518,8 @@ class CheckpointNetwork:
                 "stretch": self.stretch,
                 "transform": self.transform, "floor": self.floor, "l2": self.l2,
                 "nonnegative": self.nonnegative, "horizon": self.horizon,
-                "live_sigma": self.live_sigma,
+                "live_sigma": self.live_sigma, "live_accel": self.live_accel,
+                "live_mode": self.live_mode,
                 "mean": self.mean.tolist(), "std": self.std.tolist(), "w": self.w.tolist(),
                 "b": self.b, "threshold": self.threshold}
 
@@ -404,7 +533,9 @@ class CheckpointNetwork:
                       floor=float(d["floor"]), l2=float(d["l2"]),
                       nonnegative=bool(d.get("nonnegative", True)),
                       horizon=float(d.get("horizon", 10.0)),
-                      live_sigma=float(d.get("live_sigma", 1.0)))
+                      live_sigma=float(d.get("live_sigma", 1.0)),
+                      live_accel=float(d.get("live_accel", 0.5)),
+                      live_mode=str(d.get("live_mode", "pass")))
             n = net.n_features
             net.mean = np.array(d["mean"], float).reshape(n)
             net.std = np.array(d["std"], float).reshape(n)
