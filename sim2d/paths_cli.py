@@ -1,0 +1,281 @@
+"""``cpad paths``: learn where people and vehicles go, draw it, and check a path against it.
+
+    cpad paths learn INPUT [INPUT ...] --out model.json [--png map.png] [--bounds X0,Y0,X1,Y1]
+    cpad paths show model.json --png map.png
+    cpad paths check model.json --path "x,y x,y ..." [--network net.json] [--json report.json]
+
+``INPUT`` is a pedestrian file (UCY ``*.txt`` / ``*.vsp``-derived, ETH ``obsmat``, Edinburgh
+``tracks.*``; see :func:`motion_structure.load_pedestrians`) or an MCAP log with cpad
+observations (from ``cpad perceive`` or ``cpad run --record``). Several inputs are learned one
+after the other, each on its own clock (the gap between them is not counted as observed time).
+
+``check`` scores the path the way the map-watching agent does in service (from the model alone
+here: no live observations): the stretches that need an obstacle checkpoint, the expected
+crossings on each within the horizon, and whether a replan is advised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import pathlib
+import sys
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["main", "build_parser", "parse_path", "parse_bounds"]
+
+log = logging.getLogger(__name__)
+
+#: Seconds of silence inserted between two inputs, longer than any matching gap.
+_GAP = 1e3
+
+
+def parse_bounds(text: str) -> tuple[float, float, float, float]:
+    """``"x0,y0,x1,y1"`` [m] -> a tuple; a clear error otherwise."""
+    try:
+        v = tuple(float(s) for s in text.replace(" ", "").split(","))
+    except ValueError:
+        raise ValueError(f"--bounds must be four numbers x0,y0,x1,y1, got {text!r}") from None
+    if len(v) != 4 or not all(math.isfinite(x) for x in v) or v[2] <= v[0] or v[3] <= v[1]:
+        raise ValueError(f"--bounds must be finite x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {text!r}")
+    return v  # type: ignore[return-value]
+
+
+def parse_path(text: str) -> np.ndarray:
+    """``"x,y x,y ..."`` (or ``;``-separated) [m] -> (N, 2) waypoints, N >= 2."""
+    pts = []
+    for i, tok in enumerate(t for t in text.replace(";", " ").split() if t):
+        try:
+            x, y = (float(s) for s in tok.split(","))
+        except ValueError:
+            raise ValueError(f"--path waypoint {i + 1} must be 'x,y', got {tok!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"--path waypoint {i + 1} is not finite: {tok!r}")
+        pts.append((x, y))
+    if len(pts) < 2:
+        raise ValueError(f"--path needs at least two waypoints 'x,y x,y', got {text!r}")
+    return np.array(pts)
+
+
+class _Input:
+    """One input file read once, as flat arrays: ``t`` [s], ``xy`` [m], ``size`` [m] per
+    observation and ``frames`` [s], every frame's time (with frames where nobody was seen)."""
+
+    def __init__(self, path: pathlib.Path, kinds: frozenset[str] | None):
+        self.path = path
+        if not path.is_file():
+            raise FileNotFoundError(f"input not found: {path}")
+        if path.suffix.lower() == ".mcap":
+            from perception.mcap_io import read_observations
+
+            rows, frames = [], []
+            for t, batch in read_observations(path):
+                frames.append(t)
+                rows += [(t, *o.position, o.size) for o in batch
+                         if kinds is None or o.kind in kinds]
+            a = np.array(rows, dtype=float).reshape(-1, 4)
+            self.t, self.xy, self.size = a[:, 0], a[:, 1:3], a[:, 3]
+            self.frames = np.unique(np.asarray(frames, dtype=float))
+        else:
+            from motion_structure import load_pedestrians
+
+            tr = load_pedestrians(path)
+            self.t, self.xy, self.size = tr.t, tr.xy, np.full(len(tr), tr.size)
+            self.frames = tr.frame_times()
+        if len(self.t) == 0:
+            raise ValueError(f"{path}: no observations" + (f" of kinds {sorted(kinds)}" if kinds else ""))
+        self.lo, self.hi = self.xy.min(axis=0), self.xy.max(axis=0)
+
+
+def _summary_lanes(model: Any, top: int = 8) -> list[dict[str, Any]]:
+    return [{"length_m": round(p.length, 2), "speed_m_s": round(p.speed, 2),
+             "rate_per_min": round(60.0 * p.rate, 2), "from": np.round(p.points[0], 2).tolist(),
+             "to": np.round(p.points[-1], 2).tolist()}
+            for p in model.virtual_paths()[:top]]
+
+
+def _print_lanes(lanes: list[dict[str, Any]]) -> None:
+    for k, ln in enumerate(lanes):
+        print(f"    lane {k}: {ln['length_m']:.1f} m from {ln['from']} to {ln['to']}, "
+              f"{ln['speed_m_s']:.2f} m/s, {ln['rate_per_min']:.1f} per min")
+
+
+def _draw(model: Any, png: str, title: str | None = None) -> None:
+    from cpad._deps import require
+
+    plt = require("matplotlib.pyplot", "viz")
+    from motion_structure.plot import plot_model
+
+    ax = plot_model(model)
+    if title:
+        ax.set_title(title)
+    ax.figure.savefig(png, dpi=120, bbox_inches="tight")
+    plt.close(ax.figure)
+    print(f"  wrote {png}")
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from motion_structure import VirtualPathModel
+
+    kinds = frozenset(args.kinds.split(",")) if args.kinds else None
+    t0 = time.perf_counter()
+    inputs = [_Input(pathlib.Path(p), kinds) for p in args.inputs]
+    read_s = time.perf_counter() - t0
+    if args.bounds:
+        bounds = parse_bounds(args.bounds)
+    else:
+        lo = np.min([i.lo for i in inputs], axis=0) - args.pad
+        hi = np.max([i.hi for i in inputs], axis=0) + args.pad
+        bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    model = VirtualPathModel(bounds=bounds, scale=args.scale, min_width=args.min_width,
+                             merge_threshold=args.merge_threshold, max_extent=args.max_extent,
+                             max_speed=args.max_speed, max_dt=args.max_dt,
+                             forget_time=args.forget_time)
+    t0 = time.perf_counter()
+    for inp in inputs:
+        # Each input on its own clock, after the previous one with a gap no match spans.
+        off = 0.0 if model.t_last is None else model.t_last + _GAP - float(inp.frames[0])
+        model.fit_arrays(inp.t + off, inp.xy, inp.size, frame_times=inp.frames + off,
+                         finalize=False)
+    model.finalize()
+    learn_s = time.perf_counter() - t0
+    model.save(args.out)
+    lanes = _summary_lanes(model)
+    out = {"inputs": [{"file": str(i.path), "observations": len(i.t), "frames": len(i.frames)}
+                      for i in inputs],
+           "bounds": [round(v, 3) for v in bounds], "kernels": len(model),
+           "matched_pairs": model.n_pairs, "observed_time_s": round(model.observed_time, 2),
+           "read_s": round(read_s, 3), "learn_s": round(learn_s, 3), "lanes": lanes,
+           "model": str(args.out)}
+    for i in out["inputs"]:
+        print(f"  {i['file']}: {i['observations']} observations in {i['frames']} frames")
+    print(f"  learned {len(model)} kernels from {model.n_pairs} matched pairs over "
+          f"{model.observed_time:.1f} s observed, in {learn_s:.2f} s; {len(model.virtual_paths())} lanes")
+    _print_lanes(lanes)
+    print(f"  wrote {args.out}")
+    if args.png:
+        _draw(model, args.png)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(out, indent=2))
+        print(f"  wrote {args.json}")
+    return 0
+
+
+def _load_model(path: str) -> Any:
+    from motion_structure import VirtualPathModel
+
+    if not pathlib.Path(path).is_file():
+        raise FileNotFoundError(f"model not found: {path}")
+    return VirtualPathModel.load(path)
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    model = _load_model(args.model)
+    print(f"  {args.model}: {len(model)} kernels, {model.observed_time:.1f} s observed, "
+          f"bounds {[round(v, 2) for v in model.bounds] if model.bounds else None}")
+    _print_lanes(_summary_lanes(model, top=args.lanes))
+    if args.png:
+        _draw(model, args.png, title=f"{pathlib.Path(args.model).name}: {len(model)} kernels")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from cpad.geometry import Path
+    from motion_structure import CheckpointNetwork, MapWatchingAgent
+
+    model = _load_model(args.model)
+    net = None
+    if args.network:
+        if not pathlib.Path(args.network).is_file():
+            raise FileNotFoundError(f"network not found: {args.network}")
+        net = CheckpointNetwork.load(args.network)
+    path = Path(parse_path(args.path))
+    agent = MapWatchingAgent(model, net, stretch=args.stretch, stride=args.stride,
+                             horizon=args.horizon, risk_threshold=args.risk,
+                             replan_crossings=args.replan_crossings)
+    report = agent.watch("path", path)
+    rule = "network" if net is not None else f"Poisson rule, flag at risk >= {args.risk}"
+    print(f"  path of {path.length:.1f} m, {len(report.stretches)} stretch(es) need an obstacle "
+          f"checkpoint ({rule}; horizon {args.horizon:g} s)")
+    for st in report.stretches:
+        print(f"    {st.interval.lo:6.1f} - {st.interval.hi:6.1f} m: risk {st.risk:.2f}, "
+              f"{st.expected_crossings:.2f} expected crossings, {len(st.obstacles)} virtual path(s)")
+    if report.replan:
+        print(f"  replan advised: a stretch expects more than {args.replan_crossings:g} crossings")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        print(f"  wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cpad paths",
+                                 description="Learn virtual paths (where people and vehicles "
+                                             "go), draw them, check a robot path against them.")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("learn", help="learn a model from pedestrian files or MCAP logs")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="UCY / ETH obsmat / Edinburgh tracks file, or an MCAP observation log")
+    p.add_argument("--out", required=True, metavar="model.json")
+    p.add_argument("--png", help="draw the model (heat map, flow arrows, lanes)")
+    p.add_argument("--json", help="write the learning summary as JSON")
+    p.add_argument("--bounds", metavar="X0,Y0,X1,Y1", help="the map [m], e.g. --bounds=-1,0,20,15 "
+                   "(with '=' when it starts with a minus; default: the data's "
+                   "bounding box, padded by --pad)")
+    p.add_argument("--pad", type=float, default=0.5, help="padding of the default bounds [m]")
+    p.add_argument("--kinds", help="learn only these observation kinds, comma-separated "
+                   "(MCAP inputs; e.g. person)")
+    p.add_argument("--scale", type=float, default=1.0, help="multiplier on new kernels' axes")
+    p.add_argument("--min-width", type=float, default=0.2, help="smallest kernel half-width [m]")
+    p.add_argument("--merge-threshold", type=float, default=0.6, help="overlap above which "
+                   "kernels merge, in (0, 1)")
+    p.add_argument("--max-extent", type=float, default=2.0, help="largest merged semi-axis [m]")
+    p.add_argument("--max-speed", type=float, default=2.5, help="matching gate [m/s]")
+    p.add_argument("--max-dt", type=float, default=2.0, help="frames further apart are not "
+                   "matched [s]")
+    p.add_argument("--forget-time", type=float, default=None, help="time constant of "
+                   "forgetting [s] (default: keep all evidence)")
+    p.set_defaults(fn=cmd_learn)
+
+    p = sub.add_parser("show", help="summarise and draw a saved model")
+    p.add_argument("model")
+    p.add_argument("--png")
+    p.add_argument("--lanes", type=int, default=8, help="lanes to list")
+    p.set_defaults(fn=cmd_show)
+
+    p = sub.add_parser("check", help="which stretches of a path need an obstacle checkpoint")
+    p.add_argument("model")
+    p.add_argument("--path", required=True, metavar='"x,y x,y ..."', help="waypoints [m]")
+    p.add_argument("--network", metavar="net.json", help="a trained CheckpointNetwork "
+                   "(default: the Poisson rule on expected crossings)")
+    p.add_argument("--horizon", type=float, default=10.0, help="look-ahead [s]")
+    p.add_argument("--stretch", type=float, default=None, help="window length [m] (default: "
+                   "the network's, else 2)")
+    p.add_argument("--stride", type=float, default=1.0, help="window spacing [m]")
+    p.add_argument("--risk", type=float, default=0.5, help="flag level of the Poisson rule")
+    p.add_argument("--replan-crossings", type=float, default=3.0,
+                   help="expected crossings on one stretch above which a replan is advised")
+    p.add_argument("--json", help="write the report as JSON")
+    p.set_defaults(fn=cmd_check)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``cpad paths``; returns the exit code (0 ok, 2 bad input)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from cpad._deps import MissingDependency
+
+    try:
+        return args.fn(args)
+    except (MissingDependency, FileNotFoundError, ValueError) as e:
+        print(f"cpad paths {args.cmd}: {e}", file=sys.stderr)
+        return 2
