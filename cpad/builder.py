@@ -94,6 +94,7 @@ class Coordination:
     forced: list[HardPrecedence] = field(default_factory=list)  # from goals parked in regions
     initial_owner: dict[int, RobotId] = field(default_factory=dict)  # starts inside regions
     initial_convoy: dict[int, RobotId] = field(default_factory=dict)  # followers sharing them
+    _id_floor: int = -1                  # the largest region id ever removed
     _user_hard: tuple = ()
     _user_priorities: Any = None
     _index: _Index | None = None
@@ -255,11 +256,14 @@ class Coordination:
         old = [r for r in self.regions if robot in (r.a, r.b)]
         affected = {robot} | {r.other(robot) for r in old}
         self.paths[robot] = path
+        if self._index is None:                    # e.g. a coordination read from JSON
+            self._index = _make_index(self)
         idx = self._index
-        next_id = max((r.id for r in self.regions), default=-1) + 1
+        next_id = self._next_region_id()
         new_rows = _regions_for_owner(idx, self, robot, path)
         self.regions = [r for r in self.regions if robot not in (r.a, r.b)]
         old_ids = {r.id for r in old}
+        self._id_floor = max([self._id_floor, *old_ids])
         for k in old_ids:
             self.priority.pop(k, None)
             self.initial_owner.pop(k, None)
@@ -276,6 +280,68 @@ class Coordination:
         affected -= set(self.obstacles)
         _finish(self, affected)
         return self
+
+    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath], *,
+                      progress: Mapping[RobotId, float] | None = None) -> "Coordination":
+        """Add moving obstacles' virtual paths (e.g. learned while the robots run) and update
+        in place: their regions get top priority and OBSTACLE checkpoints on the robots whose
+        paths they cross; only those robots' sections change. An id already present is
+        replaced. ``progress`` is accepted for symmetry with :meth:`replace_path` (obstacle
+        regions are always the obstacle's). Returns ``self``."""
+        del progress
+        new = dict(obstacles)
+        for o, op in new.items():
+            if o in self.paths:
+                raise ValueError(f"obstacles: id {o!r} is also a robot id")
+            if not isinstance(op, ObstaclePath):
+                raise ValueError(f"obstacles[{o!r}] must be an ObstaclePath, got {type(op).__name__}")
+        affected = self._drop_obstacles([o for o in new if o in self.obstacles])
+        self.obstacles.update(new)
+        idx = self._index = _make_index(self)
+        next_id = self._next_region_id()
+        new_regions = []
+        for o, op in new.items():
+            for a, b, ia, ib, cos, _ in _regions_for_owner(idx, self, o, op.path):
+                new_regions.append(ConflictRegion(next_id, a, b, ia, ib, _kind(cos), True))
+                next_id += 1
+                affected.add(a)
+        self.regions.extend(new_regions)
+        self._cache = None
+        _assign_priorities(self, new_regions, self._user_priorities, None)
+        _finish(self, affected)
+        return self
+
+    def remove_obstacles(self, ids: Iterable[RobotId]) -> "Coordination":
+        """Remove moving obstacles (their regions and checkpoints) and update in place, touching
+        only the sections of the robots they crossed. Unknown ids raise KeyError. Returns
+        ``self``."""
+        ids = list(ids)
+        unknown = [o for o in ids if o not in self.obstacles]
+        if unknown:
+            raise KeyError(f"unknown obstacles {unknown!r}")
+        affected = self._drop_obstacles(ids)
+        self._index = _make_index(self)
+        _finish(self, affected)
+        return self
+
+    def _drop_obstacles(self, ids: list) -> set:
+        """Drop obstacles and their regions; returns the robots whose regions changed."""
+        gone = set(ids)
+        old = [r for r in self.regions if r.obstacle and r.b in gone]
+        self._id_floor = max([self._id_floor, *(r.id for r in old)])
+        self.regions = [r for r in self.regions if not (r.obstacle and r.b in gone)]
+        for r in old:
+            self.priority.pop(r.id, None)
+            self.initial_owner.pop(r.id, None)
+        for o in gone:
+            del self.obstacles[o]
+        self._cache = None
+        return {r.a for r in old}
+
+    def _next_region_id(self) -> int:
+        """Region ids are never reused (a runtime keeps state by region id)."""
+        return max(max((r.id for r in self.regions), default=-1), self._id_floor) + 1
+
 
 
 def _kind(score: float) -> RegionKind:
@@ -366,13 +432,8 @@ def build(
             if who not in P:
                 raise ValueError(f"convoy names unknown robot {who!r}")
 
-    owners = robots + list(obstacles)
-    polylines = [P[r].points for r in robots] + [op.path.points for op in obstacles.values()]
-    arcs = [P[r].s for r in robots] + [op.path.s for op in obstacles.values()]
-    radii = np.array([F[r].radius for r in robots] + [op.radius for op in obstacles.values()])
-    seg = K.SegmentTable(polylines, arcs, radii)
-    idx = _Index(owners, seg)
-    coord._index = idx
+    idx = coord._index = _make_index(coord)
+    owners, seg = idx.owners, idx.seg
     n_rob = len(robots)
     allowed = np.ones((len(owners), len(owners)), dtype=bool)
     allowed[n_rob:, n_rob:] = False  # obstacles do not conflict with each other
@@ -383,6 +444,20 @@ def build(
     _assign_priorities(coord, regions, priorities, None)
     _finish(coord, set(robots))
     return coord
+
+
+def _make_index(coord: Coordination) -> _Index:
+    """The segments of every current path (robots first, then obstacles)."""
+    robots, obst = list(coord.paths), list(coord.obstacles.values())
+    polylines = [coord.paths[r].points for r in robots] + [op.path.points for op in obst]
+    arcs = [coord.paths[r].s for r in robots] + [op.path.s for op in obst]
+    radii = np.array([coord.footprints[r].radius for r in robots] + [op.radius for op in obst])
+    return _Index(robots + list(coord.obstacles), K.SegmentTable(polylines, arcs, radii))
+
+
+def _radius(coord: Coordination, owner: RobotId) -> float:
+    op = coord.obstacles.get(owner)
+    return op.radius if op is not None else coord.footprints[owner].radius
 
 
 def _regions_from_components(comp, owners, n_rob, first_id: int = 0) -> list[ConflictRegion]:
@@ -406,7 +481,7 @@ def _regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: P
     if idx.tree is None:
         idx.tree = shapely.STRtree(shapely.linestrings(np.stack([seg.p0, seg.p1], axis=1)))
     me = idx.owners.index(robot)
-    r_me = coord.footprints[robot].radius
+    r_me = _radius(coord, robot)
     rmax = float(seg.radius.max()) if len(seg) else r_me
     new_lines = shapely.linestrings(np.stack([path.points[:-1], path.points[1:]], axis=1))
     _, hits = idx.tree.query(new_lines, predicate="dwithin", distance=r_me + rmax + coord.margin)
@@ -427,8 +502,7 @@ def _regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: P
         local_owner.append(o)
         polylines.append(p.points)
         arcs.append(p.s)
-        radii.append(float(seg.radius[seg.first[o]]) if seg.first[o] < seg.first[o + 1]
-                     else coord.footprints[oid].radius)
+        radii.append(_radius(coord, oid))
     sub = K.SegmentTable(polylines, arcs, np.array(radii))
     # Append the fresh rows of other owners, keeping their own local index and arc length.
     for o, rows in extra:
@@ -441,8 +515,9 @@ def _regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: P
     n_rob = len(coord.paths)
     is_obst = np.array([o >= n_rob for o in local_owner])
     allowed = np.zeros((len(local_owner), len(local_owner)), dtype=bool)
-    allowed[0, 1:] = True
-    allowed[1:, 0] = True
+    # The new path against every other (an obstacle's only against robots).
+    allowed[0, 1:] = ~is_obst[1:] if is_obst[0] else True
+    allowed[1:, 0] = allowed[0, 1:]
     i, j = K.candidate_pairs(sub, coord.margin, allowed=allowed)
     comp = K.conflict_components(sub, i, j, coord.margin, SAME_DIRECTION_COS)
     idx.stale.add(robot)

@@ -484,16 +484,46 @@ class Arbiter:
         r.next_sec = 0
         r.granted.clear()
         r.waiting_since = None
+        self._restructure(skip=robot)
+        self.events.append(RuntimeEvent(self.t, robot, "replan"))
+
+    def add_obstacles(self, obstacles: Mapping[RobotId, Any]) -> None:
+        """Add moving obstacles' virtual paths (:class:`cpad.ObstaclePath`, e.g. from the
+        map-watching agent) while the robots run: the robots whose paths they cross get
+        OBSTACLE checkpoints (:meth:`Coordination.add_obstacles`). A robot already past the
+        hold point of a section that changed (or inside one of its regions) is committed: it
+        is granted the section whole and drives on; the others hold at the new checkpoints
+        while an obstacle is in the region or predicted to reach it (pass its states in
+        :meth:`update`)."""
+        self.coord.add_obstacles(obstacles)
+        self._restructure()
+        for o in obstacles:
+            self.events.append(RuntimeEvent(self.t, o, "obstacle_added"))
+
+    def remove_obstacles(self, ids: Iterable[RobotId]) -> None:
+        """Remove moving obstacles and their checkpoints while the robots run."""
+        ids = list(ids)
+        self.coord.remove_obstacles(ids)
+        self._restructure()
+        for o in ids:
+            self.obstacles.pop(o, None)
+            self.events.append(RuntimeEvent(self.t, o, "obstacle_removed"))
+
+    def _restructure(self, skip: RobotId | None = None) -> None:
+        """After the coordination changed in place: re-index, drop what no longer exists, and
+        re-grant the robots (but ``skip``) whose sections changed."""
         old_sections = self._sections
         self._reindex()
         for rid in [k for k in self.owner if k not in self._regions]:
             for who in self.owner.pop(rid):
                 self._robots[who].owned.discard(rid)
-        # Other robots keep what they were granted; sections that changed under a robot that is
-        # already committed to them (past the hold point) are granted whole, which is safe because
-        # the replanning robot stands outside all its regions.
+        # Robots keep what they were granted; sections that changed under a robot that is
+        # already committed to them (past the hold point, or holding one of their regions) are
+        # granted whole, which is safe because a replanning robot stands outside all its
+        # regions. A section with a new obstacle region is granted only to a robot already in
+        # it; the others ask again, and the obstacle is checked first.
         for o in self._robots.values():
-            if o.id == robot:
+            if o.id == skip:
                 continue
             secs = self._sections[o.id]
             if secs is old_sections.get(o.id):
@@ -504,11 +534,25 @@ class Arbiter:
             while o.next_sec < len(secs) and o.s >= secs[o.next_sec].span.hi - _EPS \
                     and secs[o.next_sec].span.hi < o.length - _EPS:
                 o.next_sec += 1
-            for sec in secs[o.next_sec:]:
-                if o.s > sec.hold_s + _EPS or set(sec.regions) & granted_regions:
+            rest = secs[o.next_sec:]
+            for k, sec in enumerate(rest):
+                kept = set(sec.regions) & granted_regions
+                if any(self._regions[g].obstacle for g in sec.regions):
+                    # A person's band appeared ahead: only a robot already in the section
+                    # drives on; one before it stops (at its hold point, or where it stands
+                    # when past it) until the band is clear.
+                    committed = o.s > sec.span.lo + _EPS
+                else:
+                    committed = o.s > sec.hold_s + _EPS or bool(kept)
+                if committed:
                     o.granted.add(sec.id)
                     for rid in sec.regions:
                         self._take(o.id, rid)
-                else:
-                    break
-        self.events.append(RuntimeEvent(self.t, robot, "replan"))
+                    continue
+                # It stops at this hold point and asks again (a new obstacle region is checked
+                # first): it must not hold, meanwhile, regions further on that it is not in.
+                for later in rest[k:]:
+                    for rid in set(later.regions) & o.owned:
+                        if not self.inside(o.id, rid):
+                            self._release(o.id, rid)
+                break

@@ -19,6 +19,13 @@ Scenario table (all optional)::
     weight = 40.0             # density weight in the planner's cost
     penalty = 30.0            # [1/m] cost per metre near a flagged virtual path
     max_replans = 1
+    checkpoints = true        # insert the flagged virtual paths as OBSTACLE checkpoints mid-run
+
+A flagged stretch that is not replanned away becomes an obstacle checkpoint in the running
+coordination (:meth:`cpad.runtime.Arbiter.add_obstacles`): the report's virtual paths join the
+coordination with top priority, every robot whose path they cross gets an OBSTACLE checkpoint
+before them, and the arbiter holds it there while a person is on the band or about to reach it.
+Each robot's newest report replaces the virtual paths its previous report inserted.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ __all__ = ["MotionStructure", "attach_motion_structure"]
 log = logging.getLogger(__name__)
 
 _KEYS = {"enabled", "observers", "source", "period", "horizon", "replan_crossings",
-         "risk_threshold", "weight", "penalty", "max_replans", "resolution"}
+         "risk_threshold", "weight", "penalty", "max_replans", "resolution", "checkpoints"}
 
 
 @dataclass
@@ -47,7 +54,9 @@ class MotionStructure:
     weight: float
     penalty: float
     max_replans: int
+    checkpoints: bool = True
     replans: dict = field(default_factory=dict)
+    inserted: dict = field(default_factory=dict)   # robot -> obstacle ids its report inserted
     reports: list = field(default_factory=list)
     _next_t: float = 0.0
     _batch: list = field(default_factory=list)
@@ -70,10 +79,13 @@ class MotionStructure:
             if rid in run.started and rid in latest:
                 self.agent.progress(rid, ctl.vehicle.status().progress or 0.0)
                 rep = latest[rid]
-                if rep.replan and self.replans.get(rid, 0) < self.max_replans \
-                        and rep is not self._acted.get(rid):
-                    self._acted[rid] = rep
-                    self._replan(rep)
+                if rep is self._acted.get(rid):
+                    continue
+                self._acted[rid] = rep
+                if rep.replan and self.replans.get(rid, 0) < self.max_replans and self._replan(rep):
+                    continue        # the next report, on the new path, decides its checkpoints
+                if self.checkpoints and ctl.vehicle.status().state.value != "arrived":
+                    self._insert(rep)
 
     def _collect(self, batch) -> None:
         # the newest scan's objects stand for the period (older scans would duplicate them)
@@ -82,13 +94,34 @@ class MotionStructure:
     def _on_report(self, rep) -> None:
         self.reports.append(rep)
 
-    def _replan(self, rep) -> None:
-        """The robot's controller asks for a new plan around the flagged stretches."""
+    def _insert(self, rep) -> None:
+        """Put the report's virtual paths into the running coordination as obstacles (the
+        builder adds their OBSTACLE checkpoints), replacing what this robot's previous report
+        inserted."""
+        old = self.inserted.get(rep.robot, set())
+        new = rep.obstacle_map()
+        if not old and not new:
+            return
+        arb, vp = self.run.arbiter, self.run._vp
+        if old:
+            arb.remove_obstacles(sorted(old, key=str))
+            for o in old:
+                vp.pop(o, None)
+        if new:
+            arb.add_obstacles(new)
+            vp.update(new)
+        self.inserted[rep.robot] = set(new)
+        log.info("%s: %d learned virtual path(s) inserted as obstacle checkpoints", rep.robot,
+                 len(new))
+
+    def _replan(self, rep) -> bool:
+        """The robot's controller asks for a new plan around the flagged stretches; returns
+        whether it took one."""
         rid = rep.robot
         ctl = self.run.controllers[rid]
         st = ctl.vehicle.status()
         if st.state.value in ("arrived",):
-            return
+            return False
         from cpad.planning import GridAStar, plan_around
 
         spec = self.run.scn.robot(rid)
@@ -99,7 +132,7 @@ class MotionStructure:
                           penalty=self.penalty, planner=GridAStar(spec.radius + 0.1), seed=0)
         if not res:
             log.warning("replan of %s failed: %s", rid, res.status)
-            return
+            return False
         import cpad
 
         path = res.path
@@ -111,13 +144,14 @@ class MotionStructure:
         log.info("%s: replan candidate %.1f s against %.1f s on the current path", rid,
                  new_cost, old_cost)
         if new_cost >= old_cost:
-            return  # the new plan is not expected to be better: keep the checkpoint instead
+            return False  # the new plan is not expected to be better: keep the checkpoint instead
         self.replans[rid] = self.replans.get(rid, 0) + 1
         ctl.replan(path)
         self.agent.watch(rid, path)
         self.run.arbiter.events.append(
             cpad.runtime.RuntimeEvent(self.run.world.t, rid, "replan_request",
                                       detail=f"{len(rep.stretches)} flagged stretch(es)"))
+        return True
 
     def _path_cost(self, path, s0: float, rep=None) -> float:
         """Expected time to the goal on ``path`` from arc length ``s0``: the length left at
@@ -165,7 +199,8 @@ def attach_motion_structure(run, options: dict | None = None) -> MotionStructure
                              assess_every=5)
     ms = MotionStructure(run, agent, None, KnownMap(run.scn, float(opts.get("resolution", 0.2))),
                          float(opts.get("period", 0.4)), source, float(opts.get("weight", 40.0)),
-                         float(opts.get("penalty", 30.0)), int(opts.get("max_replans", 1)))
+                         float(opts.get("penalty", 30.0)), int(opts.get("max_replans", 1)),
+                         bool(opts.get("checkpoints", True)))
     if source == "lidar":
         sensing = Sensing.attach(run, robots=observers)
         sensing.listen(ms._collect)

@@ -23,3 +23,20 @@ def shared_data() -> pathlib.Path:
     if not (d / "README.md").is_file():
         pytest.skip(f"real data not found at {d} (set CPAD_DATA to the shared/data folder)")
     return d
+
+
+def watch_clearance(run, robot) -> dict:
+    """Hook ``run`` (a sim2d Run) to record ``robot``'s smallest clearance to any person [m]
+    in the returned dict's ``"clear"``."""
+    import math
+
+    seen = {"clear": math.inf}
+    r = run.scn.robot(robot).radius
+
+    def watch(run):
+        p = run.world.robot(robot).pose()
+        for q in run.world.people_states():
+            seen["clear"] = min(seen["clear"], math.hypot(p.x - q.x, p.y - q.y) - q.radius - r)
+
+    run.hooks.append(watch)
+    return seen

@@ -3,32 +3,23 @@ corridor and A2 replans around it; switched off, A2 holds at the obstacle checkp
 
 from __future__ import annotations
 
-import math
-
 import pytest
 
 pytest.importorskip("pymunk")
 
 from sim2d.runner import run_scenario
 
-from conftest import EXAMPLES
+from conftest import EXAMPLES, watch_clearance
 
 
 def _run(flag: bool):
-    seen = {"clear": math.inf}
+    seen = {}
 
     def setup(run):
-        r2 = run.scn.robot("A2").radius
-
-        def watch(run):
-            p = run.world.robot("A2").pose()
-            for q in run.world.people_states():
-                seen["clear"] = min(seen["clear"], math.hypot(p.x - q.x, p.y - q.y) - q.radius - r2)
-
-        run.hooks.append(watch)
+        seen.update(watch=watch_clearance(run, "A2"))
 
     out = run_scenario(EXAMPLES / "fig10_moving_obstacle.toml", motion_structure=flag, setup=setup)
-    return out, seen["clear"]
+    return out, seen["watch"]["clear"]
 
 
 @pytest.fixture(scope="module")
