@@ -300,7 +300,8 @@ class MapWatchingAgent:
         wts[[0, -1]] *= 0.5
         expected = self.horizon * (cross @ wts) * L
         if self.network is not None:
-            live = self.tracker.tracks() if self.tracker is not None else None   # at t
+            live = (self.tracker.tracks(confirmed_only=False)   # at t
+                    if self.tracker is not None else None)
             risk = self.network.predict_proba(self.network.features(self.model, pts, nrm,
                                                                     live=live))
             thr = self.network.threshold

@@ -28,6 +28,15 @@ point one value per channel —
   for the predicted mean offset ``d`` and covariance ``C`` [tracks]. A track known exactly
   gives back the ``"live"`` value of its swept segment; an uncertain one spreads (and
   lowers) its contribution. :func:`track_values` computes it.
+- ``"recent"`` (beyond the paper): a short memory of where the tracker's confirmed tracks
+  have been, ``sum_k w_k exp(-(t - t_k) / recent_memory) g(x - z_k) / recent_memory`` over
+  the trail of filtered positions ``z_k`` at times ``t_k`` (each standing for ``w_k``
+  seconds; :attr:`TrackSet.trail_t`), ``g`` a Gaussian of spread ``recent_reach`` [tracks]:
+  how many people have been near the point lately -- a map of the last minutes, for when the
+  learned map does not describe today (a scene it was not learned on).
+
+With a :class:`~motion_structure.tracking.TrackSet` as the live input, ``"live"`` reads every
+track (tentative ones too: what is seen now), ``"tracks"`` the confirmed ones only.
 
 With ``transform="log"`` each value becomes ``log10(floor + value)`` (the mixture spans
 orders of magnitude); the features are then standardised with the training set's mean and
@@ -48,13 +57,13 @@ from ._geometry import segment_sq_distances
 from ._io import read_json, write_json
 
 __all__ = ["CheckpointNetwork", "stretch_samples", "crossing_labels", "roc_auc", "live_values",
-           "track_values", "crossing_probability"]
+           "track_values", "recent_values", "crossing_probability"]
 
 log = logging.getLogger(__name__)
 
 FORMAT = "cpad.motion_structure.checkpoint_network/1"
-CHANNELS = ("uncertainty", "crossing", "live", "tracks")
-LIVE_INPUT = ("live", "tracks")
+CHANNELS = ("uncertainty", "crossing", "live", "tracks", "recent")
+LIVE_INPUT = ("live", "tracks", "recent")
 MAP_CHANNELS = ("uncertainty", "crossing")
 
 
@@ -77,7 +86,7 @@ def live_values(points: Any, positions: Any, velocities: Any, horizon: float,
 
 
 def track_values(points: Any, tracks: Any, horizon: float, reach: float, *,
-                 accel_noise: float = 0.5, step: float = 0.5, mode: str = "pass",
+                 accel_noise: float = 0.1, step: float = 0.5, mode: str = "pass",
                  min_speed: float = 0.3) -> np.ndarray:
     """The ``"tracks"`` channel at each point, (N,) [tracks]: how many of ``tracks`` (a
     :class:`~motion_structure.tracking.TrackSet`) are expected to come within ``reach`` [m]
@@ -140,13 +149,40 @@ def track_values(points: Any, tracks: Any, horizon: float, reach: float, *,
     return out
 
 
+def recent_values(points: Any, tracks: Any, memory: float, reach: float) -> np.ndarray:
+    """The ``"recent"`` channel at each point, (N,) [tracks]: the trail of ``tracks`` (a
+    :class:`~motion_structure.tracking.TrackSet`) before ``tracks.t``, each position weighted
+    by the time it stands for and ``exp(-age / memory) / memory`` [1/s], spread by a Gaussian
+    of ``reach`` [m] (module docstring). Trail points older than ``5 * memory`` are left out.
+    """
+    for name, v in (("memory", memory), ("reach", reach)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+    x = np.asarray(points, dtype=float).reshape(-1, 2)
+    out = np.zeros(len(x))
+    tt = np.asarray(tracks.trail_t, float)
+    if len(tt) == 0 or len(x) == 0 or tracks.t is None:
+        return out
+    age = float(tracks.t) - tt
+    use = (age >= 0) & (age <= 5.0 * memory)
+    z = np.asarray(tracks.trail_xy, float)[use]
+    w = np.asarray(tracks.trail_w, float)[use] * np.exp(-age[use] / memory) / memory
+    if len(z) == 0:
+        return out
+    rows = max(1, 4_000_000 // len(z))
+    for i in range(0, len(x), rows):
+        d2 = ((x[i:i + rows, None, :] - z[None, :, :]) ** 2).sum(axis=-1)
+        out[i:i + rows] = np.exp(-0.5 * d2 / reach ** 2) @ w
+    return out
+
+
 def _as_tracks(live: Any) -> Any:
     """A TrackSet from a :class:`~motion_structure.tracking.Tracker`, a TrackSet, or
     ``(positions, velocities)`` (known exactly: zero covariance)."""
     from .tracking import Tracker, TrackSet
 
     if isinstance(live, Tracker):
-        return live.tracks()
+        return live.tracks(confirmed_only=False)
     if isinstance(live, TrackSet):
         return live
     pos, vel = live
@@ -285,10 +321,14 @@ class CheckpointNetwork:
         the ``"tracks"`` channel [m].
     live_accel : float
         White-noise acceleration with which the ``"tracks"`` channel predicts tracks
-        [m/s^2] (how fast people are expected to change their velocity).
+        [m/s^2] (how fast people are expected to change their velocity). The default is
+        the best of 0-1 m/s^2 in ``benchmarks/eval_virtual_paths.py``'s online protocol on
+        Edinburgh (0.1 beat 0.5 by about 0.01 ROC-AUC; 0 and 0.05 did as well as 0.1).
     live_mode : {"pass", "peak"}
         How the ``"tracks"`` channel sums a track's predicted overlaps over the horizon
         (:func:`track_values`).
+    recent_memory, recent_reach : float
+        Time constant [s] and spatial spread [m] of the ``"recent"`` channel.
 
     Examples
     --------
@@ -305,7 +345,8 @@ class CheckpointNetwork:
     def __init__(self, samples: int = 9, channels: Sequence[str] = MAP_CHANNELS, *,
                  stretch: float = 2.0, transform: str = "log", floor: float = 1e-4,
                  l2: float = 1e-2, nonnegative: bool = True, horizon: float = 10.0,
-                 live_sigma: float = 1.0, live_accel: float = 0.5, live_mode: str = "pass"):
+                 live_sigma: float = 1.0, live_accel: float = 0.1, live_mode: str = "pass",
+                 recent_memory: float = 60.0, recent_reach: float = 1.5):
         if not (isinstance(samples, int) and samples >= 2):
             raise ValueError(f"samples must be an int >= 2, got {samples!r}")
         channels = tuple(channels)
@@ -320,7 +361,8 @@ class CheckpointNetwork:
             raise ValueError(f"l2 must be non-negative, got {l2!r}")
         if not (stretch > 0 and math.isfinite(stretch)):
             raise ValueError(f"stretch must be a positive length [m], got {stretch!r}")
-        for name, v in (("horizon", horizon), ("live_sigma", live_sigma)):
+        for name, v in (("horizon", horizon), ("live_sigma", live_sigma),
+                        ("recent_memory", recent_memory), ("recent_reach", recent_reach)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if not (isinstance(live_accel, (int, float)) and math.isfinite(live_accel)
@@ -331,6 +373,7 @@ class CheckpointNetwork:
         if live_mode not in ("pass", "peak"):
             raise ValueError(f"live_mode must be 'pass' or 'peak', got {live_mode!r}")
         self.live_mode = live_mode
+        self.recent_memory, self.recent_reach = float(recent_memory), float(recent_reach)
         self.stretch = float(stretch)
         self.nonnegative = bool(nonnegative)
         self.samples, self.channels, self.transform = samples, channels, transform
@@ -374,20 +417,28 @@ class CheckpointNetwork:
         if "crossing" in self.channels:
             cols.append(model.crossing_density(flat, nrm.reshape(-1, 2)).reshape(m, self.samples))
         if self.live_input:
-            ts = _as_tracks(model.last_seen[1:] if live is None else live)
-        if "live" in self.channels:
-            cols.append(live_values(flat, ts.position, ts.velocity, self.horizon,
-                                    self.live_sigma).reshape(m, self.samples))
-        if "tracks" in self.channels:
-            cols.append(self.track_values(flat, ts).reshape(m, self.samples))
+            live = model.last_seen[1:] if live is None else live
+            cols += [c.reshape(m, self.samples) for c in self.live_columns(flat, live)]
         raw = np.concatenate(cols, axis=1)
         return np.log10(self.floor + raw) if self.transform == "log" else raw
 
-    def track_values(self, points: Any, tracks: Any) -> np.ndarray:
-        """The ``"tracks"`` channel (raw, untransformed) of this network's horizon, reach and
-        prediction noise at ``points`` (N, 2) [m], (N,) [tracks]."""
-        return track_values(points, _as_tracks(tracks), self.horizon, self.live_sigma,
-                            accel_noise=self.live_accel, mode=self.live_mode)
+    def live_columns(self, points: Any, live: Any) -> list[np.ndarray]:
+        """The raw (untransformed) values of this network's live channels (``"live"``,
+        ``"tracks"``, ``"recent"``, in the order of :attr:`channels`) at ``points`` (N, 2)
+        [m], one (N,) array each; ``live`` as in :meth:`features`."""
+        ts = _as_tracks(live)
+        out = []
+        for c in self.channels:
+            if c == "live":
+                out.append(live_values(points, ts.position, ts.velocity, self.horizon,
+                                       self.live_sigma))
+            elif c == "tracks":
+                out.append(track_values(points, ts.select(ts.confirmed), self.horizon,
+                                        self.live_sigma, accel_noise=self.live_accel,
+                                        mode=self.live_mode))
+            elif c == "recent":
+                out.append(recent_values(points, ts, self.recent_memory, self.recent_reach))
+        return out
 
     def stretch_features(self, model: Any, p0: Any, p1: Any, *,
                          live: Any = None) -> np.ndarray:
@@ -519,7 +570,8 @@ class CheckpointNetwork:
                 "transform": self.transform, "floor": self.floor, "l2": self.l2,
                 "nonnegative": self.nonnegative, "horizon": self.horizon,
                 "live_sigma": self.live_sigma, "live_accel": self.live_accel,
-                "live_mode": self.live_mode,
+                "live_mode": self.live_mode, "recent_memory": self.recent_memory,
+                "recent_reach": self.recent_reach,
                 "mean": self.mean.tolist(), "std": self.std.tolist(), "w": self.w.tolist(),
                 "b": self.b, "threshold": self.threshold}
 
@@ -534,8 +586,10 @@ class CheckpointNetwork:
                       nonnegative=bool(d.get("nonnegative", True)),
                       horizon=float(d.get("horizon", 10.0)),
                       live_sigma=float(d.get("live_sigma", 1.0)),
-                      live_accel=float(d.get("live_accel", 0.5)),
-                      live_mode=str(d.get("live_mode", "pass")))
+                      live_accel=float(d.get("live_accel", 0.1)),
+                      live_mode=str(d.get("live_mode", "pass")),
+                      recent_memory=float(d.get("recent_memory", 60.0)),
+                      recent_reach=float(d.get("recent_reach", 1.5)))
             n = net.n_features
             net.mean = np.array(d["mean"], float).reshape(n)
             net.std = np.array(d["std"], float).reshape(n)

@@ -18,12 +18,15 @@ Each frame: every track is predicted to the frame's time; detections are assigne
 by the Hungarian method (:func:`scipy.optimize.linear_sum_assignment`) on the negative
 log-likelihood of the innovation, ``d^2 + log det S`` with ``d^2`` its squared Mahalanobis
 distance, only where ``d^2 <= gate`` (a chi-square quantile with 2 degrees of freedom;
-9.21 = 99 %). Confirmed tracks are served first, tentative ones get what is left. A detection
+13.82 = 99.9 %) and, with ``max_speed``, the move since the track's last detection is
+possible. Confirmed tracks are served first, tentative ones get what is left. A detection
 nobody takes starts a tentative track at rest with velocity spread ``birth_speed`` [m/s]; a
 tentative track is confirmed after ``confirm_hits`` hits and dropped at its first miss; a
 confirmed track is dropped once it has gone unseen for more than ``max_coast`` [s].
 
-Frames may come at any (increasing) times: every step uses its own ``dt``.
+Frames may come at any (increasing) times: every step uses its own ``dt``. The filter is
+vectorised over tracks (block-wise prediction, closed-form 2x2 innovation inverses): 0.4-1 ms
+a frame with 1-2 people (Edinburgh), 1-2.5 ms with 50 (students001), on a loaded 2-core machine.
 
 Examples
 --------
@@ -39,7 +42,7 @@ Examples
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
@@ -78,6 +81,10 @@ class TrackSet:
     confirmed : (J,) bool
     accel_noise : float
         The tracker's white-noise acceleration [m/s^2] (for predictions beyond ``t``).
+    trail_t, trail_xy, trail_w : (K,), (K, 2), (K,)
+        The recent past: the filtered position [m] of every confirmed track at every frame
+        time [s] of the tracker's ``memory``, each weighted by the time it stands for (the
+        interval since the frame before, at most ``max_coast``) [s]. Empty by default.
     """
 
     t: float | None
@@ -90,6 +97,9 @@ class TrackSet:
     since_update: np.ndarray
     confirmed: np.ndarray
     accel_noise: float
+    trail_t: np.ndarray = field(default_factory=lambda: _ro(np.zeros(0)))
+    trail_xy: np.ndarray = field(default_factory=lambda: _ro(np.zeros((0, 2))))
+    trail_w: np.ndarray = field(default_factory=lambda: _ro(np.zeros(0)))
 
     def __len__(self) -> int:
         return len(self.id)
@@ -111,7 +121,7 @@ class TrackSet:
         return TrackSet(self.t, *(_ro(a[m]) for a in (self.id, self.position, self.velocity,
                                                       self.covariance, self.hits, self.age,
                                                       self.since_update, self.confirmed)),
-                        self.accel_noise)
+                        self.accel_noise, self.trail_t, self.trail_xy, self.trail_w)
 
 
 def _transition(dt: np.ndarray | float, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -170,17 +180,24 @@ class Tracker:
     max_speed : float, optional
         Associations implying a faster move since the track's last detection are refused
         [m/s] (None: the gate alone decides).
+    memory : float
+        How far back the trail of confirmed positions reaches [s] (:attr:`TrackSet.trail_t`;
+        0 keeps none).
     """
 
     def __init__(self, *, accel_noise: float = 0.5, measurement_noise: float = 0.1,
                  gate: float = 13.82, confirm_hits: int = 3, max_coast: float = 1.0,
-                 birth_speed: float = 1.0, max_speed: float | None = 3.0):
+                 birth_speed: float = 1.0, max_speed: float | None = 3.0,
+                 memory: float = 300.0):
         for name, v in (("accel_noise", accel_noise), ("measurement_noise", measurement_noise),
                         ("gate", gate), ("max_coast", max_coast), ("birth_speed", birth_speed)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if max_speed is not None and not (math.isfinite(max_speed) and max_speed > 0):
             raise ValueError(f"max_speed must be a positive finite number or None, got {max_speed!r}")
+        if not (isinstance(memory, (int, float)) and math.isfinite(memory) and memory >= 0):
+            raise ValueError(f"memory must be a non-negative finite number [s], got {memory!r}")
+        self.memory = float(memory)
         if not (isinstance(confirm_hits, int) and confirm_hits >= 1):
             raise ValueError(f"confirm_hits must be an int >= 1, got {confirm_hits!r}")
         self.accel_noise, self.measurement_noise = float(accel_noise), float(measurement_noise)
@@ -201,6 +218,7 @@ class Tracker:
         self._seen_xy = np.zeros((0, 2))   # [m] position of the last detection
         self._confirmed = np.zeros(0, bool)
         self._next_id = 0
+        self._trail_t, self._trail_xy, self._trail_w = np.zeros(0), np.zeros((0, 2)), np.zeros(0)
 
     def __len__(self) -> int:
         return len(self._id)
@@ -245,6 +263,7 @@ class Tracker:
         z = self._check_xy(xy)
         if self.t is not None and len(self._id):
             self._predict(t - self.t)
+        dt = 0.0 if self.t is None else min(t - self.t, self.max_coast)
         self.t = t
         owner = np.full(len(z), -1, int)
         hit = np.zeros(len(self._id), bool)
@@ -274,7 +293,22 @@ class Tracker:
                 self._seen_xy, self._confirmed = self._seen_xy[keep], self._confirmed[keep]
         if len(free):
             owner[free] = self._birth(z[free], t)
+        self._remember(t, dt)
         return owner
+
+    def _remember(self, t: float, dt: float) -> None:
+        """Append the confirmed tracks' positions at ``t`` (standing for ``dt`` [s]) to the
+        trail and drop what is older than ``memory``."""
+        if self.memory <= 0:
+            return
+        keep = int(np.searchsorted(self._trail_t, t - self.memory, side="left"))
+        c = self._confirmed
+        n = int(c.sum())
+        if keep == 0 and n == 0:
+            return
+        self._trail_t = np.r_[self._trail_t[keep:], np.full(n, t)]
+        self._trail_xy = np.vstack([self._trail_xy[keep:], self._x[c, :2]])
+        self._trail_w = np.r_[self._trail_w[keep:], np.full(n, dt)]
 
     def observe(self, batch: Sequence[Any], *, t: float | None = None,
                 kinds: Sequence[str] | None = None) -> np.ndarray:
@@ -410,4 +444,6 @@ class Tracker:
         sel = sel & (tq - self._seen <= self.max_coast)   # would be dropped by then
         return TrackSet(tq, _ro(self._id[sel]), _ro(x[sel, :2]), _ro(x[sel, 2:]), _ro(P[sel]),
                         _ro(self._hits[sel]), _ro(tq - self._born[sel]),
-                        _ro(tq - self._seen[sel]), _ro(self._confirmed[sel]), self.accel_noise)
+                        _ro(tq - self._seen[sel]), _ro(self._confirmed[sel]), self.accel_noise,
+                        _ro(self._trail_t.copy()), _ro(self._trail_xy.copy()),
+                        _ro(self._trail_w.copy()))

@@ -311,3 +311,54 @@ def test_agent_tracks_the_people_when_its_network_reads_them():
     assert len(rep.stretches) == 1
     iv = rep.stretches[0].interval
     assert iv.lo - 10.0 < 3.0 < iv.hi - 10.0          # path arc length starts at x = -10
+
+
+def test_trail_keeps_the_confirmed_positions_of_the_memory():
+    trk = Tracker(measurement_noise=0.05, memory=2.0)
+    for k in range(12):                                  # frames 0.4 s apart, 4.4 s in all
+        trk.update(0.4 * k, [(0.4 * k, 0.0), (0.0, 5.0 + 0.1 * (k % 2))])
+    ts = trk.tracks()
+    assert len(ts.trail_t) == len(ts.trail_xy) == len(ts.trail_w)
+    assert ts.trail_t.min() >= 4.4 - 2.0 and ts.trail_t.max() == pytest.approx(4.4)
+    assert set(np.round(ts.trail_w, 9).tolist()) == {0.4}       # each frame stands for 0.4 s
+    assert (np.bincount(np.searchsorted(np.unique(ts.trail_t), ts.trail_t)) == 2).all()
+    assert len(Tracker(memory=0.0).tracks().trail_t) == 0
+    with pytest.raises(ValueError, match="memory"):
+        Tracker(memory=-1.0)
+
+
+def test_recent_channel_remembers_where_people_were_lately():
+    from motion_structure.checkpoint_net import recent_values
+
+    trk = Tracker(measurement_noise=0.05)
+    for k in range(40):                   # somebody walks y = 0 from x = -8 to 8, then leaves
+        trk.update(0.4 * k, [(-8.0 + 0.4 * k, 0.0)])
+    for k in range(40, 60):
+        trk.update(0.4 * k, np.zeros((0, 2)))
+    ts = trk.tracks()
+    assert len(ts) == 0                   # nobody in view now ...
+    on, off = recent_values([(0.0, 0.0), (0.0, 5.0)], ts, 60.0, 1.5)
+    assert on > 20 * off and on > 0.01   # ... but somebody was on this lane lately
+    later = recent_values([(0.0, 0.0)], ts.select(np.zeros(0, int)), 60.0, 1.5)
+    assert later[0] == pytest.approx(on)  # the trail is not a track: select keeps it
+    # It fades with the memory's time constant.
+    trk2 = Tracker(measurement_noise=0.05)
+    for k in range(40):
+        trk2.update(0.4 * k, [(-8.0 + 0.4 * k, 0.0)])
+    for k in range(40, 340):
+        trk2.update(0.4 * k, np.zeros((0, 2)))
+    faded = recent_values([(0.0, 0.0)], trk2.tracks(), 60.0, 1.5)[0]
+    assert faded == pytest.approx(on * math.exp(-(135.6 - 23.6) / 60.0), rel=1e-6)
+
+
+def test_network_live_channels_read_tentative_and_confirmed_tracks_apart():
+    # "live" sees a person from the first detection; "tracks" only once confirmed.
+    net = CheckpointNetwork(samples=3, channels=("live", "tracks", "recent"))
+    trk = Tracker(confirm_hits=3)
+    trk.update(0.0, [(0.0, 0.0)])
+    live, tracks, recent = net.live_columns([(0.0, 0.0)], trk)
+    assert live[0] == pytest.approx(1.0) and tracks[0] == 0.0 and recent[0] == 0.0
+    trk.update(0.4, [(0.4, 0.0)])
+    trk.update(0.8, [(0.8, 0.0)])
+    live, tracks, recent = net.live_columns([(0.8, 0.0)], trk)
+    assert live[0] > 0.9 and tracks[0] > 0.1 and recent[0] > 0.0
