@@ -21,6 +21,9 @@ Learning, per pair of consecutive observation batches (times t0 < t1):
    second moments of the union, then lengthens the merged semi-axes where needed so that, along
    each of its principal axes, the merged field reaches as far as each parent's field does:
    the merged receptive field covers both parents. Weights add; velocities average by weight.
+   Each kernel also keeps its *spread*: the same moment match without the covering, i.e. the
+   shape that best stands for the pairs it merged (the density below uses it; the receptive
+   field's covering would smooth every lane out to the union of its parents).
    New kernels are buffered (``merge_chunk`` pairs) and each merges into the best
    overlapping existing kernel; a consolidation pass merges existing kernels among themselves
    every ``consolidate_every`` merge steps and on :meth:`VirtualPathModel.finalize`.
@@ -32,8 +35,8 @@ What it gives, vectorised over points:
 - :meth:`~VirtualPathModel.uncertainty`: the time-averaged number of moving objects per square
   metre, ``sum_k (w_k / T) p_k(x)`` with ``p_k`` the kernel's Cauchy density and ``T`` the
   observed time [1/m^2].
-- :meth:`~VirtualPathModel.density`: the mixture normalised over the map ``bounds``
-  (each kernel truncated to the map, exactly) [1/m^2], for likelihoods.
+- :meth:`~VirtualPathModel.density`: the mixture of the kernels' spreads normalised over the
+  map ``bounds`` (each kernel truncated to the map, exactly) [1/m^2], for likelihoods.
 - :meth:`~VirtualPathModel.flow`: mean velocity of the objects near a point [m/s].
 - :meth:`~VirtualPathModel.crossing_rate`: expected number of objects crossing a segment per
   second, ``integral of sum_k (w_k / T) p_k(x) |v_k . n| dl`` [1/s].
@@ -76,6 +79,7 @@ class KernelSet:
     a, b : (K,) semi-axes of the receptive fields [m], ``a >= b``
     weight : (K,) evidence, person-seconds [s]
     velocity : (K, 2) mean velocity [m/s]
+    spread : (K, 3) shape matrices of the density's kernels (moment-matched, not covering) [m^2]
     """
 
     centre: np.ndarray
@@ -85,6 +89,7 @@ class KernelSet:
     b: np.ndarray
     weight: np.ndarray
     velocity: np.ndarray
+    spread: np.ndarray
 
     def __len__(self) -> int:
         return len(self.weight)
@@ -220,6 +225,7 @@ class VirtualPathModel:
         self.kinds = None if kinds is None else frozenset(kinds)
         self._mu = np.zeros((0, 2))
         self._S = np.zeros((0, 3))
+        self._D = np.zeros((0, 3))     # spreads (see the module docstring)
         self._w = np.zeros(0)
         self._v = np.zeros((0, 2))
         self.observed_time = 0.0   # [s] total (decayed) time spanned by matched batch pairs
@@ -267,7 +273,7 @@ class VirtualPathModel:
         self._sync()
         ang, a, b = _cauchy.axes_from_shape(self._S)
         return KernelSet(_ro(self._mu), _ro(self._S), _ro(ang), _ro(a), _ro(b), _ro(self._w),
-                         _ro(self._v))
+                         _ro(self._v), _ro(self._D))
 
     @property
     def last_seen(self) -> tuple[float | None, np.ndarray, np.ndarray]:
@@ -394,8 +400,7 @@ class VirtualPathModel:
             b[2][:] *= f
         keep = self._w >= self.min_weight
         if not keep.all():
-            self._mu, self._S, self._w, self._v = (self._mu[keep], self._S[keep], self._w[keep],
-                                                   self._v[keep])
+            self._keep(keep)
         self._cache.clear()
 
     def add_pairs(self, p0: np.ndarray, p1: np.ndarray, dt: float | np.ndarray,
@@ -455,21 +460,33 @@ class VirtualPathModel:
         d2 = (syy * dx * dx - 2.0 * sxy * dx * dy + sxx * dy * dy) / det
         return np.exp(-0.5 * d2)
 
+    def _keep(self, keep: np.ndarray) -> None:
+        self._mu, self._S, self._D = self._mu[keep], self._S[keep], self._D[keep]
+        self._w, self._v = self._w[keep], self._v[keep]
+
     @staticmethod
-    def _merge_groups(mu, S, w, v, group, n_groups):
-        """Receptive-field moment matching of kernels grouped by ``group`` (see module doc)."""
+    def _moments(mu, S, w, centre, group, n_groups, W) -> np.ndarray:
+        """Shape matrix matching the weighted second moments, about ``centre[group]``, of the
+        grouped kernels' fields (a uniform ellipse ``d2 <= 1`` of shape S has covariance
+        S / 4)."""
+        off = mu - centre[group]
+        second = np.stack([S[:, 0] + 4.0 * off[:, 0] ** 2, S[:, 1] + 4.0 * off[:, 0] * off[:, 1],
+                           S[:, 2] + 4.0 * off[:, 1] ** 2], axis=1)
+        return np.stack([np.bincount(group, weights=w * second[:, c], minlength=n_groups)
+                         for c in range(3)], axis=1) / W[:, None]
+
+    @classmethod
+    def _merge_groups(cls, mu, S, D, w, v, group, n_groups):
+        """Receptive-field moment matching of kernels grouped by ``group`` (see module doc);
+        also the merged spreads (the moment match of the parents' spreads, no covering)."""
         W = np.bincount(group, weights=w, minlength=n_groups)
         m = np.stack([np.bincount(group, weights=w * mu[:, c], minlength=n_groups)
                       for c in range(2)], axis=1) / W[:, None]
         vel = np.stack([np.bincount(group, weights=w * v[:, c], minlength=n_groups)
                         for c in range(2)], axis=1) / W[:, None]
         off = mu - m[group]
-        # Uniform ellipse {d2 <= 1} with shape S has covariance S / 4.
-        second = np.stack([S[:, 0] / 4 + off[:, 0] ** 2, S[:, 1] / 4 + off[:, 0] * off[:, 1],
-                           S[:, 2] / 4 + off[:, 1] ** 2], axis=1)
-        C = np.stack([np.bincount(group, weights=w * second[:, c], minlength=n_groups)
-                      for c in range(3)], axis=1) / W[:, None]
-        ang, a, b = _cauchy.axes_from_shape(4.0 * C)
+        ang, a, b = _cauchy.axes_from_shape(cls._moments(mu, S, w, m, group, n_groups, W))
+        DD = cls._moments(mu, D, w, m, group, n_groups, W)
         # Coverage: along each merged axis e, reach >= |e . off_i| + sqrt(e^T S_i e).
         e1 = np.stack([np.cos(ang), np.sin(ang)], axis=1)[group]
         e2 = np.stack([-np.sin(ang), np.cos(ang)], axis=1)[group]
@@ -483,7 +500,7 @@ class VirtualPathModel:
             reach.append(out)
         a = np.maximum(a, reach[0])
         b = np.maximum(b, reach[1])
-        return m, _cauchy.shape_from_axes(ang, a, b), W, vel, np.maximum(a, b)
+        return m, _cauchy.shape_from_axes(ang, a, b), DD, W, vel, np.maximum(a, b)
 
     def _merge_new(self, mu, S, w, v) -> None:
         K, n = len(self._w), len(w)
@@ -503,12 +520,14 @@ class VirtualPathModel:
             members_new = np.flatnonzero(merged)
             all_mu = np.vstack([self._mu[tg], mu[members_new]])
             all_S = np.vstack([self._S[tg], S[members_new]])
+            all_D = np.vstack([self._D[tg], S[members_new]])
             all_w = np.concatenate([self._w[tg], w[members_new]])
             all_v = np.vstack([self._v[tg], v[members_new]])
             group = np.concatenate([np.arange(len(tg)), gid[target[members_new]]])
-            m, SS, W, vel, ext = self._merge_groups(all_mu, all_S, all_w, all_v, group, len(tg))
+            m, SS, DD, W, vel, ext = self._merge_groups(all_mu, all_S, all_D, all_w, all_v, group,
+                                                        len(tg))
             ok = ext <= self.max_extent
-            self._mu[tg[ok]], self._S[tg[ok]] = m[ok], SS[ok]
+            self._mu[tg[ok]], self._S[tg[ok]], self._D[tg[ok]] = m[ok], SS[ok], DD[ok]
             self._w[tg[ok]], self._v[tg[ok]] = W[ok], vel[ok]
             # A group that would grow past max_extent keeps the existing kernel's field: new
             # kernels centred inside it add their weight and motion to it (it already stands
@@ -520,20 +539,33 @@ class VirtualPathModel:
                 dx, dy = (mu[refused] - self._mu[tr_]).T
                 inside = inv[:, 0] * dx * dx + 2 * inv[:, 1] * dx * dy + inv[:, 2] * dy * dy <= 1.0
                 ab, kt = refused[inside], tr_[inside]
-                wv = np.zeros((len(self._w), 3))
-                np.add.at(wv, kt, np.column_stack([w[ab], w[ab, None] * v[ab]]))
-                Wn = self._w + wv[:, 0]
-                hit_k = wv[:, 0] > 0
-                self._v[hit_k] = ((self._w[hit_k, None] * self._v[hit_k] + wv[hit_k, 1:])
-                                  / Wn[hit_k, None])
-                self._w = Wn
+                self._absorb(kt, mu[ab], S[ab], w[ab], v[ab])
                 merged[refused[~inside]] = False
         add = ~merged
         if add.any():
             self._mu = np.vstack([self._mu, mu[add]])
             self._S = np.vstack([self._S, S[add]])
+            self._D = np.vstack([self._D, S[add]])
             self._w = np.concatenate([self._w, w[add]])
             self._v = np.vstack([self._v, v[add]])
+
+    def _absorb(self, into: np.ndarray, mu, D, w, v) -> None:
+        """Kernels ``into`` (may repeat) absorb others' weight and motion, keeping their field;
+        their spreads take in the absorbed kernels' (moments about the kept centre)."""
+        K = len(self._w)
+        W = self._w + np.bincount(into, weights=w, minlength=K)
+        hit = np.bincount(into, minlength=K) > 0
+        grp = np.concatenate([np.arange(K)[hit], into])
+        idx = np.concatenate([np.arange(K)[hit], np.arange(len(w)) + K])
+        all_mu = np.vstack([self._mu, mu])[idx]
+        all_D = np.vstack([self._D, D])[idx]
+        all_w = np.concatenate([self._w, w])[idx]
+        all_v = np.vstack([self._v, v])[idx]
+        self._D[hit] = self._moments(all_mu, all_D, all_w, self._mu, grp, K, W)[hit]
+        vel = np.stack([np.bincount(grp, weights=all_w * all_v[:, c], minlength=K)
+                        for c in range(2)], axis=1)
+        self._v[hit] = vel[hit] / W[hit, None]
+        self._w = W
 
     def consolidate(self, max_rounds: int = 50) -> None:
         """Merge existing kernels that overlap more than the threshold (rounds of disjoint
@@ -569,8 +601,9 @@ class VirtualPathModel:
                     sel_j.append(b_)
             si, sj = np.array(sel_i), np.array(sel_j)
             g = np.arange(len(si))
-            m, SS, W, vel, ext = self._merge_groups(
+            m, SS, DD, W, vel, ext = self._merge_groups(
                 np.vstack([self._mu[si], self._mu[sj]]), np.vstack([self._S[si], self._S[sj]]),
+                np.vstack([self._D[si], self._D[sj]]),
                 np.concatenate([self._w[si], self._w[sj]]), np.vstack([self._v[si], self._v[sj]]),
                 np.concatenate([g, g]), len(si))
             ok = ext <= self.max_extent
@@ -584,16 +617,14 @@ class VirtualPathModel:
             if not (ok.any() or dup.any()):
                 return
             hv, lt = hv[dup], lt[dup]
-            wsum = self._w[hv] + self._w[lt]
-            self._v[hv] = (self._w[hv, None] * self._v[hv] + self._w[lt, None] * self._v[lt]) / wsum[:, None]
-            self._w[hv] = wsum
+            self._absorb(hv, self._mu[lt], self._D[lt], self._w[lt], self._v[lt])
             si, sj = si[ok], sj[ok]
-            self._mu[si], self._S[si], self._w[si], self._v[si] = m[ok], SS[ok], W[ok], vel[ok]
+            self._mu[si], self._S[si], self._D[si] = m[ok], SS[ok], DD[ok]
+            self._w[si], self._v[si] = W[ok], vel[ok]
             keep = np.ones(K, bool)
             keep[sj] = False
             keep[lt] = False
-            self._mu, self._S, self._w, self._v = (self._mu[keep], self._S[keep], self._w[keep],
-                                                   self._v[keep])
+            self._keep(keep)
             self._cache.clear()
 
     def finalize(self) -> None:
@@ -637,27 +668,33 @@ class VirtualPathModel:
             return np.zeros(len(p))
         return _cauchy.profile_sum(p, self._mu, self._S, self._coef(), exact=exact)
 
-    def _map_mass(self) -> float:
+    def _map_mass(self, shapes: np.ndarray, key: str) -> float:
         self._sync()
-        if "mass" not in self._cache:
+        if key not in self._cache:
             if self.bounds is None:
                 raise ValueError("density needs the map: construct the model with bounds=")
-            m = _cauchy.polygon_mass(self._mu, self._S, _cauchy.rect_polygon(self.bounds))
-            self._cache["mass"] = float(np.sum(self._w * m))
-        return self._cache["mass"]
+            m = _cauchy.polygon_mass(self._mu, shapes, _cauchy.rect_polygon(self.bounds))
+            self._cache[key] = float(np.sum(self._w * m))
+        return self._cache[key]
 
-    def density(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
+    def density(self, points: Any, *, kernels: str = "spread",
+                exact: bool | None = None) -> np.ndarray:
         """Normalised probability density of an observation's position, truncated to
-        ``bounds``: ``sum_k w_k p_k(x) / sum_k w_k M_k`` inside the map (``M_k`` the exact
-        mass of kernel k inside it), 0 outside, (N,) [1/m^2]."""
+        ``bounds``: ``sum_k w_k p_k(x) / sum_k w_k M_k`` inside the map, 0 outside, (N,)
+        [1/m^2]. ``p_k`` is the Cauchy density of kernel k's spread (``kernels="spread"``, see
+        the module docstring) or of its receptive field (``kernels="field"``, the mixture
+        :meth:`uncertainty` reads), and ``M_k`` its exact mass inside the map."""
         self._sync()
         p = self._points(points)
         if len(self._w) == 0:
             raise ValueError("the model has no kernels yet")
-        mass = self._map_mass()
-        _, a, b = _cauchy.axes_from_shape(self._S)
+        if kernels not in ("spread", "field"):
+            raise ValueError(f"kernels must be 'spread' or 'field', got {kernels!r}")
+        shapes = self._D if kernels == "spread" else self._S
+        mass = self._map_mass(shapes, f"mass_{kernels}")
+        _, a, b = _cauchy.axes_from_shape(shapes)
         coef = self._w / (2.0 * math.pi * a * b * mass)
-        out = _cauchy.profile_sum(p, self._mu, self._S, coef, exact=exact)
+        out = _cauchy.profile_sum(p, self._mu, shapes, coef, exact=exact)
         x0, y0, x1, y1 = self.bounds  # type: ignore[misc]
         inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
         return np.where(inside, out, 0.0)
@@ -820,7 +857,7 @@ class VirtualPathModel:
         self._sync()
         return {"format": FORMAT, "params": self.params(), "observed_time": self.observed_time,
                 "t_last": self.t_last, "n_pairs": self.n_pairs,
-                "centre": self._mu.tolist(), "shape": self._S.tolist(),
+                "centre": self._mu.tolist(), "shape": self._S.tolist(), "spread": self._D.tolist(),
                 "weight": self._w.tolist(), "velocity": self._v.tolist()}
 
     @classmethod
@@ -834,6 +871,7 @@ class VirtualPathModel:
             k = len(d["weight"])
             m._mu = np.array(d["centre"], dtype=float).reshape(k, 2)
             m._S = np.array(d["shape"], dtype=float).reshape(k, 3)
+            m._D = np.array(d.get("spread", d["shape"]), dtype=float).reshape(k, 3)
             m._w = np.array(d["weight"], dtype=float).reshape(k)
             m._v = np.array(d["velocity"], dtype=float).reshape(k, 2)
             m.observed_time = float(d["observed_time"])

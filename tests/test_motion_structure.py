@@ -167,6 +167,26 @@ def test_density_integrates_to_one(corridor_model):
     assert corridor_model.density([[x1 + 1.0, 0.0]])[0] == 0.0
 
 
+def test_density_reads_the_spreads_which_fit_held_out_walkers_better(corridor_model):
+    # The spread is the moment match of what a kernel merged, without the receptive field's
+    # covering: narrower across the lanes, and a better likelihood for new walkers on them.
+    k = corridor_model.kernels
+    _, _, b_spread = _cauchy.axes_from_shape(k.spread)
+    heavy = k.weight >= np.quantile(k.weight, 0.5)
+    assert np.median(b_spread[heavy]) < np.median(k.b[heavy])
+    d = corridor_model.to_dict()
+    del d["spread"]                                   # a model saved before spreads existed
+    covering = VirtualPathModel.from_dict(d)
+    assert np.allclose(covering.kernels.spread, k.shape)
+    fresh = lane_walkers(LANES, duration=200.0, rate=0.1, seed=8)
+    nll = lambda m: -np.mean(np.log(m.density(fresh.xy)))   # noqa: E731
+    assert nll(corridor_model) < nll(covering) - 0.05
+    assert np.allclose(corridor_model.density(fresh.xy[:500], kernels="field"),
+                       covering.density(fresh.xy[:500]))
+    with pytest.raises(ValueError, match="kernels must be 'spread' or 'field'"):
+        corridor_model.density([[0.0, 0.0]], kernels="both")
+
+
 def test_crossing_rate_counts_walkers(corridor, corridor_model):
     # Every walker of lane 3 crosses y = 2 between the two x-lanes once.
     lane3 = [tid for tid, t, xy in corridor.tracks() if abs(xy[0, 0] - 10.0) < 1.0]
@@ -255,6 +275,7 @@ def test_save_load_round_trip(tmp_path, corridor_model):
     pts = [[5.0, 0.0], [10.0, 2.0]]
     assert np.allclose(m.uncertainty(pts), corridor_model.uncertainty(pts))
     assert np.allclose(m.density(pts), corridor_model.density(pts))
+    assert np.array_equal(m.kernels.spread, corridor_model.kernels.spread)
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "something else"}')
     with pytest.raises(ValueError, match="bad.json"):
