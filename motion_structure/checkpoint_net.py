@@ -20,14 +20,15 @@ point one value per channel —
 - ``"tracks"`` (beyond the paper): the same question asked of a multi-object tracker's
   confirmed tracks (:class:`~motion_structure.tracking.TrackSet`), with their uncertainty:
   each track is predicted at constant velocity over the horizon, its position covariance
-  growing with its velocity's uncertainty and a white-noise acceleration ``live_accel``
-  [m/s^2]; the value is the expected number of tracks that come within reach of the point,
-  ``sum_j max_tau E[g(p_j(tau) - x)]`` with ``g(d) = exp(-|d|^2 / (2 live_sigma^2))`` (a soft
-  disc of radius about ``live_sigma``), in closed form
-  ``live_sigma^2 / sqrt(det(C + live_sigma^2 I)) * exp(-d^T (C + live_sigma^2 I)^-1 d / 2)``
-  for the predicted mean offset ``d`` and covariance ``C`` [tracks]. A track known exactly
-  gives back the ``"live"`` value of its swept segment; an uncertain one spreads (and
-  lowers) its contribution. :func:`track_values` computes it.
+  ``C(tau)`` growing with its velocity's uncertainty and a white-noise acceleration
+  ``live_accel`` [m/s^2]. At each time its expected overlap with a soft disc of radius about
+  ``live_sigma`` around the point is, in closed form,
+  ``o(tau) = live_sigma^2 / sqrt(det(C + live_sigma^2 I)) * exp(-d^T (C + live_sigma^2 I)^-1 d / 2)``
+  (``d`` the predicted mean offset); the value is the expected number of passes,
+  ``sum_j integral o_j(tau) dtau`` over the time one pass takes (``live_mode="pass"``), or
+  ``sum_j max_tau o_j(tau)`` (``"peak"``) [tracks]. A track known exactly gives back the
+  ``"live"`` value of its swept segment; an uncertain one spreads (and lowers) its
+  contribution. :func:`track_values` computes it.
 - ``"recent"`` (beyond the paper): a short memory of where the tracker's confirmed tracks
   have been, ``sum_k w_k exp(-(t - t_k) / recent_memory) g(x - z_k) / recent_memory`` over
   the trail of filtered positions ``z_k`` at times ``t_k`` (each standing for ``w_k``
