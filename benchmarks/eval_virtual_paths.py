@@ -10,7 +10,8 @@ The map of a site is the bounding box of all its scenes, padded by 0.5 m (the ma
 priori); every density is normalised over it.
 
 Hyper-parameters of every method (the model's kernel ``scale`` and ``max_extent``, with
-``merge_threshold=0.8``; the histogram's pseudo-count; the KDE's bandwidth) and the checkpoint
+``merge_threshold=0.8``, and whether its density reads the kernels' spreads or their receptive
+fields; the histogram's pseudo-count; the KDE's bandwidth) and the checkpoint
 networks are chosen on inner folds of the training data that mirror the outer protocol: leave
 one training scene out when there are several (loso on zara and students), else its first 70 %
 against the rest.
@@ -32,9 +33,13 @@ Figures per held-out part:
   held-out part would reach, an upper bound for any method that reads a map only.
 - ``checkpoint_online`` (what the map-watching agent does in service): the same decision,
   but the mixture keeps learning online from the held-out part's frames up to each stretch's
-  start time (never after it), and the network also reads the ``"live"`` channel (the people
-  of the last frame, moved on at their matched velocities for 10 s). The histogram baseline
-  learns online the same way and reads the same live channel.
+  start time (never after it), and the network also reads what is seen now: a multi-object
+  tracker (``motion_structure.tracking.Tracker``, Kalman filters on the raw positions, the
+  datasets' track ids unused) follows the same frames online, and the network reads its
+  tracks' swept segments over the next 10 s (``"live"``), its confirmed tracks predicted 10 s
+  ahead with their uncertainty (``"tracks"``), and where its confirmed tracks have been in the
+  last minutes (``"recent"``). The histogram baseline learns online the same way and reads the
+  same three channels.
 - ``timing``: learning the whole of students001 and evaluating the mixture at 10^6 points
   (medians of several runs), beside the KDE's fit and evaluation.
 
@@ -62,13 +67,14 @@ from _data import data_dir  # noqa: E402
 from motion_structure import (CheckpointNetwork, Trajectories, VirtualPathModel,  # noqa: E402
                               crossing_labels, load_edinburgh, load_ucy, roc_auc)
 from motion_structure.baselines import GaussianKDE, HistogramDensity  # noqa: E402
-from motion_structure.checkpoint_net import (crossing_probability, live_values,  # noqa: E402
-                                             stretch_samples)
+from motion_structure.checkpoint_net import crossing_probability, stretch_samples  # noqa: E402
+from motion_structure.tracking import Tracker  # noqa: E402
 
 HORIZON = 10.0     # [s]
 STRETCH = 2.0      # [m]
 EDINBURGH_PERIOD = 0.4  # [s] Edinburgh is subsampled to the UCY rate for learning
-LIVE_CHANNELS = ("uncertainty", "crossing", "live")
+LIVE_CHANNELS = ("uncertainty", "crossing", "live", "tracks", "recent")
+TRACKER = {"accel_noise": 0.5, "measurement_noise": 0.1, "max_coast": 1.0}  # online protocol
 
 
 def load_sites(root: pathlib.Path) -> dict[str, dict[str, Trajectories]]:
@@ -103,6 +109,7 @@ def nll(density: np.ndarray) -> float:
 
 MODEL_GRID = [{"scale": s, "max_extent": e, "merge_threshold": 0.8}
               for s in (0.5, 0.75, 1.0) for e in (1.0, 2.0)]
+DENSITY_KERNELS = ("spread", "field")
 
 
 def fit_model(tr: Trajectories, bounds, params: dict) -> VirtualPathModel:
@@ -131,13 +138,18 @@ def choose(folds, bounds) -> dict:
     def pooled(make) -> float:
         return sum(len(b) * nll(make(a).density(b.xy)) for a, b in folds) / n
 
-    s_nll = [pooled(lambda a: fit_model(a, bounds, p)) for p in MODEL_GRID]
+    # Each grid model is fitted once per fold; its density reads either the kernels' spreads
+    # or their receptive fields (VirtualPathModel.density's ``kernels``).
+    fits = [[fit_model(a, bounds, p) for a, _ in folds] for p in MODEL_GRID]
+    s_nll = np.array([[sum(len(b) * nll(m.density(b.xy, kernels=k)) for m, (_, b) in zip(ms, folds)) / n
+                       for k in DENSITY_KERNELS] for ms in fits])
+    best_model, best_kernels = np.unravel_index(int(np.argmin(s_nll)), s_nll.shape)
     alphas = [0.01, 0.1, 0.5, 1.0, 2.0, 5.0]
     h_nll = [pooled(lambda a: HistogramDensity(bounds, alpha=al).fit(a.xy)) for al in alphas]
     bws = [0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.2, 1.6]
     k_nll = [pooled(lambda a: GaussianKDE(bounds, bandwidth=h).fit(a.xy)) for h in bws]
-    return {"model": MODEL_GRID[int(np.argmin(s_nll))], "alpha": alphas[int(np.argmin(h_nll))],
-            "bandwidth": bws[int(np.argmin(k_nll))]}
+    return {"model": MODEL_GRID[int(best_model)], "density": DENSITY_KERNELS[int(best_kernels)],
+            "alpha": alphas[int(np.argmin(h_nll))], "bandwidth": bws[int(np.argmin(k_nll))]}
 
 
 def random_stretches(bounds, n_paths: int, rng: np.random.Generator):
@@ -192,13 +204,13 @@ def static_oracle_auc(tr: Trajectories, p0, p1, y) -> float:
 
 def hist_features(hist: HistogramDensity, p0, p1, net: CheckpointNetwork,
                   live=None) -> np.ndarray:
-    """The histogram's values along each stretch (and the same ``"live"`` channel as the
-    network's when ``live = (positions, velocities)`` is given), log-transformed."""
+    """The histogram's values along each stretch (and, when ``live`` is given -- a TrackSet
+    or ``(positions, velocities)`` -- the values of ``net``'s live channels), log-transformed."""
     pts, _ = stretch_samples(p0, p1, net.samples)
     flat = pts.reshape(-1, 2)
     cols = [hist.density(flat).reshape(len(p0), net.samples)]
     if live is not None:
-        cols.append(live_values(flat, *live, net.horizon, net.live_sigma).reshape(len(p0), net.samples))
+        cols += [v.reshape(len(p0), net.samples) for v in net.live_columns(flat, live)]
     return np.log10(net.floor + np.concatenate(cols, axis=1))
 
 
@@ -232,7 +244,8 @@ def checkpoint_eval(folds, train: Trajectories, test: Trajectories, bounds, hp: 
     net = CheckpointNetwork()
     hnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty",))
     onet = CheckpointNetwork(channels=LIVE_CHANNELS, horizon=HORIZON)
-    ohnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty", "live"), horizon=HORIZON)
+    ohnet = CheckpointNetwork(samples=net.samples, channels=("uncertainty",) + LIVE_CHANNELS[2:],
+                              horizon=HORIZON)
     F: list[list[np.ndarray]] = [[], [], [], [], []]
 
     def features(fit_on: Trajectories, scored: Trajectories, model=None, hist=None):
@@ -274,13 +287,15 @@ def online_features(model: VirtualPathModel, hist: HistogramDensity, future: Tra
                     p0, p1, start, net: CheckpointNetwork, hnet: CheckpointNetwork):
     """Online protocol: copies of ``model`` and ``hist`` keep learning from ``future``'s frames
     in time order, as the map-watching agent does; each stretch gets its features from what
-    they knew at its start time (frames at or before it), with the ``"live"`` channel read
-    from the objects of the last frame (none when it is more than ``max_dt`` old)."""
+    they knew at its start time (frames at or before it), with the live channels read from a
+    :class:`Tracker` fed the same frames (positions only), its tracks predicted to the
+    stretch's start time."""
     shifted = _after(future, model.t_last)
     off = float(shifted.t[0] - future.t[0])
     start = np.asarray(start, float) + off
     m = VirtualPathModel.from_dict(model.to_dict())
     h = copy.deepcopy(hist)
+    trk = Tracker(**TRACKER)
     frames = shifted.notes.get("frame_times")
     frames = np.unique(np.concatenate([shifted.t, [] if frames is None else frames]))
     frames = frames[(frames >= shifted.t[0]) & (frames <= shifted.t[-1])]
@@ -299,12 +314,11 @@ def online_features(model: VirtualPathModel, hist: HistogramDensity, future: Tra
             m.fit_arrays(shifted.t[rows], shifted.xy[rows], shifted.size,
                          frame_times=frames[done + 1:gi + 1], finalize=False)
             h.add(shifted.xy[rows])
+            trk.update_arrays(shifted.t[rows], shifted.xy[rows], frame_times=frames[done + 1:gi + 1])
             done = gi
-        t_seen, pos, vel = m.last_seen
-        if t_seen is None or float(start[idx].min()) - t_seen > m.max_dt:
-            pos, vel = np.zeros((0, 2)), np.zeros((0, 2))
-        X[idx] = net.stretch_features(m, p0[idx], p1[idx], live=(pos, vel))
-        Xh[idx] = hist_features(h, p0[idx], p1[idx], net, live=(pos, vel))
+        ts = trk.tracks(t=float(start[idx].min()), confirmed_only=False)
+        X[idx] = net.stretch_features(m, p0[idx], p1[idx], live=ts)
+        Xh[idx] = hist_features(h, p0[idx], p1[idx], hnet, live=ts)
     return X, Xh
 
 
@@ -321,7 +335,7 @@ def evaluate(parts: list[Trajectories], test: Trajectories, bounds, rng, n_paths
         "train": train.source, "test": test.source, "test_observations": len(test),
         "kernels": len(m), "fit_s": round(fit_s, 3), "chosen": hp,
         "nll": {
-            "virtual_paths": round(nll(m.density(test.xy)), 4),
+            "virtual_paths": round(nll(m.density(test.xy, kernels=hp["density"])), 4),
             "uniform": round(math.log((x1 - x0) * (y1 - y0)), 4),
             "histogram_1m": round(nll(HistogramDensity(bounds, alpha=hp["alpha"]).fit(train.xy).density(test.xy)), 4),
             "gaussian_kde": round(nll(GaussianKDE(bounds, bandwidth=hp["bandwidth"]).fit(train.xy).density(test.xy)), 4),
