@@ -6,6 +6,8 @@
   path that decides "checkpoint / no checkpoint".
 - :class:`MapWatchingAgent`: keeps the model current from observations and reports, for each
   watched robot path, the stretches that need an obstacle checkpoint or a new plan.
+- :class:`Tracker`: multi-object tracking of raw detections (Kalman filters, gated Hungarian
+  association) for the network's live channels.
 - Loaders for real pedestrian data (:func:`load_ucy`, :func:`load_obsmat`,
   :func:`load_edinburgh`) returning :class:`Trajectories`.
 
@@ -20,7 +22,7 @@ from typing import Any
 __all__ = [
     "VirtualPathModel", "KernelSet", "VirtualPath",
     "CheckpointNetwork", "crossing_labels", "roc_auc", "stretch_samples",
-    "MapWatchingAgent", "ObstacleReport", "FlaggedStretch",
+    "MapWatchingAgent", "ObstacleReport", "FlaggedStretch", "Tracker", "TrackSet",
     "Trajectories", "DataFormatError", "load_ucy", "load_obsmat", "load_edinburgh",
     "load_pedestrians", "lane_walkers", "HistogramDensity", "GaussianKDE",
 ]
@@ -30,6 +32,7 @@ _WHERE = {
     "CheckpointNetwork": "checkpoint_net", "crossing_labels": "checkpoint_net",
     "roc_auc": "checkpoint_net", "stretch_samples": "checkpoint_net",
     "MapWatchingAgent": "agent", "ObstacleReport": "agent", "FlaggedStretch": "agent",
+    "Tracker": "tracking", "TrackSet": "tracking",
     "Trajectories": "datasets", "DataFormatError": "datasets", "load_ucy": "datasets",
     "load_obsmat": "datasets", "load_edinburgh": "datasets", "load_pedestrians": "datasets",
     "lane_walkers": "synthetic", "HistogramDensity": "baselines", "GaussianKDE": "baselines",
