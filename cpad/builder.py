@@ -281,14 +281,11 @@ class Coordination:
         _finish(self, affected)
         return self
 
-    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath], *,
-                      progress: Mapping[RobotId, float] | None = None) -> "Coordination":
+    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath]) -> "Coordination":
         """Add moving obstacles' virtual paths (e.g. learned while the robots run) and update
         in place: their regions get top priority and OBSTACLE checkpoints on the robots whose
         paths they cross; only those robots' sections change. An id already present is
-        replaced. ``progress`` is accepted for symmetry with :meth:`replace_path` (obstacle
-        regions are always the obstacle's). Returns ``self``."""
-        del progress
+        replaced. Returns ``self``."""
         new = dict(obstacles)
         for o, op in new.items():
             if o in self.paths:
