@@ -64,7 +64,13 @@ def check_swaps(coord, res):
         for prev, nxt in zip(rows, rows[1:]):
             if prev[0] != nxt[0]:
                 assert prev[2] is not None and nxt[1] >= prev[2], (rid, prev, nxt)
+        # Who went through first: the occupancy samples, or, for a region so short on a robot's
+        # path that no sample fell inside it, the robot's grant of it (released after).
         first = rows[0][0]
+        sampled = {r for r, *_ in rows}
+        earlier = [(t, r) for t, r in grants.get(rid, ()) if r not in sampled and t < rows[0][1]]
+        if earlier:
+            first = min(earlier)[1]
         if coord.priority[rid] != first and coord.initial_owner.get(rid) != first:
             assert (rid, first) in swaps, (rid, first, coord.priority[rid])
 
