@@ -262,11 +262,7 @@ class Coordination:
         next_id = self._next_region_id()
         new_rows = _regions_for_owner(idx, self, robot, path)
         self.regions = [r for r in self.regions if robot not in (r.a, r.b)]
-        old_ids = {r.id for r in old}
-        self._id_floor = max([self._id_floor, *old_ids])
-        for k in old_ids:
-            self.priority.pop(k, None)
-            self.initial_owner.pop(k, None)
+        self._forget(old)
         new_regions = []
         for rid, (a, b, ia, ib, cos, obstacle) in enumerate(new_rows, start=next_id):
             reg = ConflictRegion(rid, a, b, ia, ib, _kind(cos), obstacle)
@@ -286,12 +282,7 @@ class Coordination:
         in place: their regions get top priority and OBSTACLE checkpoints on the robots whose
         paths they cross; only those robots' sections change. An id already present is
         replaced. Returns ``self``."""
-        new = dict(obstacles)
-        for o, op in new.items():
-            if o in self.paths:
-                raise ValueError(f"obstacles: id {o!r} is also a robot id")
-            if not isinstance(op, ObstaclePath):
-                raise ValueError(f"obstacles[{o!r}] must be an ObstaclePath, got {type(op).__name__}")
+        new = _checked_obstacles(obstacles, self.paths)
         affected = self._drop_obstacles([o for o in new if o in self.obstacles])
         self.obstacles.update(new)
         idx = self._index = _make_index(self)
@@ -325,20 +316,23 @@ class Coordination:
         """Drop obstacles and their regions; returns the robots whose regions changed."""
         gone = set(ids)
         old = [r for r in self.regions if r.obstacle and r.b in gone]
-        self._id_floor = max([self._id_floor, *(r.id for r in old)])
         self.regions = [r for r in self.regions if not (r.obstacle and r.b in gone)]
-        for r in old:
-            self.priority.pop(r.id, None)
-            self.initial_owner.pop(r.id, None)
+        self._forget(old)
         for o in gone:
             del self.obstacles[o]
         self._cache = None
         return {r.a for r in old}
 
+    def _forget(self, removed: list[ConflictRegion]) -> None:
+        """The priorities and initial owners of removed regions go; their ids are not reused."""
+        for r in removed:
+            self.priority.pop(r.id, None)
+            self.initial_owner.pop(r.id, None)
+        self._id_floor = max([self._id_floor, *(r.id for r in removed)])
+
     def _next_region_id(self) -> int:
         """Region ids are never reused (a runtime keeps state by region id)."""
         return max(max((r.id for r in self.regions), default=-1), self._id_floor) + 1
-
 
 
 def _kind(score: float) -> RegionKind:
@@ -407,12 +401,7 @@ def build(
     P = _normalise_paths(paths)
     robots = list(P)
     F = _normalise_footprints(footprints, robots)
-    obstacles = dict(obstacles or {})
-    for o, op in obstacles.items():
-        if o in P:
-            raise ValueError(f"obstacles: id {o!r} is also a robot id")
-        if not isinstance(op, ObstaclePath):
-            raise ValueError(f"obstacles[{o!r}] must be an ObstaclePath, got {type(op).__name__}")
+    obstacles = _checked_obstacles(obstacles or {}, P)
     coord = Coordination(
         paths=P, footprints=F,
         speeds=_per_robot(speeds, robots, "speeds", 1.0),
@@ -441,6 +430,17 @@ def build(
     _assign_priorities(coord, regions, priorities, None)
     _finish(coord, set(robots))
     return coord
+
+
+def _checked_obstacles(obstacles: Mapping[RobotId, Any], robots: Mapping[RobotId, Any]
+                       ) -> dict[RobotId, ObstaclePath]:
+    out = dict(obstacles)
+    for o, op in out.items():
+        if o in robots:
+            raise ValueError(f"obstacles: id {o!r} is also a robot id")
+        if not isinstance(op, ObstaclePath):
+            raise ValueError(f"obstacles[{o!r}] must be an ObstaclePath, got {type(op).__name__}")
+    return out
 
 
 def _make_index(coord: Coordination) -> _Index:

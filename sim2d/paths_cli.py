@@ -92,11 +92,12 @@ class _Input:
         self.lo, self.hi = self.xy.min(axis=0), self.xy.max(axis=0)
 
 
-def _summary_lanes(model: Any, top: int = 8) -> list[dict[str, Any]]:
+def _summary_lanes(lanes: list[Any], top: int = 8) -> list[dict[str, Any]]:
+    """The ``top`` heaviest of ``lanes`` (:class:`VirtualPath`) as printable rows."""
     return [{"length_m": round(p.length, 2), "speed_m_s": round(p.speed, 2),
              "rate_per_min": round(60.0 * p.rate, 2), "from": np.round(p.points[0], 2).tolist(),
              "to": np.round(p.points[-1], 2).tolist()}
-            for p in model.virtual_paths()[:top]]
+            for p in lanes[:top]]
 
 
 def _print_lanes(lanes: list[dict[str, Any]]) -> None:
@@ -145,7 +146,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     model.finalize()
     learn_s = time.perf_counter() - t0
     model.save(args.out)
-    lanes = _summary_lanes(model)
+    all_lanes = model.virtual_paths()
+    lanes = _summary_lanes(all_lanes)
     out = {"inputs": [{"file": str(i.path), "observations": len(i.t), "frames": len(i.frames)}
                       for i in inputs],
            "bounds": [round(v, 3) for v in bounds], "kernels": len(model),
@@ -155,7 +157,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     for i in out["inputs"]:
         print(f"  {i['file']}: {i['observations']} observations in {i['frames']} frames")
     print(f"  learned {len(model)} kernels from {model.n_pairs} matched pairs over "
-          f"{model.observed_time:.1f} s observed, in {learn_s:.2f} s; {len(model.virtual_paths())} lanes")
+          f"{model.observed_time:.1f} s observed, in {learn_s:.2f} s; {len(all_lanes)} lanes")
     _print_lanes(lanes)
     print(f"  wrote {args.out}")
     if args.png:
@@ -178,7 +180,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     model = _load_model(args.model)
     print(f"  {args.model}: {len(model)} kernels, {model.observed_time:.1f} s observed, "
           f"bounds {[round(v, 2) for v in model.bounds] if model.bounds else None}")
-    _print_lanes(_summary_lanes(model, top=args.lanes))
+    _print_lanes(_summary_lanes(model.virtual_paths(), top=args.lanes))
     if args.png:
         _draw(model, args.png, title=f"{pathlib.Path(args.model).name}: {len(model)} kernels")
     return 0
