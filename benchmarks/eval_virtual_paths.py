@@ -224,12 +224,14 @@ def _scores(net, hnet, X, Xh, y) -> dict:
             "checkpoint_rate": round(float(pred.mean()), 4)}
 
 
-def _train_pair(net, hnet, X, Xh, y, rng) -> None:
-    """Fit on 70 % of the labelled stretches, threshold on the other 30 %."""
+def _train_pair(net, hnet, X, Xh, y, groups, rng) -> None:
+    """Fit on 70 % of the labelled stretches (one bias per inner fold, ``groups``: the folds
+    score different scenes, and scenes differ in how busy they are), threshold on the other
+    30 %."""
     perm = rng.permutation(len(y))
     fi, vi = perm[:int(0.7 * len(y))], perm[int(0.7 * len(y)):]
     for n, F in ((net, X), (hnet, Xh)):
-        n.fit(F[fi], y[fi])
+        n.fit(F[fi], y[fi], groups=groups[fi])
         n.choose_threshold(F[vi], y[vi])
 
 
@@ -260,8 +262,9 @@ def checkpoint_eval(folds, train: Trajectories, test: Trajectories, bounds, hp: 
         for k, v in enumerate(features(fa, fb)[:5]):
             F[k].append(v)
     X, Xh, Xo, Xho, y = (np.concatenate(f) for f in F)
-    _train_pair(net, hnet, X, Xh, y, rng)
-    _train_pair(onet, ohnet, Xo, Xho, y, rng)
+    groups = np.repeat(np.arange(len(F[4])), [len(f) for f in F[4]])
+    _train_pair(net, hnet, X, Xh, y, groups, rng)
+    _train_pair(onet, ohnet, Xo, Xho, y, groups, rng)
     # Test: mixture and histogram on all the training data, stretches in the held-out part.
     X, Xh, Xo, Xho, yt, (q0, q1) = features(train, test)
     static = {"stretches": int(len(yt)), "positive_rate": round(float(yt.mean()), 4)}

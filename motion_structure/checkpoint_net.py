@@ -461,43 +461,88 @@ class CheckpointNetwork:
             raise ValueError(f"X has {len(X)} rows but y has {len(y)}")
         return X, y
 
-    def fit(self, X: Any, y: Any, *, balanced: bool = True) -> "CheckpointNetwork":
+    def fit(self, X: Any, y: Any, *, balanced: bool = True,
+            groups: Any = None) -> "CheckpointNetwork":
         """Train weights and bias by minimising the (class-balanced) logistic loss plus
-        ``l2 * |w|^2 / 2`` (L-BFGS-B, weights >= 0 when ``nonnegative``); returns self."""
+        ``l2 * |w|^2 / 2`` (L-BFGS-B, weights >= 0 when ``nonnegative``); returns self.
+
+        ``groups`` (M,) labels each stretch with where it was drawn (a scene, a day). Places
+        differ in how busy they are, and a map learned elsewhere cannot say so: pooled, a busy
+        scene's many crossings on a sparse map's low values can outweigh the ranking inside
+        every scene, and the weights come out wrong or zero (Simpson's paradox). With groups,
+        the weights are shared but every group has its own bias (each group class-balanced
+        and weighed by its size), so only the ranking inside each group teaches the weights;
+        the network's one bias is then refitted on all the stretches with the weights held.
+        """
         from scipy.optimize import minimize
 
         X, y = self._check_xy(X, y)
         if y.all() or not y.any():
             raise ValueError("training labels hold one class only; need both")
+        if groups is None:
+            gid, n_groups = np.zeros(len(y), dtype=np.int64), 1
+        else:
+            g = np.asarray(groups).reshape(-1)
+            if len(g) != len(y):
+                raise ValueError(f"X has {len(X)} rows but groups has {len(g)}")
+            _, gid = np.unique(g, return_inverse=True)
+            n_groups = int(gid.max()) + 1
         self.mean = X.mean(axis=0)
         self.std = np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
         Z = (X - self.mean) / self.std
         yy = y.astype(float)
+        sw = np.ones(len(y))
         if balanced:
-            sw = np.where(y, 0.5 / y.mean(), 0.5 / (1 - y.mean()))
-        else:
-            sw = np.ones(len(y))
+            # Each group's positives and negatives weigh half of the group each (a group of
+            # one class only weighs as it is); groups weigh by their size.
+            size = np.bincount(gid, minlength=n_groups).astype(float)
+            pos = np.bincount(gid, weights=yy, minlength=n_groups)
+            neg = size - pos
+            both = (pos > 0) & (neg > 0)
+            wp = np.where(both, 0.5 * size / np.maximum(pos, 1), 1.0)
+            wn = np.where(both, 0.5 * size / np.maximum(neg, 1), 1.0)
+            sw = np.where(y, wp[gid], wn[gid])
         sw = sw / sw.sum()
+        nw = Z.shape[1]
 
         def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
-            w, b = theta[:-1], theta[-1]
-            z = Z @ w + b
+            w, b = theta[:nw], theta[nw:]
+            z = Z @ w + b[gid]
             # log(1 + exp(z)) - y z, stably.
             lz = np.logaddexp(0.0, z) - yy * z
             p = 0.5 * (1.0 + np.tanh(0.5 * z))
             g = sw * (p - yy)
             f = float(sw @ lz) + 0.5 * self.l2 * float(w @ w)
-            return f, np.concatenate([Z.T @ g + self.l2 * w, [g.sum()]])
+            return f, np.concatenate([Z.T @ g + self.l2 * w,
+                                      np.bincount(gid, weights=g, minlength=n_groups)])
 
-        bounds = [(0.0, None) if self.nonnegative else (None, None)] * Z.shape[1] + [(None, None)]
-        res = minimize(loss, np.zeros(Z.shape[1] + 1), jac=True, method="L-BFGS-B", bounds=bounds)
-        self.w, self.b = res.x[:-1], float(res.x[-1])
+        bounds = [(0.0, None) if self.nonnegative else (None, None)] * nw
+        res = minimize(loss, np.zeros(nw + n_groups), jac=True, method="L-BFGS-B",
+                       bounds=bounds + [(None, None)] * n_groups)
+        self.w, self.b = res.x[:nw], float(res.x[nw])
+        if n_groups > 1:
+            self.b = self._refit_bias(Z @ self.w, yy, balanced)
         if self.nonnegative and not (self.w > 1e-9).any():
             log.warning("checkpoint network: every weight is 0 -- more uncertainty never made a "
                         "crossing more likely in these %d stretches, so it decides the same "
                         "everywhere (the map does not describe these data)", len(y))
         self.threshold = 0.5
         return self
+
+    @staticmethod
+    def _refit_bias(z: np.ndarray, y: np.ndarray, balanced: bool) -> float:
+        """The bias minimising the (class-balanced) logistic loss of ``z + b`` on all rows."""
+        from scipy.optimize import minimize_scalar
+
+        sw = np.where(y > 0, 0.5 / y.mean(), 0.5 / (1 - y.mean())) if balanced else np.ones(len(y))
+        sw = sw / sw.sum()
+        lo, hi = -50.0 - float(z.max()), 50.0 - float(z.min())
+
+        def loss(b: float) -> float:
+            return float(sw @ (np.logaddexp(0.0, z + b) - y * (z + b)))
+
+        return float(minimize_scalar(loss, bounds=(lo, hi), method="bounded",
+                                     options={"xatol": 1e-9}).x)
 
     def _need_fit(self) -> None:
         if self.w is None:

@@ -422,6 +422,30 @@ def test_network_weights_stay_nonnegative():
     assert roc_auc(net.decision_function(X), y) > 0.8
 
 
+def test_network_groups_keep_a_busy_scene_from_reversing_the_weights():
+    # Two scenes: in each, more uncertainty means more crossings, but the busy scene's map
+    # (learned elsewhere) reads low everywhere. Pooled, low values go with many crossings.
+    rng = np.random.default_rng(4)
+    n = 600
+    f = rng.normal(size=2 * n)
+    g = np.repeat([0, 1], n)
+    X = (f + np.where(g == 1, -3.0, 0.0))[:, None] + 0.05 * rng.normal(size=(2 * n, 3))
+    logit = 1.5 * f + np.where(g == 1, 2.0, -2.0)
+    y = rng.uniform(size=2 * n) < 1 / (1 + np.exp(-logit))
+    pooled = CheckpointNetwork(samples=3, channels=("uncertainty",)).fit(X, y)
+    grouped = CheckpointNetwork(samples=3, channels=("uncertainty",)).fit(X, y, groups=g)
+    auc_in = [roc_auc(grouped.decision_function(X[g == k]), y[g == k]) for k in (0, 1)]
+    assert np.allclose(pooled.weights, 0.0)          # the pooled fit learns nothing
+    assert grouped.weights.sum() > 0.5 and min(auc_in) > 0.75      # pooled: 0.5
+    # One bias is kept: the best one for all the stretches with the weights held.
+    z = grouped.decision_function(X)
+    w = np.where(y, 0.5 / y.mean(), 0.5 / (1 - y.mean()))
+    loss = [float(w @ (np.logaddexp(0, z + db) - y * (z + db))) for db in (-0.05, 0.0, 0.05)]
+    assert loss[1] < min(loss[0], loss[2])
+    with pytest.raises(ValueError, match="groups has 5"):
+        grouped.fit(X, y, groups=g[:5])
+
+
 def test_import_is_light():
     import subprocess
     import sys
