@@ -12,7 +12,36 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["Path", "Footprint", "Interval"]
+__all__ = ["Path", "Footprint", "Interval", "as_points"]
+
+
+def as_points(value, what: str, *, single: bool = False, copy: bool = False) -> np.ndarray:
+    """``value`` as an (N, 2) float array of finite points, or a :class:`ValueError` that
+    names ``what``, the bad shape or the first non-finite row. ``single``: one point (2,)
+    is taken as (1, 2); an empty input is (0, 2).
+
+    >>> as_points([1, 2], "goal", single=True).tolist()
+    [[1.0, 2.0]]
+    >>> as_points([(0, 0), (float("nan"), 1)], "points")
+    Traceback (most recent call last):
+    ...
+    ValueError: points: row 1 is not finite: [nan, 1.0]
+    """
+    try:
+        pts = np.array(value, dtype=float) if copy else np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what} must be an (N, 2) array of numbers: {e}") from None
+    if single and pts.shape == (2,):
+        pts = pts[None, :]
+    elif pts.size == 0:
+        return np.zeros((0, 2))
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"{what} must have shape (N, 2), got {pts.shape}")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{what}: row {i} is not finite: {pts[i].tolist()}")
+    return pts
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -36,16 +65,7 @@ class Path:
     __slots__ = ("_pts", "_s", "_seg_len", "_dirs", "_s_list", "_headings")
 
     def __init__(self, waypoints: Iterable[Sequence[float]] | np.ndarray, *, name: str = "path"):
-        try:
-            pts = np.array(waypoints, dtype=float)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{name}: waypoints must be an (N, 2) array of numbers: {e}") from None
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise ValueError(f"{name}: waypoints must have shape (N, 2), got {pts.shape}")
-        bad = ~np.isfinite(pts).all(axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"{name}: waypoint {i} is not finite: {pts[i].tolist()}")
+        pts = as_points(waypoints, f"{name}: waypoints", copy=True)
         if len(pts) > 1:
             keep = np.ones(len(pts), dtype=bool)
             keep[1:] = np.any(np.diff(pts, axis=0) != 0.0, axis=1)

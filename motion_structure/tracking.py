@@ -47,6 +47,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from cpad.geometry import as_points
+
 __all__ = ["Tracker", "TrackSet", "predict_tracks"]
 
 _EMPTY2 = np.zeros((0, 2))
@@ -241,19 +243,7 @@ class Tracker:
 
     @staticmethod
     def _check_xy(xy: Any) -> np.ndarray:
-        try:
-            z = np.asarray(xy, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"detections xy must be an (N, 2) array of positions [m], got {xy!r}") from None
-        if z.size == 0:
-            return np.zeros((0, 2))
-        if z.ndim != 2 or z.shape[1] != 2:
-            raise ValueError(f"detections xy must have shape (N, 2), got {z.shape}")
-        bad = ~np.isfinite(z).all(axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"detections xy must be finite: row {i} is {z[i].tolist()}")
-        return z
+        return as_points(xy, "detections xy [m]")
 
     def update(self, t: float, xy: Any) -> np.ndarray:
         """Take the detections ``xy`` (N, 2) [m] of the frame at time ``t`` [s] (an empty

@@ -54,6 +54,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from cpad.geometry import as_points
 from cpad.types import Observation, ObstaclePath
 
 from . import _cauchy
@@ -644,17 +645,7 @@ class VirtualPathModel:
 
     @staticmethod
     def _points(points: Any) -> np.ndarray:
-        try:
-            p = np.asarray(points, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError("points must be an (N, 2) array of numbers") from None
-        if p.ndim == 1 and p.shape == (2,):
-            p = p[None, :]
-        if p.ndim != 2 or p.shape[1] != 2:
-            raise ValueError(f"points must have shape (N, 2), got {p.shape}")
-        if not np.isfinite(p).all():
-            raise ValueError("points must be finite")
-        return p
+        return as_points(points, "points", single=True)
 
     def uncertainty(self, points: Any, *, exact: bool | None = None) -> np.ndarray:
         """Time-averaged number of moving objects per square metre at each point, (N,) [1/m^2].

@@ -7,23 +7,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpad.geometry import as_points as _as_points
+
 __all__ = ["GridSpec", "as_points"]
 
 
 def as_points(points, name: str = "points") -> np.ndarray:
-    """``points`` as a float (N, 2) array; a single ``(x, y)`` becomes (1, 2).
-
-    Raises ``ValueError`` naming ``name`` for a wrong shape or a non-finite value.
-    """
-    p = np.asarray(points, dtype=float)
-    if p.ndim == 1 and p.shape[0] == 2:
-        p = p[None, :]
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"{name} must be (x, y) or an (N, 2) array, got shape {p.shape}")
-    if not np.isfinite(p).all():
-        bad = int(np.flatnonzero(~np.isfinite(p).all(axis=1))[0])
-        raise ValueError(f"{name}[{bad}] is not finite: {p[bad].tolist()}")
-    return p
+    """``points`` as a float (N, 2) array; a single ``(x, y)`` becomes (1, 2)
+    (:func:`cpad.geometry.as_points`: a ``ValueError`` names ``name``, the shape or the row)."""
+    return _as_points(points, name, single=True)
 
 
 @dataclass(frozen=True, slots=True)

@@ -202,7 +202,7 @@ def test_bad_input_is_refused_naming_the_value():
         trk.update(1.0, [(0.0, 0.0)])
     with pytest.raises(ValueError, match="finite"):
         trk.update(float("nan"), [(0.0, 0.0)])
-    with pytest.raises(ValueError, match=r"row 1 is \[nan, 2.0\]"):
+    with pytest.raises(ValueError, match=r"row 1 is not finite: \[nan, 2.0\]"):
         trk.update(2.0, [(0.0, 0.0), (float("nan"), 2.0)])
     with pytest.raises(ValueError, match=r"shape \(N, 2\), got \(2, 3\)"):
         trk.update(2.0, np.zeros((2, 3)))
