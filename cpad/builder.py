@@ -277,13 +277,19 @@ class Coordination:
         _finish(self, affected)
         return self
 
-    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath]) -> "Coordination":
+    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath], *,
+                      remove: Iterable[RobotId] = ()) -> "Coordination":
         """Add moving obstacles' virtual paths (e.g. learned while the robots run) and update
         in place: their regions get top priority and OBSTACLE checkpoints on the robots whose
         paths they cross; only those robots' sections change. An id already present is
-        replaced. Returns ``self``."""
+        replaced; the obstacles ``remove`` names go in the same update (as
+        :meth:`remove_obstacles`, unknown ids raise KeyError). Returns ``self``."""
         new = _checked_obstacles(obstacles, self.paths)
-        affected = self._drop_obstacles([o for o in new if o in self.obstacles])
+        gone = [o for o in remove if o not in new]
+        unknown = [o for o in gone if o not in self.obstacles]
+        if unknown:
+            raise KeyError(f"unknown obstacles {unknown!r}")
+        affected = self._drop_obstacles(gone + [o for o in new if o in self.obstacles])
         self.obstacles.update(new)
         idx = self._index = _make_index(self)
         next_id = self._next_region_id()

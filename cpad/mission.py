@@ -32,7 +32,7 @@ _MODE = {
 @dataclass
 class ControllerStats:
     waiting_time: float = 0.0        # [s] stopped at a hold point by the arbiter
-    checkpoints_held: int = 0        # distinct sections it came to a stop before
+    checkpoints_held: int = 0        # stops at hold points (one per stop, however long)
     replans: int = 0
     arrival_time: float | None = None
     held_at: list = field(default_factory=list)  # (t, section, reason)
@@ -54,7 +54,7 @@ class MissionController:
         self.speed = speed
         self.stats = ControllerStats()
         self._limit: float | None = None
-        self._held_sections: set = set()
+        self._held_limit: float | None = None    # the hold point it is stopped at
         self._pending: Path | None = None
         self._paused_until = -math.inf
         self._last_t: float | None = None
@@ -106,14 +106,18 @@ class MissionController:
             self.vehicle.follow(self._pending, self.speed)
             self._pending = None
             self.stats.replans += 1
-            self._limit = None
+            self._limit = self._held_limit = None
             return
         waiting = (d.section is not None and d.reason != "approaching"
                    and st.speed < 1e-3 and (st.progress or 0.0) >= d.limit - 0.05)
+        if self._held_limit is not None and (st.progress or 0.0) > self._held_limit + 0.05:
+            self._held_limit = None                       # it drove on
         if waiting:
             self.stats.waiting_time += dt
-            if d.section not in self._held_sections:
-                self._held_sections.add(d.section)
+            # One stop, one count: the section it waits for may be renumbered or rebuilt
+            # under it while it stands (obstacles inserted mid-run), and that is no new stop.
+            if self._held_limit is None or abs(d.limit - self._held_limit) > 0.05:
+                self._held_limit = d.limit
                 self.stats.checkpoints_held += 1
                 self.stats.held_at.append((t, d.section, d.reason))
         if t < self._paused_until:

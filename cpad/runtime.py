@@ -487,16 +487,22 @@ class Arbiter:
         self._restructure(skip=robot)
         self.events.append(RuntimeEvent(self.t, robot, "replan"))
 
-    def add_obstacles(self, obstacles: Mapping[RobotId, Any]) -> None:
+    def add_obstacles(self, obstacles: Mapping[RobotId, Any], *,
+                      remove: Iterable[RobotId] = ()) -> None:
         """Add moving obstacles' virtual paths (:class:`cpad.ObstaclePath`, e.g. from the
         map-watching agent) while the robots run: the robots whose paths they cross get
         OBSTACLE checkpoints (:meth:`Coordination.add_obstacles`). A robot already past the
         hold point of a section that changed (or inside one of its regions) is committed: it
         is granted the section whole and drives on; the others hold at the new checkpoints
         while an obstacle is in the region or predicted to reach it (pass its states in
-        :meth:`update`)."""
-        self.coord.add_obstacles(obstacles)
+        :meth:`update`). The obstacles ``remove`` names go in the same step (one re-grant,
+        as if :meth:`remove_obstacles` had come first)."""
+        gone = [o for o in remove if o not in obstacles]
+        self.coord.add_obstacles(obstacles, remove=gone)
         self._restructure()
+        for o in gone:
+            self.obstacles.pop(o, None)
+            self.events.append(RuntimeEvent(self.t, o, "obstacle_removed"))
         for o in obstacles:
             self.events.append(RuntimeEvent(self.t, o, "obstacle_added"))
 

@@ -97,19 +97,20 @@ class MotionStructure:
     def _insert(self, rep) -> None:
         """Put the report's virtual paths into the running coordination as obstacles (the
         builder adds their OBSTACLE checkpoints), replacing what this robot's previous report
-        inserted."""
+        inserted, in one update."""
         old = self.inserted.get(rep.robot, set())
         new = rep.obstacle_map()
         if not old and not new:
             return
         arb, vp = self.run.arbiter, self.run._vp
-        if old:
-            arb.remove_obstacles(sorted(old, key=str))
-            for o in old:
-                vp.pop(o, None)
+        gone = sorted(old - set(new), key=str)
         if new:
-            arb.add_obstacles(new)
-            vp.update(new)
+            arb.add_obstacles(new, remove=gone)
+        else:
+            arb.remove_obstacles(gone)
+        for o in gone:
+            vp.pop(o, None)
+        vp.update(new)
         self.inserted[rep.robot] = set(new)
         log.info("%s: %d learned virtual path(s) inserted as obstacle checkpoints", rep.robot,
                  len(new))

@@ -52,6 +52,16 @@ def test_an_existing_obstacle_id_is_replaced():
     assert signature(c) == signature(cpad.build(PATHS, 0.5, obstacles=moved))
 
 
+def test_one_update_replaces_some_obstacles_and_removes_others():
+    two = PERSON | {"q": ObstaclePath([(12, -8), (12, 8)], radius=0.4, speed=1.0)}
+    moved = {"p": ObstaclePath([(15, -8), (15, 8)], radius=0.4, speed=1.2)}
+    c = cpad.build(PATHS, 0.5, obstacles=two).add_obstacles(moved, remove=["p", "q"])
+    assert signature(c) == signature(cpad.build(PATHS, 0.5, obstacles=moved))
+    with pytest.raises(KeyError, match="'z'"):
+        c.add_obstacles(moved, remove=["z"])
+    assert signature(c) == signature(cpad.build(PATHS, 0.5, obstacles=moved))   # unchanged
+
+
 def test_bad_obstacles_are_named():
     c = cpad.build(PATHS, 0.5)
     with pytest.raises(ValueError, match="id 'a' is also a robot id"):
@@ -104,7 +114,17 @@ def test_incremental_obstacles_match_a_fresh_build(scene):
     for o, op in obst.items():          # one at a time, as a watching agent would
         inc.add_obstacles({o: op})
     assert signature(inc) == signature(full)
-    inc.remove_obstacles(list(obst))
+    # The next report moves every obstacle and drops one, in one update.
+    moved = {o: ObstaclePath([(x + 0.7, y - 0.3) for x, y in op.path.points], radius=op.radius,
+                             speed=op.speed) for o, op in list(obst.items())[1:]}
+    try:
+        want = cpad.build(paths, 0.4, obstacles=moved)
+    except cpad.builder.HardCycleError:
+        want = None
+    if want is not None:
+        inc.add_obstacles(moved, remove=list(obst))
+        assert signature(inc) == signature(want)
+    inc.remove_obstacles(list(moved) if want is not None else list(obst))
     assert signature(inc) == signature(cpad.build(paths, 0.4))
 
 
@@ -205,6 +225,9 @@ def test_learned_virtual_paths_become_obstacle_checkpoints_mid_run():
     added = [e for e in on["events"] if e["kind"] == "obstacle_added" and str(e["robot"]).startswith("vp:A2")]
     holds = [e for e in on["events"] if e["kind"] == "hold" and e["robot"] == "A2"]
     assert added and holds and all(h["detail"].startswith("obstacle vp:") for h in holds)
+    # Each report re-inserts A2's learned obstacles, renumbering the section it waits for; it
+    # is still one stop per hold.
+    assert on["robots"]["A2"]["checkpoints_held"] == len(holds)
     assert clear_on >= 1.0, f"A2 came within {clear_on:.2f} m of a person"
     # Without the inserted checkpoints A2 drives through among the people.
     assert not [e for e in off["events"] if e["kind"] == "obstacle_added"]
