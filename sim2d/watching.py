@@ -20,12 +20,16 @@ Scenario table (all optional)::
     penalty = 30.0            # [1/m] cost per metre near a flagged virtual path
     max_replans = 1
     checkpoints = true        # insert the flagged virtual paths as OBSTACLE checkpoints mid-run
+    reinsert_tolerance = 0.25 # [m] re-insert only when a virtual path moved more than this
 
 A flagged stretch that is not replanned away becomes an obstacle checkpoint in the running
 coordination (:meth:`cpad.runtime.Arbiter.add_obstacles`): the report's virtual paths join the
 coordination with top priority, every robot whose path they cross gets an OBSTACLE checkpoint
 before them, and the arbiter holds it there while a person is on the band or about to reach it.
-Each robot's newest report replaces the virtual paths its previous report inserted.
+Each robot's newest report replaces the virtual paths its previous report inserted, in one
+update, unless every one of them lies within ``reinsert_tolerance`` (Hausdorff distance and
+radius) of what is inserted: while the model learns, reports change every period by centimetres,
+and each re-insertion re-indexes the coordination and re-grants the robots it crosses.
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ __all__ = ["MotionStructure", "attach_motion_structure"]
 log = logging.getLogger(__name__)
 
 _KEYS = {"enabled", "observers", "source", "period", "horizon", "replan_crossings",
-         "risk_threshold", "weight", "penalty", "max_replans", "resolution", "checkpoints"}
+         "risk_threshold", "weight", "penalty", "max_replans", "resolution", "checkpoints",
+         "reinsert_tolerance"}
 
 
 @dataclass
@@ -55,6 +60,8 @@ class MotionStructure:
     penalty: float
     max_replans: int
     checkpoints: bool = True
+    reinsert_tolerance: float = 0.25
+    skipped: int = 0                               # reports whose paths were close enough
     replans: dict = field(default_factory=dict)
     inserted: dict = field(default_factory=dict)   # robot -> obstacle ids its report inserted
     reports: list = field(default_factory=list)
@@ -100,9 +107,11 @@ class MotionStructure:
         inserted, in one update."""
         old = self.inserted.get(rep.robot, set())
         new = rep.obstacle_map()
-        if not old and not new:
-            return
         arb, vp = self.run.arbiter, self.run._vp
+        if set(new) == old and all(_close(vp[o], op, self.reinsert_tolerance)
+                                   for o, op in new.items()):
+            self.skipped += bool(new)
+            return
         gone = sorted(old - set(new), key=str)
         if new:
             arb.add_obstacles(new, remove=gone)
@@ -176,12 +185,22 @@ class MotionStructure:
         return t
 
 
+def _close(a, b, tol: float) -> bool:
+    """Whether obstacle paths ``a`` and ``b`` lie within ``tol`` [m] of each other (Hausdorff
+    distance of the polylines, and radius)."""
+    if abs(a.radius - b.radius) > tol:
+        return False
+    from shapely.geometry import LineString
+
+    return LineString(a.path.points).hausdorff_distance(LineString(b.path.points)) <= tol
+
+
 def attach_motion_structure(run, options: dict | None = None) -> MotionStructure:
     """Wire sensing, the map-watching agent and replanning into ``run`` (a sim2d Run)."""
     from motion_structure import MapWatchingAgent, VirtualPathModel
 
     from .maps import KnownMap
-    from .scenario import ScenarioError
+    from .scenario import ScenarioError, _Ctx
     from .sensing import Sensing
 
     opts = dict(run.scn.motion_structure)
@@ -190,18 +209,28 @@ def attach_motion_structure(run, options: dict | None = None) -> MotionStructure
     if unknown:
         raise ScenarioError(f"{run.scn.path}: motion_structure.{sorted(unknown)[0]}: unknown key "
                             f"(expected one of: {', '.join(sorted(_KEYS))})")
+
+    c = _Ctx(str(run.scn.path))
+
+    def num(key: str, default: float, *, positive: bool = True, integer: bool = False):
+        return c.num(opts, "motion_structure", key, default, positive=positive,
+                     lo=None if positive else 0, integer=integer)
+
     source = opts.get("source", "lidar")
     observers = opts.get("observers") or [r.id for r in run.scn.robots if r.lidar]
     x0, y0, x1, y1 = run.scn.bounds
     agent = MapWatchingAgent(VirtualPathModel(bounds=(x0, y0, x1, y1)),
-                             horizon=float(opts.get("horizon", 30.0)),
-                             replan_crossings=float(opts.get("replan_crossings", 0.5)),
-                             risk_threshold=float(opts.get("risk_threshold", 0.3)),
+                             horizon=num("horizon", 30.0),
+                             replan_crossings=num("replan_crossings", 0.5),
+                             risk_threshold=num("risk_threshold", 0.3),
                              assess_every=5)
-    ms = MotionStructure(run, agent, None, KnownMap(run.scn, float(opts.get("resolution", 0.2))),
-                         float(opts.get("period", 0.4)), source, float(opts.get("weight", 40.0)),
-                         float(opts.get("penalty", 30.0)), int(opts.get("max_replans", 1)),
-                         bool(opts.get("checkpoints", True)))
+    ms = MotionStructure(run, agent, None, KnownMap(run.scn, num("resolution", 0.2)),
+                         float(num("period", 0.4)), source,
+                         float(num("weight", 40.0, positive=False)),
+                         float(num("penalty", 30.0, positive=False)),
+                         num("max_replans", 1, positive=False, integer=True),
+                         c.boolean(opts, "motion_structure", "checkpoints", True),
+                         float(num("reinsert_tolerance", 0.25, positive=False)))
     if source == "lidar":
         sensing = Sensing.attach(run, robots=observers)
         sensing.listen(ms._collect)

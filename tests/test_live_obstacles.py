@@ -208,10 +208,11 @@ def _fig10_learned(checkpoints: bool):
     seen = {}
 
     def setup(run):
-        seen.update(watch=watch_clearance(run, "A2"))
+        seen.update(watch=watch_clearance(run, "A2"), motion=run.motion)
         run.motion.checkpoints = checkpoints
 
     out = run_scenario(EXAMPLES / "fig10_learned_checkpoints.toml", setup=setup)
+    assert seen["motion"].skipped > 0 if checkpoints else True   # reports within tolerance
     return out.result, seen["watch"]["clear"]
 
 
@@ -233,3 +234,34 @@ def test_learned_virtual_paths_become_obstacle_checkpoints_mid_run():
     assert not [e for e in off["events"] if e["kind"] == "obstacle_added"]
     assert off["robots"]["A2"]["waiting_time"] == 0.0
     assert clear_off < clear_on - 0.5
+
+
+def test_reports_within_the_tolerance_are_not_reinserted():
+    from sim2d.watching import _close
+
+    p = PERSON["p"]
+    assert _close(p, ObstaclePath([(5.2, -8), (5.2, 8)], radius=0.4, speed=1.0), 0.25)
+    assert not _close(p, ObstaclePath([(5.3, -8), (5.3, 8)], radius=0.4, speed=1.2), 0.25)
+    assert not _close(p, ObstaclePath([(5, -8), (5, 8)], radius=0.7, speed=1.2), 0.25)
+    assert not _close(p, ObstaclePath([(5, -8), (5, 8.5)], radius=0.4, speed=1.2), 0.25)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("period", -0.4, "motion_structure.period: must be positive"),
+    ("reinsert_tolerance", "far", "motion_structure.reinsert_tolerance: must be a number"),
+    ("max_replans", 1.5, "motion_structure.max_replans: must be an integer"),
+    ("checkpoints", "yes", "motion_structure.checkpoints: must be true or false"),
+])
+def test_bad_motion_structure_options_are_named(key, value, message):
+    pytest.importorskip("pymunk")
+    from conftest import EXAMPLES
+    from sim2d.runner import run_scenario
+    from sim2d.scenario import ScenarioError, load_scenario
+
+    def setup(run):
+        raise AssertionError("the run started")
+
+    scn = load_scenario(EXAMPLES / "fig10_learned_checkpoints.toml")
+    scn.motion_structure[key] = value
+    with pytest.raises(ScenarioError, match=message):
+        run_scenario(scn, setup=setup)
