@@ -95,15 +95,17 @@ class _Input:
 def _summary_lanes(lanes: list[Any], top: int = 8) -> list[dict[str, Any]]:
     """The ``top`` heaviest of ``lanes`` (:class:`VirtualPath`) as printable rows."""
     return [{"length_m": round(p.length, 2), "speed_m_s": round(p.speed, 2),
-             "rate_per_min": round(60.0 * p.rate, 2), "from": np.round(p.points[0], 2).tolist(),
+             "rate_per_min": float(f"{60.0 * p.rate:.3g}"), "from": np.round(p.points[0], 2).tolist(),
              "to": np.round(p.points[-1], 2).tolist()}
             for p in lanes[:top]]
 
 
 def _print_lanes(lanes: list[dict[str, Any]]) -> None:
     for k, ln in enumerate(lanes):
+        r = ln["rate_per_min"]     # a quiet place (Edinburgh: a few an hour) reads per hour
+        rate = f"{r:.1f} per min" if r >= 1.0 else f"{60.0 * r:.1f} per hour"
         print(f"    lane {k}: {ln['length_m']:.1f} m from {ln['from']} to {ln['to']}, "
-              f"{ln['speed_m_s']:.2f} m/s, {ln['rate_per_min']:.1f} per min")
+              f"{ln['speed_m_s']:.2f} m/s, {rate}")
 
 
 def _draw(model: Any, png: str, title: str | None = None) -> None:

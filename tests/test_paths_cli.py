@@ -123,3 +123,12 @@ def test_learn_students001(shared_data, tmp_path):
     s = json.loads(summary.read_text())
     assert s["inputs"][0]["observations"] == 21813
     assert s["kernels"] > 50 and len(s["lanes"]) >= 3
+
+
+def test_a_quiet_lane_reads_per_hour(capsys):
+    from sim2d.paths_cli import _print_lanes
+
+    lane = {"length_m": 8.0, "speed_m_s": 0.9, "from": [0, 0], "to": [8, 0]}
+    _print_lanes([lane | {"rate_per_min": 3.6}, lane | {"rate_per_min": 0.02}])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("3.6 per min") and out[1].endswith("1.2 per hour")
