@@ -340,6 +340,27 @@ class VirtualPathModel:
         self.add_pairs(prev[i, :2], cur[j, :2], dt, 0.5 * (prev[i, 2] + cur[j, 2]))
         return len(i)
 
+    def _idle(self, times: list[float]) -> None:
+        """:meth:`_step` over a run of empty frames that follow an empty frame, in one go (long
+        quiet recordings: Edinburgh 01Aug has 163,058 frames for 11,437 observations): the
+        observed time grows by the gaps up to ``max_dt``, and forgetting decays it and the
+        kernels as the frames one by one would (to rounding)."""
+        t = np.asarray(times)
+        dt = np.diff(t, prepend=self.t_last)
+        dt = dt[dt <= self.max_dt]
+        self.t_last = float(t[-1])
+        self._seen = (self.t_last, np.zeros((0, 2)), np.zeros((0, 2)))
+        if len(dt) == 0:
+            return
+        if self.forget_time is None:
+            self.observed_time += float(dt.sum())
+        else:
+            # o <- o f_k + dt_k, frame by frame, is o F + sum_k dt_k (the decay after k)
+            after = np.cumsum(dt[::-1])[::-1] - dt
+            self._decay(float(dt.sum()))
+            self.observed_time += float(np.sum(dt * np.exp(-after / self.forget_time)))
+        self._cache.clear()
+
     def fit(self, batches: Iterable[Sequence[Observation]]) -> "VirtualPathModel":
         """Learn from a time-ordered sequence of batches, then :meth:`finalize`; returns self.
         (Empty batches carry no time; use :meth:`update` with ``t=`` or :meth:`fit_arrays`
@@ -368,8 +389,19 @@ class VirtualPathModel:
         frames = np.unique(t) if frame_times is None else np.union1d(np.asarray(frame_times, float), t)
         lo = np.searchsorted(t, frames, side="left")
         hi = np.searchsorted(t, frames, side="right")
+        cols = np.column_stack([xy, sz])
+        quiet: list[float] = []     # frames with nobody, after a frame with nobody
         for tt, a, b in zip(frames.tolist(), lo.tolist(), hi.tolist()):
-            self._step(tt, np.column_stack([xy[a:b], sz[a:b]]))
+            if a == b and self._prev is not None and len(self._prev) == 0 \
+                    and self.t_last is not None and tt > self.t_last:
+                quiet.append(tt)    # only time passes
+                continue
+            if quiet:
+                self._idle(quiet)
+                quiet = []
+            self._step(tt, cols[a:b])
+        if quiet:
+            self._idle(quiet)
         if finalize:
             self.finalize()
         return self

@@ -230,6 +230,30 @@ def test_update_batches_equals_fit_arrays(corridor):
     assert m1.observed_time == pytest.approx(m2.observed_time)
 
 
+@pytest.mark.parametrize("forget", [None, 30.0])
+def test_long_quiet_stretches_are_learned_as_frame_by_frame(forget):
+    # Walkers, a long silence (frames every 0.1 s, with a 5 s gap), walkers again.
+    a = lane_walkers([LANES[0]], duration=40.0, seed=1)
+    b = lane_walkers([LANES[1]], duration=40.0, seed=2)
+    t = np.r_[a.t, b.t + 140.0]
+    xy = np.vstack([a.xy, b.xy])
+    frames = np.unique(np.r_[a.frame_times(), np.arange(40.0, 100.0, 0.1),
+                             np.arange(105.0, 140.0, 0.1), b.frame_times() + 140.0])
+    one = VirtualPathModel(forget_time=forget)
+    for f in frames.tolist():
+        rows = np.flatnonzero(t == f)
+        one.update([Observation(f, tuple(xy[k]), 0.5, "person") for k in rows], t=f)
+    one.finalize()
+    fast = VirtualPathModel(forget_time=forget).fit_arrays(t, xy, 0.5, frame_times=frames)
+    assert one.observed_time == pytest.approx(fast.observed_time, rel=1e-12)
+    assert np.allclose(one.kernels.centre, fast.kernels.centre)
+    assert np.allclose(one.kernels.weight, fast.kernels.weight, rtol=1e-12)
+    if forget is None:    # gaps over max_dt (the 5 s one) are not observed time
+        gaps = np.diff(frames)
+        assert fast.observed_time == pytest.approx(gaps[gaps <= 2.0].sum())
+        assert (gaps > 2.0).any()
+
+
 def test_forgetting_fades_old_lanes():
     old = lane_walkers([LANES[0]], duration=150.0, seed=1)
     new = lane_walkers([LANES[1]], duration=150.0, seed=2)
