@@ -34,6 +34,14 @@ The arbiter decides by limits ("may proceed up to s"). Over a network that is ma
    holds, or ``report_timeout`` has passed; a robot still silent then is failed and blocks every
    region of its path (it could be anywhere on it).
 
+7. obstacles added or removed while the robots run (:meth:`ArbiterService.add_obstacles`)
+   change the layout (``<epoch>:<version>``, in every decision). A controller that sees a new
+   layout fetches it (``sync``) before it uses a grant again, and names the layout it holds in
+   its reports; until it has it, it follows the decision's limit but no further than its next
+   hold point. Regions that the change released from under a confirmed grant stay the robot's
+   until its controller reports the new layout (its old grant might still let it pass the old
+   hold point), and then only those it can still stop before are released.
+
 Malformed, wrong-version and unknown-robot messages are refused and logged.
 """
 
@@ -88,12 +96,15 @@ _SCHEMAS: dict[str, dict[str, tuple]] = {
     "ack": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM, "sid": (int,),
             "gid": (str,)},
     "poll": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM},
+    "sync": {"robot": (str,), "session": (int,), "seq": (int,), "t": _NUM},
     "decide": {"step": (int,), "t": _NUM},
     "status": {},
     "decision": {"robot": (str,), "seq": (int,), "epoch": (str,), "step": (int, type(None)),
                  "limit": _NUM, "section": (int, type(None)), "reason": (str,),
                  "replan": (bool,), "offers": (list,), "leases": (dict,),
-                 "recovering": (bool,)},
+                 "recovering": (bool,), "layout": (str,)},
+    "layout": {"robot": (str,), "seq": (int,), "epoch": (str,), "layout": (str,),
+               "coord": (dict,)},
     "confirm": {"robot": (str,), "seq": (int,), "epoch": (str,), "sid": (int,), "gid": (str,),
                 "ok": (bool,), "lease": _NUM},
     "decided": {"step": (int,), "epoch": (str,), "recovering": (bool,), "events": (list,)},
@@ -367,13 +378,15 @@ class ArbiterService:
     lease : [s] how long a confirmed grant stays usable without a renewing report
     offer_timeout : [s] an offered grant not acknowledged within this is returned
     report_timeout : [s] a robot silent for longer is failed (keeps its regions)
+    on_change : called with the coordination after each layout change (persist it there: a
+        restarted arbiter must start from the latest layout)
     policy, **arbiter_kw : passed to :class:`~cpad.runtime.Arbiter`
     """
 
     def __init__(self, coord: Coordination, transport: Transport | None = None, *,
                  fleet: str = "default", lease: float = 2.0, offer_timeout: float = 2.0,
                  report_timeout: float = 1.0, policy: str = "cpad", epoch: str | None = None,
-                 **arbiter_kw: Any):
+                 on_change: Callable[[Coordination], None] | None = None, **arbiter_kw: Any):
         if not (lease > 0 and offer_timeout > 0 and report_timeout > 0):
             raise ValueError("lease, offer_timeout and report_timeout must be positive, got "
                              f"{lease!r}, {offer_timeout!r}, {report_timeout!r}")
@@ -386,6 +399,9 @@ class ArbiterService:
         # A process-unique token: grant ids of an earlier arbiter never match ours.
         self.epoch = epoch or f"{os.getpid():x}-{time.time_ns():x}"
         self._ids = _robot_ids(coord)
+        self.version = 0                 # layout changes since start (add_obstacles)
+        self.on_change = on_change       # called with the coordination after each change
+        self._pinned: dict[RobotId, set[int]] = {}   # kept until the robot has the layout
         self._peers = {r: _Peer() for r in coord.paths}
         self._grants: dict[tuple, Grant] = {}
         self._n_grants = 0
@@ -409,7 +425,7 @@ class ArbiterService:
     def handle(self, key: str, payload: bytes) -> bytes | None:
         """Answer one controller request; None (no reply) for a dropped message."""
         try:
-            msg = decode(payload, "report", "ack", "poll")
+            msg = decode(payload, "report", "ack", "poll", "sync")
         except MessageError as e:
             return self._drop("malformed", f"{key}: {e}", refuse=True)
         name = msg["robot"]
@@ -436,6 +452,9 @@ class ArbiterService:
                     out = self._on_report(robot, msg)
                 elif kind == "ack":
                     out = self._on_ack(robot, msg)
+                elif kind == "sync":
+                    out = encode("layout", robot=name, seq=msg["seq"], epoch=self.epoch,
+                                 layout=self.layout, coord=self.coord.to_dict())
                 else:
                     out = self._decision_reply(robot, msg["seq"])
             except (ValueError, KeyError) as e:
@@ -459,6 +478,8 @@ class ArbiterService:
                     and isinstance(h.get("gid"), str)):
                 raise ValueError(f"report.held item {h!r} must be {{sid: int, gid: str}}")
             held.append(h)
+        if not isinstance(msg.get("layout", ""), str):
+            raise ValueError(f"report.layout = {msg['layout']!r} must be a string")
         msg = dict(msg, mode=mode.value, held=held)
         peer = self._peers[robot]
         peer.report = msg
@@ -502,7 +523,54 @@ class ArbiterService:
         return encode("decision", robot=str(robot), seq=seq, epoch=self.epoch,
                       step=self._decided_step, limit=float(d.limit), section=d.section,
                       reason=d.reason, replan=bool(d.replan), offers=offers, leases=leases,
-                      recovering=self.recovering)
+                      recovering=self.recovering, layout=self.layout)
+
+    # -- layout changes ----------------------------------------------------------------------
+    @property
+    def layout(self) -> str:
+        """The current layout's name, ``<epoch>:<version>``."""
+        return f"{self.epoch}:{self.version}"
+
+    def add_obstacles(self, obstacles: Mapping[RobotId, ObstaclePath], *,
+                      remove: Iterable[RobotId] = ()) -> None:
+        """Add (and, ``remove``, drop) moving obstacles' virtual paths while the fleet runs, as
+        :meth:`cpad.runtime.Arbiter.add_obstacles` does in process: robots before a new band
+        hold at its checkpoint while a person is on it (pass the people's states with
+        ``decide``). Controllers take the new layout on their next decision (rule 7)."""
+        with self._lock:
+            self._change(lambda: self.arbiter.add_obstacles(obstacles, remove=remove))
+
+    def remove_obstacles(self, ids: Iterable[RobotId]) -> None:
+        """Remove moving obstacles and their checkpoints while the fleet runs."""
+        ids = list(ids)
+        with self._lock:
+            self._change(lambda: self.arbiter.remove_obstacles(ids))
+
+    def _change(self, apply: Callable[[], None]) -> None:
+        if self.recovering:
+            raise RuntimeError("the arbiter is recovering after a restart: no layout change yet")
+        # What each robot may use now: the regions of its confirmed grants, and what an earlier
+        # change kept for it.
+        usable = {r: set(rids) for r, rids in self._pinned.items()}
+        for (r, sid), g in self._grants.items():
+            if g.confirmed:
+                usable.setdefault(r, set()).update(self.coord.section(sid).regions)
+        apply()
+        arb = self.arbiter
+        for r, rids in usable.items():
+            lost = {rid for rid in rids if rid in arb.regions and rid not in arb.state(r).owned}
+            arb.keep(r, lost)
+            pins = (self._pinned.get(r, set()) | lost) & set(arb.state(r).owned)
+            if pins:
+                self._pinned[r] = pins
+            else:
+                self._pinned.pop(r, None)
+        self._sync_grants(self.t)
+        self.version += 1
+        log.info("arbiter %s: layout %s (%d obstacles)", self.epoch, self.layout,
+                 len(self.coord.obstacles))
+        if self.on_change is not None:
+            self.on_change(self.coord)
 
     # -- the clock -------------------------------------------------------------------------
     def handle_control(self, key: str, payload: bytes) -> bytes | None:
@@ -555,6 +623,10 @@ class ArbiterService:
                 else:
                     arb.report(report)
                     self._return_dropped(r, rep)
+                    if r in self._pinned and rep.get("layout") == self.layout:
+                        self._pinned[r] = arb.let_go(r, self._pinned[r])
+                        if not self._pinned[r]:
+                            del self._pinned[r]
             if self.recovering:
                 missing = [r for r, p in self._peers.items() if not p.reported]
                 if not missing or t - self._recover_t0 > self.report_timeout:
@@ -677,7 +749,10 @@ class _ArbiterLink:
 
     def __init__(self, owner: "RemoteController"):
         self._o = owner
-        self.coord = owner.coord
+
+    @property
+    def coord(self) -> Coordination:
+        return self._o.coord     # the layout the controller holds (it changes on a sync)
 
     def report(self, rep: RobotReport) -> None:
         self._o._send_report(rep)
@@ -732,6 +807,8 @@ class RemoteController:
         self.refused: list[str] = []
         self._seq = 0
         self.session = time.time_ns()   # orders our messages after a controller restart
+        self.layout: str | None = None   # None: the coordination it was given (version 0)
+        self.stale = False               # the last decision is of a layout it could not take
         self.mission = MissionController(robot, vehicle, _ArbiterLink(self), speed=speed)
         self._sections = {s.id: s for s in coord.sections_of(robot)}
 
@@ -756,7 +833,7 @@ class RemoteController:
                 last = e
                 continue
             try:
-                msg = decode(raw, "decision", "confirm", "refused")
+                msg = decode(raw, "decision", "confirm", "refused", "layout")
             except MessageError as e:
                 log.warning("%s: malformed reply dropped: %s", self.robot, e)
                 last = e
@@ -786,10 +863,51 @@ class RemoteController:
         t_sent = self.t
         msg = self._call("report", t=float(rep.t if rep.t is not None else self.t), s=self.s,
                          speed=float(rep.speed), mode=RobotMode(rep.mode).value, held=held,
-                         epoch=self.epoch)
+                         epoch=self.epoch, layout=self.layout or "")
         self._take_decision(msg, t_sent)
 
+    def _current(self, layout: str) -> bool:
+        """Whether the controller holds ``layout`` (a fresh arbiter's version 0 is the
+        coordination this controller was given, unless it took another one since)."""
+        return layout == self.layout or (self.layout is None and layout.endswith(":0"))
+
+    def sync(self) -> None:
+        """Fetch the arbiter's current layout and take it: the sections of the new layout
+        replace the old ones, and grants of sections that changed are dropped (the arbiter
+        offers the new ones)."""
+        msg = self._call("sync", t=float(self.t))
+        if msg["type"] != "layout":
+            raise MessageError(f"{self.robot}: sync answered by a {msg['type']} message")
+        try:
+            coord = Coordination.from_dict(msg["coord"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise MessageError(f"{self.robot}: malformed layout {msg['layout']}: {e}") from None
+        if set(coord.paths) != set(self.coord.paths) or \
+                coord.paths[self.robot].to_list() != self.coord.paths[self.robot].to_list():
+            raise MessageError(f"{self.robot}: layout {msg['layout']} has other robots or "
+                               "another path for this robot")
+        old = self._sections
+        self.coord = coord
+        self._sections = {x.id: x for x in coord.sections_of(self.robot)}
+        for sid in list(self.held):
+            new = self._sections.get(sid)
+            if new is None or tuple(new.regions) != tuple(old[sid].regions) \
+                    or new.hold_s != old[sid].hold_s:
+                del self.held[sid]
+        self.layout = msg["layout"]
+        log.info("%s: took layout %s", self.robot, self.layout)
+
     def _take_decision(self, msg: dict, t_sent: float) -> None:
+        self.stale = not self._current(msg["layout"])
+        if self.stale:
+            try:
+                self.sync()
+                self.stale = False
+            except (TimeoutError, MessageError) as e:
+                # The decision's limit is of the new layout and safe to follow; the grants are
+                # not (their sections may have changed), so none is used until the sync.
+                log.warning("%s: layout %s not taken yet (%s): holding at the next hold point",
+                            self.robot, msg["layout"], e)
         for gid, lease in msg["leases"].items():
             for h in self.held.values():
                 if h.gid == gid:
@@ -827,6 +945,11 @@ class RemoteController:
         msg = self.decision if msg is None else msg
         if msg is None:
             raise RuntimeError(f"{self.robot}: no decision yet (report or poll first)")
+        if self.stale:
+            d = Decision(self.robot, min(float(msg["limit"]), self._next_hold()), msg["section"],
+                         msg["reason"], msg["replan"])
+            self.mission.apply(t, d)
+            return d
         for off in msg["offers"]:
             sid, gid = off["sid"], off["gid"]
             if sid not in self._sections or (sid in self.held and self.held[sid].gid == gid):
@@ -840,6 +963,14 @@ class RemoteController:
                      msg["reason"], msg["replan"])
         self.mission.apply(t, d)
         return d
+
+    def _next_hold(self) -> float:
+        """The next hold point ahead (of a section it is not committed to), as if it held no
+        grant; the path's length when there is none."""
+        for sec in self.coord.sections_of(self.robot):
+            if self.s <= sec.hold_s + _EPS:
+                return max(sec.hold_s, 0.0)
+        return self.coord.paths[self.robot].length
 
     def _clamp(self, limit: float) -> float:
         for sec in self.coord.sections_of(self.robot):

@@ -462,6 +462,32 @@ class Arbiter:
                 if r.s < self._iv[(rid, robot)][1] - _EPS or self._iv[(rid, robot)][1] >= r.length - _EPS:
                     self._take(robot, rid)
 
+    def keep(self, robot: RobotId, regions: Iterable[int]) -> None:
+        """Make ``regions`` ``robot``'s again after a change released them (a remote controller
+        may still use a grant of the old layout until it has taken the new one); unknown ids
+        (regions that went) are skipped. :meth:`let_go` gives them back."""
+        for rid in regions:
+            if rid in self._regions:
+                self._take(robot, rid)
+
+    def let_go(self, robot: RobotId, regions: Iterable[int]) -> set[int]:
+        """Release those of ``regions`` that ``robot`` holds outside its granted sections and
+        can still stop before (it is not inside, and its stopping distance ends before the
+        region); returns the ids it still holds."""
+        r = self._robots[robot]
+        granted = {rid for sec in self._sections[robot] if sec.id in r.granted
+                   for rid in sec.regions}
+        stop = float(self.coord.stopping_distance.get(robot, 0.0))
+        kept = set()
+        for rid in regions:
+            if rid not in r.owned or rid in granted:
+                continue
+            if r.s + stop <= self._iv[(rid, robot)][0] + _EPS:     # a hold point, or before
+                self._release(robot, rid)
+            else:
+                kept.add(rid)
+        return kept
+
     def block_path(self, robot: RobotId) -> None:
         """Treat every region on ``robot``'s path as occupied by it (a robot whose state is
         unknown after a restart: it may be anywhere on its path)."""
