@@ -7,7 +7,7 @@ processes or machines). Keys are namespaced by fleet, ``cpad/fleet/<fleet>/...``
 =====================================  ==============================================  =========
 key                                    what                                            kind
 =====================================  ==============================================  =========
-``arbiter/req/<robot>``                a controller's report, grant ack, decision poll  request
+``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
 ``vehicle/<robot>/tick``               lockstep clock -> vehicle node                   request
 ``state/<robot>``                      progress and mode, for anybody listening         publish
