@@ -737,8 +737,9 @@ def run_world_fleet(scenario: Any, *, seed: int | None = None, procs: bool = Tru
     mission controller runs in its own process over a :class:`cpad.fleet.VehicleProxy`, the
     arbiter in another (``procs=False``: the same nodes in this process).
 
-    The scenario's ``[motion_structure]`` loop is not run (no replanning over the fleet): the
-    outcome is comparable with ``run_scenario(scn, seed=seed, motion_structure=False)``
+    The scenario's ``[motion_structure]`` loop is not run (no replanning over the fleet, and the
+    world does not insert learned obstacles: ``ArbiterService.add_obstacles`` is for mission
+    code): the outcome is comparable with ``run_scenario(scn, seed=seed, motion_structure=False)``
     (:func:`world_outcome`). Returns the dict of ``sim2d.runner.Run.result()`` plus
     ``"fleet"`` (dead nodes, steps, wall and startup time [s], retries, arbiter restarts,
     timed_out). ``kill`` (robot -> sim time [s]: its vehicle process is killed; the world
@@ -908,7 +909,8 @@ def _main_world(a: argparse.Namespace) -> int:
         return 2
     if scn.motion_structure.get("enabled"):
         print(f"cpad fleet: {scn.name}: the [motion_structure] loop does not run over the fleet "
-              "(no replanning); as with --no-motion-structure", file=sys.stderr)
+              "yet (no replanning; learned obstacles only from mission code, "
+              "ArbiterService.add_obstacles); as with --no-motion-structure", file=sys.stderr)
     seed = scn.seed if a.seed is None else a.seed
     res = run_world_fleet(scn, seed=seed, procs=a.procs, loss=a.loss, delay=a.delay,
                           auth=not a.no_auth, wall_timeout=a.wall_timeout)
