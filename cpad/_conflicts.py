@@ -88,7 +88,9 @@ def _line_disc(o, e, c, R):
 
 def _linear_between(c0, c1, lo, hi):
     """Interval of t with lo < c0 + c1 t < hi (unbounded -> inf), NaN where empty."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # A direction of subnormal size overflows to +-inf: the right limit (the other bound is
+    # never reached), as the division by zero beside it.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t_a = (lo - c0) / c1
         t_b = (hi - c0) / c1
     tl = np.where(c1 > 0, t_a, np.where(c1 < 0, t_b, -np.inf))
