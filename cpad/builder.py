@@ -309,14 +309,7 @@ class Coordination:
         """Remove moving obstacles (their regions and checkpoints) and update in place, touching
         only the sections of the robots they crossed. Unknown ids raise KeyError. Returns
         ``self``."""
-        ids = list(ids)
-        unknown = [o for o in ids if o not in self.obstacles]
-        if unknown:
-            raise KeyError(f"unknown obstacles {unknown!r}")
-        affected = self._drop_obstacles(ids)
-        self._index = _make_index(self)
-        _finish(self, affected)
-        return self
+        return self.add_obstacles({}, remove=ids)
 
     def _drop_obstacles(self, ids: list) -> set:
         """Drop obstacles and their regions; returns the robots whose regions changed."""

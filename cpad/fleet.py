@@ -117,6 +117,10 @@ _SCHEMAS: dict[str, dict[str, tuple]] = {
 }
 
 
+# What the arbiter answers to each of a controller's requests.
+_REPLY = {"report": "decision", "poll": "decision", "ack": "confirm", "sync": "layout"}
+
+
 def encode(kind: str, **fields: Any) -> bytes:
     """A message as UTF-8 JSON with the schema version: ``{"v": 1, "type": kind, ...}``."""
     if kind not in _SCHEMAS:
@@ -542,9 +546,7 @@ class ArbiterService:
 
     def remove_obstacles(self, ids: Iterable[RobotId]) -> None:
         """Remove moving obstacles and their checkpoints while the fleet runs."""
-        ids = list(ids)
-        with self._lock:
-            self._change(lambda: self.arbiter.remove_obstacles(ids))
+        self.add_obstacles({}, remove=ids)
 
     def _change(self, apply: Callable[[], None]) -> None:
         if self.recovering:
@@ -833,7 +835,7 @@ class RemoteController:
                 last = e
                 continue
             try:
-                msg = decode(raw, "decision", "confirm", "refused", "layout")
+                msg = decode(raw, _REPLY[kind], "refused")
             except MessageError as e:
                 log.warning("%s: malformed reply dropped: %s", self.robot, e)
                 last = e
@@ -876,8 +878,6 @@ class RemoteController:
         replace the old ones, and grants of sections that changed are dropped (the arbiter
         offers the new ones)."""
         msg = self._call("sync", t=float(self.t))
-        if msg["type"] != "layout":
-            raise MessageError(f"{self.robot}: sync answered by a {msg['type']} message")
         try:
             coord = Coordination.from_dict(msg["coord"])
         except (KeyError, TypeError, ValueError) as e:

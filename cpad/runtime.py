@@ -534,12 +534,7 @@ class Arbiter:
 
     def remove_obstacles(self, ids: Iterable[RobotId]) -> None:
         """Remove moving obstacles and their checkpoints while the robots run."""
-        ids = list(ids)
-        self.coord.remove_obstacles(ids)
-        self._restructure()
-        for o in ids:
-            self.obstacles.pop(o, None)
-            self.events.append(RuntimeEvent(self.t, o, "obstacle_removed"))
+        self.add_obstacles({}, remove=ids)
 
     def _restructure(self, skip: RobotId | None = None) -> None:
         """After the coordination changed in place: re-index, drop what no longer exists, and
