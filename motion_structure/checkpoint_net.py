@@ -491,18 +491,7 @@ class CheckpointNetwork:
         self.std = np.where(X.std(axis=0) > 1e-12, X.std(axis=0), 1.0)
         Z = (X - self.mean) / self.std
         yy = y.astype(float)
-        sw = np.ones(len(y))
-        if balanced:
-            # Each group's positives and negatives weigh half of the group each (a group of
-            # one class only weighs as it is); groups weigh by their size.
-            size = np.bincount(gid, minlength=n_groups).astype(float)
-            pos = np.bincount(gid, weights=yy, minlength=n_groups)
-            neg = size - pos
-            both = (pos > 0) & (neg > 0)
-            wp = np.where(both, 0.5 * size / np.maximum(pos, 1), 1.0)
-            wn = np.where(both, 0.5 * size / np.maximum(neg, 1), 1.0)
-            sw = np.where(y, wp[gid], wn[gid])
-        sw = sw / sw.sum()
+        sw = self._sample_weights(y, gid, n_groups, balanced)
         nw = Z.shape[1]
 
         def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -521,7 +510,8 @@ class CheckpointNetwork:
                        bounds=bounds + [(None, None)] * n_groups)
         self.w, self.b = res.x[:nw], float(res.x[nw])
         if n_groups > 1:
-            self.b = self._refit_bias(Z @ self.w, yy, balanced)
+            one = np.zeros(len(y), dtype=np.int64)
+            self.b = self._refit_bias(Z @ self.w, yy, self._sample_weights(y, one, 1, balanced))
         if self.nonnegative and not (self.w > 1e-9).any():
             log.warning("checkpoint network: every weight is 0 -- more uncertainty never made a "
                         "crossing more likely in these %d stretches, so it decides the same "
@@ -530,12 +520,27 @@ class CheckpointNetwork:
         return self
 
     @staticmethod
-    def _refit_bias(z: np.ndarray, y: np.ndarray, balanced: bool) -> float:
-        """The bias minimising the (class-balanced) logistic loss of ``z + b`` on all rows."""
+    def _sample_weights(y: np.ndarray, gid: np.ndarray, n_groups: int,
+                        balanced: bool) -> np.ndarray:
+        """Row weights summing to 1: with ``balanced``, each group's positives and negatives
+        weigh half of the group each (a group of one class only weighs as it is); groups weigh
+        by their size."""
+        sw = np.ones(len(y))
+        if balanced:
+            size = np.bincount(gid, minlength=n_groups).astype(float)
+            pos = np.bincount(gid, weights=y.astype(float), minlength=n_groups)
+            neg = size - pos
+            both = (pos > 0) & (neg > 0)
+            wp = np.where(both, 0.5 * size / np.maximum(pos, 1), 1.0)
+            wn = np.where(both, 0.5 * size / np.maximum(neg, 1), 1.0)
+            sw = np.where(y, wp[gid], wn[gid])
+        return sw / sw.sum()
+
+    @staticmethod
+    def _refit_bias(z: np.ndarray, y: np.ndarray, sw: np.ndarray) -> float:
+        """The bias minimising the logistic loss of ``z + b`` with row weights ``sw``."""
         from scipy.optimize import minimize_scalar
 
-        sw = np.where(y > 0, 0.5 / y.mean(), 0.5 / (1 - y.mean())) if balanced else np.ones(len(y))
-        sw = sw / sw.sum()
         lo, hi = -50.0 - float(z.max()), 50.0 - float(z.min())
 
         def loss(b: float) -> float:
