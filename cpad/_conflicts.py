@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import unbounded_division
+
 __all__ = ["SegmentTable", "candidate_pairs", "segment_distance", "capsule_interval",
            "point_segment_distance", "conflict_components"]
 
@@ -88,9 +90,7 @@ def _line_disc(o, e, c, R):
 
 def _linear_between(c0, c1, lo, hi):
     """Interval of t with lo < c0 + c1 t < hi (unbounded -> inf), NaN where empty."""
-    # A direction of subnormal size overflows to +-inf: the right limit (the other bound is
-    # never reached), as the division by zero beside it.
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+    with unbounded_division():
         t_a = (lo - c0) / c1
         t_b = (hi - c0) / c1
     tl = np.where(c1 > 0, t_a, np.where(c1 < 0, t_b, -np.inf))

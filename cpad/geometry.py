@@ -12,7 +12,14 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["Path", "Footprint", "Interval", "as_points"]
+__all__ = ["Path", "Footprint", "Interval", "as_points", "unbounded_division"]
+
+
+def unbounded_division():
+    """``with unbounded_division():`` around divisions whose infinite results are right: a ray
+    parallel to a line or a boundary, a zero or subnormal step that never reaches the next
+    cell. Division by zero, 0/0 and overflow (a subnormal divisor) raise no warning there."""
+    return np.errstate(divide="ignore", invalid="ignore", over="ignore")
 
 
 def as_points(value, what: str, *, single: bool = False, copy: bool = False) -> np.ndarray:

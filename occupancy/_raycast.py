@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from cpad.geometry import unbounded_division
+
 __all__ = ["traverse", "free_cell_ids", "mark_free_cells"]
 
 # [cells] A crossing this close to a grid corner is taken as exactly through it, so that rounding
@@ -38,9 +40,7 @@ class _Axis:
         self.step = np.where(pos, 1, -1).astype(np.int64)
         first_boundary = fa0 + pos  # fa0 + 1 going up, fa0 going down
         self.ia0 = (fa0 + np.where(pos, 1, -1)).astype(np.int64)
-        # A crossing segment of subnormal length gives an infinite step to the next
-        # boundary (never reached), which is right: overflow is expected there too.
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        with unbounded_division():
             self.t0 = np.where(self.n > 0, (first_boundary - a0) / da, 0.0)
             self.dt = np.where(self.n > 0, self.step / da, 0.0)
         db = b1 - b0
@@ -133,7 +133,7 @@ def _axis_ids(a0, a1, b0, b1, drop_last, a_stride: int, b_stride: int) -> list[n
     has = n > 0
     pos = da > 0
     step = np.where(pos, 1.0, -1.0)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # as above
+    with unbounded_division():
         t0 = np.where(has, (fa0 + pos - a0) / da, 0.0)
         dt = np.where(has, step / da, 0.0)
     n = n - drop_last
@@ -184,7 +184,7 @@ def _t_last(a0, a1) -> np.ndarray:
     n = np.abs(np.floor(a1) - fa0)
     da = a1 - a0
     pos = da > 0
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # as above
+    with unbounded_division():
         t = (fa0 + pos + np.where(pos, 1.0, -1.0) * (n - 1) - a0) / da
     return np.where(n > 0, t, -1.0)
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cpad.geometry import unbounded_division
+
 from ._raycast import traverse
 from .spec import GridSpec, as_points
 
@@ -209,7 +211,7 @@ class StaticMap:
 def _exit_parameter(start: np.ndarray, d: np.ndarray, width: int, height: int) -> np.ndarray:
     """Segment parameter where ``start + t d`` leaves ``[0, width) x [0, height)`` (slab test),
     pulled in slightly so the point stays inside."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with unbounded_division():
         tu = np.where(d[:, 0] > 0, (width - start[:, 0]) / d[:, 0],
                       np.where(d[:, 0] < 0, -start[:, 0] / d[:, 0], np.inf))
         tv = np.where(d[:, 1] > 0, (height - start[:, 1]) / d[:, 1],

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cpad.geometry import unbounded_division
+
 from .grid import Scan
 
 __all__ = ["ray_segment_ranges", "ray_circle_ranges", "cast_scan", "WalkingRoom", "room_walls"]
@@ -32,7 +34,7 @@ def ray_segment_ranges(origin, directions: np.ndarray, segments: np.ndarray) -> 
     d = directions[:, None, :]  # (N, 1, 2)
     w = p - o  # (S, 2)
     denom = d[..., 0] * e[:, 1] - d[..., 1] * e[:, 0]  # cross(d, e): (N, S)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with unbounded_division():
         r = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / denom
         s = (w[:, 0] * d[..., 1] - w[:, 1] * d[..., 0]) / denom
     ok = (np.abs(denom) > 1e-12) & (r >= 0) & (s >= 0) & (s <= 1)

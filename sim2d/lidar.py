@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpad.geometry import unbounded_division
+
 from .frames import LidarScan
 
 __all__ = ["LidarSpec", "LidarScan", "beam_angles"]
@@ -105,7 +107,7 @@ def cast_rays(origins: np.ndarray, angles: np.ndarray, max_range: np.ndarray, ed
             DX, DY = cos_a[:, lj], sin_a[:, lj]         # (B, P)
             PX, PY = px[lj, ei], py[lj, ei]
             QX, QY = qx[0, ei], qy[0, ei]
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with unbounded_division():
                 inv = 1.0 / (DX * QY - DY * QX)
                 r = (PX * QY - PY * QX) * inv
                 u = (PX * DY - PY * DX) * inv
