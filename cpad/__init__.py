@@ -11,7 +11,8 @@ no two robots meet and none deadlocks.
 1
 
 From starts and goals instead of paths, :func:`cpad.plan_fleet` (:mod:`cpad.planning.fleet`)
-plans, builds and repairs; :func:`cpad.from_timed_paths` executes a MAPF solver's timed plan.
+plans, builds and repairs; :func:`cpad.from_timed_paths` executes a MAPF solver's timed plan;
+:func:`cpad.allocate` (:mod:`cpad.tasks`) gives robots sequences of tasks.
 """
 
 from __future__ import annotations
@@ -37,13 +38,14 @@ __all__ = [
     "VehicleCapabilities", "VehicleState", "VehicleStatus", "check_vehicle", "Transport",
     "InProcessTransport", "MissingDependency", "build", "Coordination", "ObstaclePath",
     "Error", "InputError", "NotFound", "DriverError", "Outcome", "RobotOutcome", "plan_fleet",
-    "from_timed_paths",
+    "from_timed_paths", "allocate",
 ]
 
 # name -> submodule holding it, imported on first use (cpad.planning's own table then loads
 # plan_fleet's and from_timed_paths' modules, with numpy and scipy, only when they are called)
 _LAZY = {"build": "builder", "Coordination": "builder", "Outcome": "outcome",
-         "RobotOutcome": "outcome", "plan_fleet": "planning", "from_timed_paths": "planning"}
+         "RobotOutcome": "outcome", "plan_fleet": "planning", "from_timed_paths": "planning",
+         "allocate": "tasks"}
 
 
 def __getattr__(name: str) -> Any:

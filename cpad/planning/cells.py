@@ -117,11 +117,8 @@ class Cells4(Space):
         i0, i1 = int(self.ids(s)[0]), int(self.ids(g)[0])
         if i0 == i1:
             return Path(np.vstack([s, g])) if not np.allclose(s, g) else None
-        w = np.full(len(self._a), self.step) if extra is None else \
-            self.step * (1.0 + 0.5 * (extra[self._a] + extra[self._b]))
-        G = self._T.copy()
-        G.data = np.concatenate([w, w])[self._perm]
-        dist, pred = dijkstra(G, directed=True, indices=i0, return_predecessors=True)
+        dist, pred = dijkstra(self._graph(extra), directed=True, indices=i0,
+                              return_predecessors=True)
         if not np.isfinite(dist[i1]):
             return None
         cells, u = [], i1
@@ -133,6 +130,21 @@ class Cells4(Space):
         pts = self.map.centres(np.column_stack([ids % self.W, ids // self.W]))
         pts[0], pts[-1] = s, g
         return Path(merge_collinear(pts), name="cells4 path")
+
+    def _graph(self, extra: np.ndarray | None = None):
+        w = np.full(len(self._a), self.step) if extra is None else \
+            self.step * (1.0 + 0.5 * (extra[self._a] + extra[self._b]))
+        G = self._T.copy()
+        G.data = np.concatenate([w, w])[self._perm]
+        return G
+
+    def distances(self, sources: Any) -> np.ndarray:
+        """Path lengths [m] (k, n) from each source cell (flat ids) to every cell; inf where
+        unreachable (one Dijkstra field per source, scipy.sparse.csgraph)."""
+        from scipy.sparse.csgraph import dijkstra
+
+        src = np.asarray(sources, dtype=np.int64).reshape(-1)
+        return dijkstra(self._graph(), directed=True, indices=src).reshape(len(src), self.n)
 
     def planner(self, radius: float) -> "SpacePlanner":
         return SpacePlanner(self, radius)
@@ -181,6 +193,17 @@ class Raster8(Space):
         cost = None if extra is None else CostModel(1.0, self.density(extra))
         res = self.dijkstra.plan(s, g, self.map, cost, time_budget=1e9, raster=self.R)
         return res.path if res.status is PlanStatus.EXACT else None
+
+    def distances(self, sources: Any) -> np.ndarray:
+        """Path lengths [m] (k, n) over the raster's 8-connected graph (no corner cutting) from
+        each source cell (flat ids) to every cell; inf where unreachable."""
+        from scipy.sparse.csgraph import dijkstra
+
+        T, perm, _, _, base = self.R.graph8()
+        G = T.copy()
+        G.data = base[perm]
+        src = np.asarray(sources, dtype=np.int64).reshape(-1)
+        return dijkstra(G, directed=True, indices=src).reshape(len(src), self.n)
 
     def planner(self, radius: float) -> "SpacePlanner":
         return SpacePlanner(self, radius)

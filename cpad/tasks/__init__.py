@@ -1,5 +1,5 @@
 """Tasks for a fleet: the model (:mod:`.model`), survey decomposition (:mod:`.survey`) and
-allocation to robots (:mod:`.allocate`).
+allocation to robots (:mod:`.allocation`).
 
 The model is plain Python and loads at once; survey (shapely, numpy) and allocation (numpy,
 scipy) load on first use.
@@ -17,7 +17,7 @@ __all__ = ["Errand", "Task", "TaskError", "ERRAND_KINDS", "TASK_KINDS", "visit",
            "Allocation", "RobotSlot"]
 
 _LAZY = {"survey": "survey", "plan_survey": "survey", "Sensor": "survey", "SurveyPlan": "survey",
-         "allocate": "allocate", "Allocation": "allocate", "RobotSlot": "allocate"}
+         "allocate": "allocation", "Allocation": "allocation", "RobotSlot": "allocation"}
 
 
 def __getattr__(name: str) -> Any:
