@@ -39,7 +39,7 @@ ERRAND_KINDS = ("visit", "pick", "drop", "view", "charge")
 TASK_KINDS = ("visit", "pick_and_drop", "patrol", "survey")
 _TASK_KEYS = {"id", "errands", "release", "deadline", "priority", "kind", "area", "sensor",
               "robots", "laps", "service"}
-_ERRAND_KEYS = {"point", "service", "kind"}
+_ERRAND_KEYS = {"point", "service", "kind", "heading"}
 
 
 class TaskError(InputError):
@@ -81,8 +81,11 @@ class Errand:
     point: tuple[float, float]  # [m]
     service: float = 0.0  # [s]
     kind: str = "visit"
+    heading: float | None = None  # [rad] where a sensor should face there (survey viewpoints)
 
     def __post_init__(self) -> None:
+        if self.heading is not None:
+            object.__setattr__(self, "heading", _finite(self.heading, "errand heading", None))
         object.__setattr__(self, "point", _point(self.point, "errand point", None))
         object.__setattr__(self, "service", _finite(self.service, "errand service", None, lo=0.0))
         if self.kind not in ERRAND_KINDS:
@@ -90,8 +93,10 @@ class Errand:
                             f"got {self.kind!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"point": [self.point[0], self.point[1]], "service": self.service,
-                "kind": self.kind}
+        d = {"point": [self.point[0], self.point[1]], "service": self.service, "kind": self.kind}
+        if self.heading is not None:
+            d["heading"] = self.heading
+        return d
 
 
 @dataclass(frozen=True)
@@ -202,8 +207,10 @@ def _errand_from(e: Any, i: int, tid: Any, default_kind: str) -> Errand:
         if kind not in ERRAND_KINDS:
             raise TaskError(f"{_where(tid)}: {what}.kind must be one of "
                             f"{', '.join(ERRAND_KINDS)}, got {kind!r}")
+        h = e.get("heading")
         return Errand(_point(e["point"], f"{what}.point", tid),
-                      _finite(e.get("service", 0.0), f"{what}.service", tid, lo=0.0), kind)
+                      _finite(e.get("service", 0.0), f"{what}.service", tid, lo=0.0), kind,
+                      None if h is None else _finite(h, f"{what}.heading", tid))
     return Errand(_point(e, what, tid), 0.0, default_kind)
 
 
@@ -237,7 +244,7 @@ def _from_dict(d: Any, *, map: Any, split: bool) -> list[Task]:
     errands = [_errand_from(e, i, tid, default_kind) for i, e in enumerate(errs)]
     if "service" in d:  # one service time for every errand given as a bare point
         s = _finite(d["service"], "service", tid, lo=0.0)
-        errands = [Errand(e.point, s, e.kind) if not isinstance(errs[i], Mapping) else e
+        errands = [Errand(e.point, s, e.kind, e.heading) if not isinstance(errs[i], Mapping) else e
                    for i, e in enumerate(errands)]
     if kind == "pick_and_drop" and len(errands) != 2:
         raise TaskError(f"{_where(tid)}: a pick_and_drop task has exactly 2 errands (pick, drop),"
