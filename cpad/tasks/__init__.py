@@ -1,4 +1,4 @@
-"""Tasks for a fleet: the model (:mod:`.model`), survey decomposition (:mod:`.survey`) and
+"""Tasks for a fleet: the model (:mod:`.model`), survey decomposition (:mod:`.surveying`) and
 allocation to robots (:mod:`.allocation`).
 
 The model is plain Python and loads at once; survey (shapely, numpy) and allocation (numpy,
@@ -16,7 +16,8 @@ __all__ = ["Errand", "Task", "TaskError", "ERRAND_KINDS", "TASK_KINDS", "visit",
            "patrol", "load_tasks", "survey", "plan_survey", "Sensor", "SurveyPlan", "allocate",
            "Allocation", "RobotSlot"]
 
-_LAZY = {"survey": "survey", "plan_survey": "survey", "Sensor": "survey", "SurveyPlan": "survey",
+_LAZY = {"survey": "surveying", "plan_survey": "surveying", "Sensor": "surveying",
+         "SurveyPlan": "surveying",
          "allocate": "allocation", "Allocation": "allocation", "RobotSlot": "allocation"}
 
 

@@ -157,7 +157,8 @@ def _best_insertion(ev: _Eval, r: int, seq: list[int], j: int, objective: str,
 def regret(ct: CostTable, pool: Sequence[int], objective: str) -> list[list[int]]:
     """Sequential insertion with regret-2: each round every robot bids for every open task;
     the task with the largest gap between its best and second-best bid is inserted where its
-    best bid said. Then :func:`improve`."""
+    best bid said. Then :func:`improve`, from these routes and from :func:`hungarian`'s; the
+    better is kept."""
     ev = _Eval(ct)
     m = len(ct.t0)
     routes: list[list[int]] = [[] for _ in range(m)]
@@ -183,7 +184,12 @@ def regret(ct: CostTable, pool: Sequence[int], objective: str) -> list[list[int]
         tots[r] = ev.route(r, routes[r])[1]
         for j, b in bids.items():
             b[r] = _best_insertion(ev, r, routes[r], j, objective, tots[r])
-    return improve(ct, routes, objective)
+    best = improve(ct, routes, objective)
+    # the local search also starts from the Hungarian rounds' routes (cheap; keeps the better)
+    other = improve(ct, hungarian(ct, [j for s in routes for j in s], objective), objective)
+    keys = [_key(objective, *zip(*[ev.route(r, s) for r, s in enumerate(x)]))
+            for x in (best, other)]
+    return other if _better(keys[1], keys[0]) else best
 
 
 def improve(ct: CostTable, routes: list[list[int]], objective: str, *,

@@ -206,8 +206,8 @@ def allocate(robots: Mapping[RobotId, RobotSlot | Sequence[float]], tasks: Seque
             elif isinstance(c, str) and c in by_id:
                 k = by_id[c]
             else:
-                raise TaskError(f"robot {r!r}: carries {c!r}, which is neither a Task nor the id of "
-                                f"one of the tasks")
+                raise TaskError(f"robot {r!r}: carries {c!r}, which is neither a Task nor the id "
+                                f"of one of the tasks")
             if k in owner:
                 raise TaskError(f"task {tasks[k].id!r} is carried by both {owner[k]!r} and {r!r}")
             owner[k] = r

@@ -4,7 +4,9 @@ A :class:`Task` is an ordered list of :class:`Errand` s (a point and the time sp
 release time (the task is not known, or cannot start, before it), optionally a deadline, and a
 priority. The constructors build the kinds people use: :func:`visit` (points in order),
 :func:`pick_and_drop` (a pick-up, then a drop-off), :func:`patrol` (a loop, ``laps`` times, back to
-its first point) and, in :mod:`cpad.tasks.survey`, ``survey`` (an area decomposed into viewpoints).
+its first point) and, in :mod:`cpad.tasks.surveying`, ``survey`` (an area decomposed into
+viewpoints). (The modules are ``surveying`` and ``allocation`` so that ``cpad.tasks.survey`` and
+``cpad.tasks.allocate`` stay the functions once the modules are loaded.)
 
 ``Task.to_dict`` / ``Task.from_dict`` are the scenario's ``[[tasks]]`` format::
 
@@ -261,7 +263,7 @@ def _from_dict(d: Any, *, map: Any, split: bool) -> list[Task]:
 
 def _survey_from_dict(d: Mapping[str, Any], tid: str, common: dict, *, map: Any,
                       split: bool) -> list[Task]:
-    from .survey import Sensor, plan_survey
+    from .surveying import Sensor, plan_survey
 
     s = d.get("sensor")
     if not isinstance(s, Mapping) or "range" not in s:

@@ -25,7 +25,7 @@ import numpy as np
 
 from .model import Errand, Task, TaskError
 
-__all__ = ["Sensor", "SurveyPlan", "plan_survey", "survey", "visible"]
+__all__ = ["Sensor", "SurveyPlan", "plan_survey", "survey"]
 
 _MAX_SAMPLES = 40_000  # free samples of one area (bounds memory and time; coarser beyond)
 
@@ -191,16 +191,19 @@ class _Grid:
         return ok.all(axis=1)
 
 
-def visible(viewpoint: Sequence[float], heading: float | None, points: np.ndarray,
+def _visible(viewpoint: Sequence[float], heading: float | None, points: np.ndarray,
             sensor: Sensor, grid: _Grid) -> np.ndarray:
-    """(N,) bool: which ``points`` a sensor at ``viewpoint`` facing ``heading`` sees."""
+    """(N,) bool: which sample ``points`` (cell centres of ``grid``) a sensor at ``viewpoint``
+    facing ``heading`` sees: the whole cell within range and inside the field of view (so the
+    share of samples seen does not overstate the share of the area), a clear line of sight."""
     v = np.asarray(viewpoint, dtype=float)
     d = points - v
     dist = np.hypot(d[:, 0], d[:, 1])
-    ok = dist <= sensor.range
+    ok = dist <= sensor.range - grid.h * math.sqrt(0.5)
     if not sensor.all_round and heading is not None:
         ang = np.abs((np.arctan2(d[:, 1], d[:, 0]) - heading + math.pi) % math.tau - math.pi)
-        ok &= (ang <= sensor.fov / 2 + 1e-12) | (dist < 1e-12)
+        half = grid.h * math.sqrt(0.5)  # the whole cell inside the field of view
+        ok &= ang + np.arctan2(half, np.maximum(dist, 1e-12)) <= sensor.fov / 2 + 1e-12
     idx = np.flatnonzero(ok)
     ok[idx] = grid.clear(np.repeat(v[None], len(idx), axis=0), points[idx])
     return ok
@@ -249,8 +252,8 @@ def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float
 
     ``resolution`` [m] is the sample step and the step lines of sight are checked at (default
     ``sensor.range / 5``, no finer than the map's own step; an obstacle thinner than it may be
-    seen through); viewpoints are where a disc of ``radius`` [m] is free; ``start`` [m] where the tour
-    should begin (near). Raises :class:`TaskError` when the area has no free cell.
+    seen through); viewpoints are where a disc of ``radius`` [m] is free; ``start`` [m] where
+    the tour should begin (near). Raises :class:`TaskError` when the area has no free cell.
     """
     import shapely
     from scipy.sparse import csr_matrix
@@ -288,10 +291,10 @@ def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float
     tree = cKDTree(samples)
     rows, cols, views = [], [], []
     for c in cand:
-        near = np.array(tree.query_ball_point(c, sensor.range), dtype=np.int64)
+        near = np.array(tree.query_ball_point(c, sensor.range), dtype=np.int64)  # superset
         for hd in heads:
             if len(near):
-                seen = visible(c, None if sensor.all_round else float(hd), samples[near],
+                seen = _visible(c, None if sensor.all_round else float(hd), samples[near],
                                sensor, grid)
                 idx = near[seen]
             else:
