@@ -108,6 +108,8 @@ def test_bad_areas():
         plan_survey([(0, 0), (1, 1), (0, 1), (1, 0)], Sensor(2.0))  # self-crossing
     with pytest.raises(TaskError, match="3 finite corners"):
         plan_survey([(0, 0), (1, 1)], Sensor(2.0))
+    with pytest.raises(TaskError, match="too large for a 1 m sensor"):
+        plan_survey([(0, 0), (1e6, 0), (1e6, 1e6)], Sensor(1.0))
     with pytest.raises(TaskError, match="range"):
         Sensor(0.0)
     with pytest.raises(TaskError, match="fov"):

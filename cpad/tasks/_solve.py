@@ -29,6 +29,7 @@ class _Eval:
     def __init__(self, ct: CostTable) -> None:
         self.S, self.C, self.W = ct.S.tolist(), ct.C.tolist(), ct.W.tolist()
         self.D, self.rel, self.t0 = ct.D.tolist(), ct.release.tolist(), ct.t0.tolist()
+        self.count = 0  # route evaluations made (the local search's budget)
 
     def tail(self, r: int, t: float, prev: int, seq: Sequence[int]) -> tuple[float, float]:
         """Finish time and sum of finishes of ``seq`` from time ``t`` after task ``prev``."""
@@ -44,6 +45,7 @@ class _Eval:
         return t, tot
 
     def route(self, r: int, seq: Sequence[int]) -> tuple[float, float]:
+        self.count += 1
         return self.tail(r, self.t0[r], -1, seq)
 
 
@@ -163,40 +165,53 @@ def regret(ct: CostTable, pool: Sequence[int], objective: str) -> list[list[int]
     m = len(ct.t0)
     routes: list[list[int]] = [[] for _ in range(m)]
     tots = [0.0] * m
-    bids = {j: [_best_insertion(ev, r, routes[r], j, objective, 0.0) for r in range(m)]
-            for j in pool}
-    while bids:
-        pick, pick_key = None, None
-        for j, bj in bids.items():
-            costs = sorted(b[0] for b in bj)
-            b1 = costs[0]
-            if not math.isfinite(b1):
-                continue
-            b2 = costs[1] if m > 1 else math.inf
-            key = (-(b2 - b1) if math.isfinite(b2) else -math.inf, b1, j)
-            if pick_key is None or key < pick_key:
-                pick, pick_key = j, key
-        if pick is None:
+    open_ = list(pool)
+    N = len(open_)
+    cost = np.full((N, m), math.inf)  # cost[k, r]: robot r's bid for task open_[k]
+    where = np.zeros((N, m), dtype=np.int64)
+    for k, j in enumerate(open_):
+        for r in range(m):
+            cost[k, r], where[k, r] = _best_insertion(ev, r, routes[r], j, objective, 0.0)
+    alive = np.ones(N, dtype=bool)
+    for _ in range(N):
+        c = np.where(alive[:, None], cost, math.inf)
+        if m > 1:
+            two = np.partition(c, 1, axis=1)[:, :2]
+        else:
+            two = np.column_stack([c[:, 0], np.full(N, math.inf)])
+        b1, b2 = two[:, 0], two[:, 1]
+        ok = alive & np.isfinite(b1)
+        if not ok.any():
             break  # nobody can do what is left (the caller reports it)
-        bj = bids.pop(pick)
-        r = min(range(m), key=lambda q: (bj[q][0], q))
-        routes[r].insert(bj[r][1], pick)
+        # largest regret first (a task only one robot can do: infinite regret), then the
+        # cheapest best bid, then the task's order
+        with np.errstate(invalid="ignore"):
+            reg = np.where(np.isfinite(b2), b2 - b1, math.inf)
+        cand = np.flatnonzero(ok)
+        order = np.lexsort((cand, b1[cand], -reg[cand]))
+        k = int(cand[order[0]])
+        r = int(np.argmin(cost[k]))
+        j = open_[k]
+        alive[k] = False
+        routes[r].insert(int(where[k, r]), j)
         tots[r] = ev.route(r, routes[r])[1]
-        for j, b in bids.items():
-            b[r] = _best_insertion(ev, r, routes[r], j, objective, tots[r])
+        for q in np.flatnonzero(alive).tolist():
+            cost[q, r], where[q, r] = _best_insertion(ev, r, routes[r], open_[q], objective,
+                                                      tots[r])
     best = improve(ct, routes, objective)
     # the local search also starts from the Hungarian rounds' routes (cheap; keeps the better)
-    other = improve(ct, hungarian(ct, [j for s in routes for j in s], objective), objective)
+    other = improve(ct, hungarian(ct, pool, objective), objective)
     keys = [_key(objective, *zip(*[ev.route(r, s) for r, s in enumerate(x)]))
             for x in (best, other)]
     return other if _better(keys[1], keys[0]) else best
 
 
 def improve(ct: CostTable, routes: list[list[int]], objective: str, *,
-            max_moves: int = 2000) -> list[list[int]]:
+            max_moves: int = 2000, max_evaluations: int = 300_000) -> list[list[int]]:
     """Local search: relocate one task to any position of any route, or swap two tasks of
     different routes, whenever the objective (then its tie-break) improves; first improvement,
-    until none is left or ``max_moves`` moves are made."""
+    until none is left, ``max_moves`` moves are made or ``max_evaluations`` route evaluations
+    are spent (a deterministic budget: large fleets stop early rather than late)."""
     ev = _Eval(ct)
     m = len(routes)
     routes = [list(s) for s in routes]
@@ -204,7 +219,7 @@ def improve(ct: CostTable, routes: list[list[int]], objective: str, *,
     for r in range(m):
         fin[r], tot[r] = ev.route(r, routes[r])
     for _ in range(max_moves):
-        if not _one_move(ev, routes, fin, tot, objective):
+        if ev.count > max_evaluations or not _one_move(ev, routes, fin, tot, objective):
             break
     return routes
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Hashable, Mapping, Sequence
+from typing import Any, Hashable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -46,6 +46,7 @@ __all__ = ["RobotSlot", "Allocation", "allocate", "METHODS", "OBJECTIVES"]
 RobotId = Hashable
 METHODS = ("regret", "hungarian", "greedy", "milp")
 OBJECTIVES = ("makespan", "sum")
+MILP_MAX_TASKS = 60  # the program has tasks^2 binaries; beyond this use the heuristics
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,9 @@ class Allocation:
         ``"milp"`` only: HiGHS proved optimality (False: stopped by its time limit).
     cpu : float
         [s] process time of the call, cost fields included.
+    late : dict task id -> float
+        [s] how long after its deadline each late task finishes (deadlines are reported, not
+        optimised).
     """
 
     sequences: dict[RobotId, list[str]]
@@ -96,6 +100,7 @@ class Allocation:
     objective: str = "makespan"
     optimal: bool | None = None
     cpu: float = 0.0
+    late: dict[str, float] = field(default_factory=dict)
 
 
 def _slot(who: Any, v: Any) -> RobotSlot:
@@ -161,7 +166,8 @@ def allocate(robots: Mapping[RobotId, RobotSlot | Sequence[float]], tasks: Seque
     time_limit : float
         [s] HiGHS's limit (``"milp"``); ``Allocation.optimal`` says whether it proved the optimum.
 
-    Tasks that cannot be done (an errand blocked or off the map, unreachable from the errand
+    A task's ``deadline`` is reported (``Allocation.late``) and its ``priority`` kept for the
+    dispatcher; neither changes the objective. Tasks that cannot be done (an errand blocked or off the map, unreachable from the errand
     before, or reachable by no robot) are listed in ``unassigned`` with the reason; bad input
     (an unknown method, a NaN position, duplicate ids, ...) raises :class:`TaskError`.
     """
@@ -182,7 +188,12 @@ def allocate(robots: Mapping[RobotId, RobotSlot | Sequence[float]], tasks: Seque
                         f"{type(robots).__name__}")
     names = list(robots)
     slots = [_slot(r, robots[r]) for r in names]
+    if isinstance(tasks, (str, bytes, Mapping)) or not isinstance(tasks, Iterable):
+        raise TaskError(f"allocate: tasks must be a sequence of Task, got {type(tasks).__name__}")
     tasks = list(tasks)
+    if method == "milp" and len(tasks) > MILP_MAX_TASKS:
+        raise TaskError(f"allocate: method 'milp' is for small instances (at most "
+                        f"{MILP_MAX_TASKS} tasks), got {len(tasks)}")
     by_id: dict[str, int] = {}
     for k, t in enumerate(tasks):
         if not isinstance(t, Task):
@@ -309,5 +320,9 @@ def _result(ct, names, tasks, carried, routes, unassigned, method, objective, op
         for k, a, b in zip(seq, st, fi):
             start[tasks[k].id], finish[tasks[k].id] = a, b
             assigned[tasks[k].id] = who
+    by_id = {t.id: t for t in tasks}
+    late = {i: f - by_id[i].deadline for i, f in finish.items()
+            if by_id[i].deadline is not None and f > by_id[i].deadline}
     return Allocation(seqs, max(finish.values(), default=0.0), float(sum(finish.values())),
-                      unassigned, costs, start, finish, assigned, method, objective, optimal, cpu)
+                      unassigned, costs, start, finish, assigned, method, objective, optimal, cpu,
+                      late)

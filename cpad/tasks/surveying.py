@@ -184,11 +184,16 @@ class _Grid:
         L = np.hypot(*(b - a).T)
         n = max(2, int(math.ceil(L.max() / (0.5 * self.h))) + 1)
         t = np.linspace(0.0, 1.0, n)
-        pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
-        ids = self.ids(pts)
-        ends = (ids == self.ids(a)[:, None]) | (ids == self.ids(b)[:, None])
-        ok = np.where(ids >= 0, self.free[np.maximum(ids, 0)], False) | ends
-        return ok.all(axis=1)
+        out = np.empty(len(a), dtype=bool)
+        chunk = max(1, 1_000_000 // n)  # points held at once
+        for i in range(0, len(a), chunk):
+            pa, pb = a[i:i + chunk], b[i:i + chunk]
+            pts = pa[:, None, :] + t[None, :, None] * (pb - pa)[:, None, :]
+            ids = self.ids(pts)
+            ends = (ids == self.ids(pa)[:, None]) | (ids == self.ids(pb)[:, None])
+            ok = np.where(ids >= 0, self.free[np.maximum(ids, 0)], False) | ends
+            out[i:i + chunk] = ok.all(axis=1)
+        return out
 
 
 def _visible(viewpoint: Sequence[float], heading: float | None, points: np.ndarray,
@@ -269,6 +274,10 @@ def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float
     if resolution is None and step is not None:
         h = max(h, step)  # no finer than the map itself resolves
     h = max(h, math.sqrt(poly.area / _MAX_SAMPLES))
+    if h * math.sqrt(0.5) >= sensor.range:
+        raise TaskError(f"{where}: the area ({poly.area:.6g} m^2) is too large for a "
+                        f"{sensor.range:g} m sensor: at most {_MAX_SAMPLES} samples, a step of "
+                        f"{h:.3g} m, and a sample cell must fit within the range")
     reach = poly.buffer(0.5 * sensor.range)
     grid = _Grid(reach.buffer(h).bounds, h, map)
     inside = shapely.contains_xy(poly, grid.centres[:, 0], grid.centres[:, 1])
