@@ -149,8 +149,10 @@ def test_carried_tasks_come_first_and_shift_the_start():
 
 
 def test_release_and_service_times_count():
-    a = allocate({"a": (0, 0)}, [visit("t", [(3, 4), (3, 8)], service=[2.0, 1.0], release=9.0)])
+    a = allocate({"a": (0, 0)}, [visit("t", [(3, 4), (3, 8)], service=[2.0, 1.0], release=9.0,
+                                       deadline=15.0)])
     assert a.start["t"] == pytest.approx(9.0) and a.finish["t"] == pytest.approx(9 + 4 + 3)
+    assert a.late == {"t": pytest.approx(1.0)}
 
 
 def test_waiting_price_changes_the_allocation():

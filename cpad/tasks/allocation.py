@@ -38,7 +38,7 @@ from typing import Any, Hashable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._costs import cost_table, price_waiting, route_times
+from ._costs import CostTable, cost_table, price_waiting, route_times
 from .model import Task, TaskError
 
 __all__ = ["RobotSlot", "Allocation", "allocate", "METHODS", "OBJECTIVES"]
@@ -167,9 +167,10 @@ def allocate(robots: Mapping[RobotId, RobotSlot | Sequence[float]], tasks: Seque
         [s] HiGHS's limit (``"milp"``); ``Allocation.optimal`` says whether it proved the optimum.
 
     A task's ``deadline`` is reported (``Allocation.late``) and its ``priority`` kept for the
-    dispatcher; neither changes the objective. Tasks that cannot be done (an errand blocked or off the map, unreachable from the errand
-    before, or reachable by no robot) are listed in ``unassigned`` with the reason; bad input
-    (an unknown method, a NaN position, duplicate ids, ...) raises :class:`TaskError`.
+    dispatcher; neither changes the objective. Tasks that cannot be done (an errand blocked or
+    off the map, unreachable from the errand before, or reachable by no robot) are listed in
+    ``unassigned`` with the reason; bad input (an unknown method, a NaN position, duplicate
+    ids, ...) raises :class:`TaskError`.
     """
     t_cpu = time.process_time()
     if method not in METHODS:
@@ -238,8 +239,6 @@ def allocate(robots: Mapping[RobotId, RobotSlot | Sequence[float]], tasks: Seque
             if k in ct.bad:
                 raise TaskError(f"robot {names[r]!r}: carried task {tasks[k].id!r}: {ct.bad[k]}")
     # fold each robot's carried tasks into where and when it is free
-    from ._costs import CostTable
-
     S_eff, t0_eff = ct.S.copy(), ct.t0.copy()
     for r, seq in enumerate(carried):
         if seq:
