@@ -114,3 +114,24 @@ def test_bad_areas():
         Sensor(0.0)
     with pytest.raises(TaskError, match="fov"):
         Sensor(2.0, fov=7.0)
+
+
+def test_viewpoints_stay_in_the_robots_connected_region():
+    # a closed room inside the area: free inside, seen only from inside, no way in
+    x0, y0, x1, y1, w = 15.0, 4.0, 21.0, 10.0, 0.5
+    ring = [[(x0, y0), (x1, y0), (x1, y0 + w), (x0, y0 + w)],
+            [(x0, y1 - w), (x1, y1 - w), (x1, y1), (x0, y1)],
+            [(x0, y0), (x0 + w, y0), (x0 + w, y1), (x0, y1)],
+            [(x1 - w, y0), (x1, y0), (x1, y1), (x1 - w, y1)]]
+    fs = FreeSpace((-3, -3, 27, 17), ring, resolution=0.25)
+    plan = plan_survey(RECT, Sensor(range=4.0), map=fs, radius=0.3, start=(1, 1))
+    inside = (plan.viewpoints[:, 0] > x0) & (plan.viewpoints[:, 0] < x1) & \
+        (plan.viewpoints[:, 1] > y0) & (plan.viewpoints[:, 1] < y1)
+    assert not inside.any()
+    room = (x1 - x0 - 2 * w) * (y1 - y0 - 2 * w) / (24 * 14 - (x1 - x0) * (y1 - y0) + 25)
+    assert plan.coverage < 1.0 - 0.5 * room  # the room is honestly not covered
+    from cpad.tasks import allocate
+    a = allocate({"r": (1.0, 1.0)}, plan.tasks("s", 1), map=fs, radius=0.3)
+    assert not a.unassigned and a.sequences == {"r": ["s"]}
+    with pytest.raises(TaskError, match="start"):
+        plan_survey(RECT, Sensor(range=4.0), map=fs, radius=0.3, start=(x0 + 0.1, 5))

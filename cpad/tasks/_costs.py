@@ -19,7 +19,7 @@ import numpy as np
 
 from .model import Task, TaskError
 
-__all__ = ["CostTable", "cost_table", "route_times", "price_waiting"]
+__all__ = ["CostTable", "cost_table", "route_times", "price_waiting", "space_for"]
 
 _CHUNK = 64  # distance fields computed at once (bounds memory: chunk x cells floats)
 
@@ -43,7 +43,9 @@ class CostTable:
     bad: dict[int, str] = field(default_factory=dict)  # task index -> why it cannot be done
 
 
-def _space(map: Any, radius: float):
+def space_for(map: Any, radius: float):
+    """The grid paths are priced on for ``map`` and a disc of ``radius`` [m], and the function
+    giving its cells' centres: a Cells4 for grids of cells, else a Raster8."""
     from ..planning.cells import Cells4, Raster8
     from ..planning.maps import as_cell_map
 
@@ -68,7 +70,7 @@ class _Distances:
         self.ok = np.ones(n, dtype=bool)
         if map is None:
             return
-        sp, centres = _space(map, radius)
+        sp, centres = space_for(map, radius)
         cell = np.full(n, -1, dtype=np.int64)
         for k in range(n):
             fid = sp.free_id(points[k], radius)

@@ -249,6 +249,29 @@ def _tour(P: np.ndarray, start: np.ndarray | None) -> np.ndarray:
     return o
 
 
+def _connected(cand: np.ndarray, map: Any, radius: float, start: Sequence[float] | None,
+               where: str) -> np.ndarray:
+    """The candidates a robot can drive between: those in the map's connected free region of
+    ``start``, or without a start the region holding most of them."""
+    from ._costs import space_for
+
+    sp = space_for(map, radius)[0]
+    comp = np.asarray(sp.component)[sp.ids(cand)]
+    ok = np.array([sp.free_id(c, radius) is not None for c in cand], dtype=bool)
+    if start is not None:
+        s = np.asarray(start, dtype=float)[:2]
+        fid = sp.free_id(s, radius)
+        if fid is None:
+            raise TaskError(f"{where}: start {tuple(s.tolist())} is blocked or off the map")
+        target = int(sp.component[fid])
+    else:
+        if not ok.any():
+            return cand[ok]
+        vals, counts = np.unique(comp[ok], return_counts=True)
+        target = int(vals[np.argmax(counts)])
+    return cand[ok & (comp == target)]
+
+
 def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float | None = None,
                 radius: float = 0.0, start: Sequence[float] | None = None,
                 task_id: str | None = None) -> SurveyPlan:
@@ -257,8 +280,9 @@ def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float
 
     ``resolution`` [m] is the sample step and the step lines of sight are checked at (default
     ``sensor.range / 5``, no finer than the map's own step; an obstacle thinner than it may be
-    seen through); viewpoints are where a disc of ``radius`` [m] is free; ``start`` [m] where
-    the tour should begin (near). Raises :class:`TaskError` when the area has no free cell.
+    seen through); viewpoints are where a disc of ``radius`` [m] is free, in one connected free
+    region of the map (``start``'s, else the one holding most candidates), so a robot can
+    drive between them; ``start`` [m] is also where the tour begins (near). Raises :class:`TaskError` when the area has no free cell.
     """
     import shapely
     from scipy.sparse import csr_matrix
@@ -292,6 +316,7 @@ def plan_survey(area: Any, sensor: Sensor, *, map: Any = None, resolution: float
     cand = cand[(ij[:, 0] % stride == 0) & (ij[:, 1] % stride == 0)]
     if map is not None and len(cand):
         cand = cand[np.asarray(map.is_free(cand, radius), dtype=bool).ravel()]
+        cand = _connected(cand, map, radius, start, where)
     if len(cand) == 0:
         raise TaskError(f"{where}: no free place for a viewpoint near the area")
     heads = sensor.heading_choices()
