@@ -201,20 +201,9 @@ def read_document(path: str | os.PathLike, what: str = "file") -> bytes:
     """The bytes of the file ``path``, or an :class:`~cpad.InputError` naming it: no such
     ``what``, over ``cpad.limits.MAX_DOCUMENT_BYTES`` (refused before reading), or it cannot
     be read."""
-    p = pathlib.Path(path)
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such {what}") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
-    if size > limits.MAX_DOCUMENT_BYTES:
-        raise InputError(f"{path}: {size} bytes is over the limit of "
-                         f"{limits.MAX_DOCUMENT_BYTES} (cpad.limits.MAX_DOCUMENT_BYTES)")
-    try:
-        return p.read_bytes()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    from ._files import read_bytes
+
+    return read_bytes(path, "MAX_DOCUMENT_BYTES", what)
 
 
 def read_json_object(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:

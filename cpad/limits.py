@@ -23,6 +23,9 @@ MAX_LIDAR_BEAMS = 16_384          # beams of one simulated range sensor
 MAX_PEOPLE = 10_000               # simulated people in one scenario
 MAX_MESSAGE_BYTES = 1 << 20       # one fleet message (report, decision, observation batch)
 MAX_DOCUMENT_BYTES = 256 << 20    # one JSON document read (a coordination, a layout)
+MAX_CONFIG_BYTES = 16 << 20       # one small input file: a DBC, a vehicle mapping, a map's YAML
+MAX_SECRET_BYTES = 64 << 10       # one password or key file
+MAX_PIPE_WAIT = 10.0              # [s] a named pipe given as a file may stay silent this long
 
 
 def check_finite(value: object, what: str) -> float:

@@ -11,7 +11,6 @@ import pathlib
 import numpy as np
 
 from cpad.errors import InputError
-from cpad.limits import MAX_DATA_FILE_BYTES
 
 __all__ = ["DataFormatError", "read_text", "read_rows", "row_numbers", "fast_rows", "slow_rows"]
 
@@ -28,14 +27,10 @@ class DataFormatError(InputError):
 def read_text(path: pathlib.Path, what: str = "") -> str:
     """The whole file as text: UTF-8, within the size limit, else DataFormatError naming the
     file (and, for a bad byte, its line); ``what`` opens each message ("homography file: ")."""
-    try:
-        size = path.stat().st_size
-        if size > MAX_DATA_FILE_BYTES:
-            raise DataFormatError(path, None, f"{what}{size} bytes is over the limit of "
-                                              f"{MAX_DATA_FILE_BYTES} (cpad.limits.MAX_DATA_FILE_BYTES)")
-        data = path.read_bytes()
-    except OSError as e:
-        raise DataFormatError(path, None, f"{what}cannot read: {e.strerror or e}") from None
+    from cpad._files import read_bytes
+
+    data = read_bytes(path, "MAX_DATA_FILE_BYTES", what.rstrip(": ") or "data file",
+                      error=lambda m: DataFormatError(path, None, m.split(": ", 1)[-1]))
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:

@@ -15,6 +15,7 @@ and 0..100 the occupancy probability in percent.
 
 from __future__ import annotations
 
+import io
 import math
 import pathlib
 import re
@@ -22,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpad import limits
+from cpad._files import read_bytes, read_text
 from cpad.errors import InputError
 
 from .spec import GridSpec
@@ -50,7 +53,7 @@ def read_pgm(path) -> np.ndarray:
     """Read a PGM (binary P5 or ASCII P2, maxval up to 65535) as an (H, W) array scaled to
     0..255 (uint8 for maxval 255)."""
     path = pathlib.Path(path)
-    data = path.read_bytes()
+    data = read_bytes(path, "MAX_DATA_FILE_BYTES", "PGM file", error=MapFileError)
     tokens: list[bytes] = []
     pos = 0
     # Header: magic, width, height, maxval, separated by whitespace with '#' comments.
@@ -69,6 +72,9 @@ def read_pgm(path) -> np.ndarray:
         raise MapFileError(f"{path}: bad PGM header values {tokens[1:4]!r}") from None
     if w <= 0 or h <= 0 or not 0 < maxval < 65536:
         raise MapFileError(f"{path}: bad PGM size {w}x{h} or maxval {maxval}")
+    if w * h > limits.MAX_GRID_CELLS:
+        raise MapFileError(f"{path}: PGM of {w}x{h} pixels is over the limit of "
+                           f"{limits.MAX_GRID_CELLS} cells (cpad.limits.MAX_GRID_CELLS)")
     if magic == b"P5":
         pos += 1  # the single whitespace byte after maxval
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
@@ -90,7 +96,8 @@ def read_pgm(path) -> np.ndarray:
 def _parse_yaml(path: pathlib.Path) -> dict:
     """The flat ``key: value`` YAML that map_server uses (numbers, strings, one flow list)."""
     out: dict = {}
-    for lineno, raw in enumerate(path.read_text().splitlines(), 1):
+    text = read_text(path, "MAX_CONFIG_BYTES", "map YAML file", error=MapFileError)
+    for lineno, raw in enumerate(text.splitlines(), 1):
         line = re.sub(r"(^|\s)#.*$", "", raw).rstrip()  # a comment starts with whitespace + '#'
 
         if not line.strip():
@@ -177,8 +184,20 @@ def read_map(yaml_path) -> StaticMap:
         from cpad._deps import require
 
         Image = require("PIL.Image", "viz")
-        with Image.open(img_path) as im:
-            img = np.asarray(im.convert("L"), dtype=np.uint8)
+        data = read_bytes(img_path, "MAX_DATA_FILE_BYTES", "map image", error=MapFileError)
+        try:
+            im = Image.open(io.BytesIO(data))
+        except (OSError, SyntaxError, ValueError) as e:   # PIL's "cannot identify image file"
+            raise MapFileError(f"{img_path}: not an image Pillow reads: {e}") from None
+        with im:
+            if im.width * im.height > limits.MAX_GRID_CELLS:   # before decoding the pixels
+                raise MapFileError(f"{img_path}: image of {im.width}x{im.height} pixels is over "
+                                   f"the limit of {limits.MAX_GRID_CELLS} cells "
+                                   "(cpad.limits.MAX_GRID_CELLS)")
+            try:
+                img = np.asarray(im.convert("L"), dtype=np.uint8)
+            except (OSError, SyntaxError, ValueError) as e:   # a truncated or corrupt image
+                raise MapFileError(f"{img_path}: corrupt image: {e}") from None
     img = np.flipud(img)  # image row 0 is the top: the map's highest y
     v = img.astype(float)
     if mode == "raw":

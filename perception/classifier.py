@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cpad._deps import require
+from cpad._files import check_readable
 
 __all__ = ["CLASSES", "REJECT", "normalise_silhouette", "shifted", "ImageLabel",
            "SilhouetteClassifier", "SequenceClassifier", "load_chips", "save_chips",
@@ -265,6 +266,7 @@ class SilhouetteClassifier:
     def load(cls, path: str | os.PathLike) -> "SilhouetteClassifier":
         p = os.fspath(path)
         try:
+            check_readable(p, "classifier file", error=ValueError)
             z = np.load(p, allow_pickle=False)
             return cls(z["weights"], z["bias"], z["thresholds"], size=int(z["size"]),
                        max_shift=int(z["max_shift"]),
@@ -360,6 +362,7 @@ def load_chips(path: str | os.PathLike, *, with_split: bool = False):
     ``split``, when ``with_split``; every fifth sequence is validation if the file has none)."""
     p = os.fspath(path)
     try:
+        check_readable(p, "chips file", error=ValueError)
         z = np.load(p, allow_pickle=False)
         chips, labels = z["chips"], z["labels"].astype(str)
         seq = z["sequence"] if "sequence" in z else np.arange(len(labels))

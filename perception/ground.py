@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cpad._files import read_text
+
 __all__ = ["GroundProjection", "load_homography"]
 
 
@@ -23,15 +25,15 @@ def load_homography(path: str | os.PathLike) -> np.ndarray:
     if not os.path.isfile(p):
         raise ValueError(f"homography file not found: {p}")
     rows = []
-    with open(p, encoding="utf-8") as f:
-        for ln, line in enumerate(f, 1):
-            line = line.split("#", 1)[0].strip()
-            if not line:
-                continue
-            try:
-                rows.append([float(v) for v in line.replace(",", " ").split()])
-            except ValueError as e:
-                raise ValueError(f"{p}:{ln}: homography entries must be numbers: {line!r}") from e
+    text = read_text(p, "MAX_CONFIG_BYTES", "homography file", error=ValueError)
+    for ln, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        try:
+            rows.append([float(v) for v in line.replace(",", " ").split()])
+        except ValueError as e:
+            raise ValueError(f"{p}:{ln}: homography entries must be numbers: {line!r}") from e
     H = np.array(rows, dtype=float) if rows else np.zeros((0, 0))
     if H.shape != (3, 3):
         raise ValueError(f"{p}: a homography is 3 rows of 3 numbers, got shape {H.shape}")

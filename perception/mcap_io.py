@@ -23,6 +23,7 @@ import msgspec
 
 from cpad import Observation
 from cpad._deps import require
+from cpad._files import check_readable
 from cpad.errors import InputError
 from cpad.limits import check_range
 
@@ -178,6 +179,8 @@ def read_observations(path: str | os.PathLike) -> Iterator[tuple[float, list[Obs
     from mcap.exceptions import McapError
 
     p = os.fspath(path)
+    if os.path.exists(p):   # a device or a pipe has no end to seek to
+        check_readable(p, "MCAP file", error=LogFormatError)
     try:
         f = open(p, "rb")
     except FileNotFoundError:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from cpad._deps import require
+from cpad._files import check_readable
 from cpad.errors import InputError
 from cpad.types import Observation
 
@@ -104,6 +105,8 @@ def read_recording(path: str | pathlib.Path, *, scans: bool = True) -> Recording
     read_errors = (McapError, OSError, EOFError, MemoryError, ArithmeticError, KeyError,
                    IndexError, TypeError, AttributeError, struct.error, ValueError,
                    *_decompression_errors())
+    if path.exists():   # a device or a pipe has no end to seek to
+        check_readable(path, "cpad recording")
     try:
         with open(path, "rb") as raw:
             size = path.stat().st_size

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 import cpad
 from cpad import Observation
+from cpad import limits
 from motion_structure import _tables
 from motion_structure.datasets import (DataFormatError, Trajectories, load_edinburgh,
                                        load_obsmat, load_pedestrians, load_ucy, load_vsp)
@@ -116,17 +117,18 @@ def test_the_simulators_ucy_walks_one_per_pedestrian(tmp_path, monkeypatch):
 
 
 def test_unreadable_pedestrian_files(tmp_path):
-    raises_data_error(load_ucy, tmp_path / "missing.txt", "", "cannot read")
+    raises_data_error(load_ucy, tmp_path / "missing.txt", "", "no such")
+    raises_data_error(load_ucy, pathlib.Path("/dev/zero"), "", "character device")
     d = tmp_path / "a_dir.txt"
     d.mkdir()
-    raises_data_error(load_ucy, d, "", "cannot read")
-    raises_data_error(load_edinburgh, tmp_path / "tracks.none.txt", "", "cannot read")
+    raises_data_error(load_ucy, d, "", "is a directory")
+    raises_data_error(load_edinburgh, tmp_path / "tracks.none.txt", "", "no such")
 
 
 def test_file_over_the_size_limit_is_refused_before_reading(tmp_path, monkeypatch):
     f = tmp_path / "big.txt"
     f.write_text(UCY_OK)
-    monkeypatch.setattr(_tables, "MAX_DATA_FILE_BYTES", 16)
+    monkeypatch.setattr(limits, "MAX_DATA_FILE_BYTES", 16)
     raises_data_error(load_ucy, f, "", "MAX_DATA_FILE_BYTES")
 
 
@@ -254,7 +256,7 @@ def test_bad_vsp_homography(tmp_path):
     one_line_error(ei.value, "z.vsp:2", "infinity")
     with pytest.raises(DataFormatError) as ei:
         load_vsp(f, homography=tmp_path / "H.txt")
-    one_line_error(ei.value, "H.txt", "cannot read")
+    one_line_error(ei.value, "H.txt", "cannot read homography file")
 
 
 # -- pedestrian files: fuzz -----------------------------------------------------------------

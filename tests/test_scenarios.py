@@ -199,7 +199,7 @@ def test_cli_reports_bad_scenario_with_exit_2(tmp_path, capsys):
 
 
 def test_missing_scenario_file(tmp_path):
-    with pytest.raises(ScenarioError, match="no such scenario file"):
+    with pytest.raises(ScenarioError, match="cannot read scenario file: no such file"):
         load_scenario(tmp_path / "nope.toml")
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from cpad._deps import require
+from cpad._files import read_bytes
 
 from ._dbw_mapping import DbwConfigError, DbwFileNotFound, DbwMapping, ReportRole
 
@@ -34,8 +35,10 @@ def load_dbc(path: str | pathlib.Path):
     if not p.is_file():
         raise DbwFileNotFound(f"DBC file not found: {p}")
     cantools = require("cantools", "can")
+    raw = read_bytes(p, "MAX_CONFIG_BYTES", "DBC file", error=DbwConfigError)
     try:
-        return cantools.database.load_file(str(p), database_format="dbc", strict=True)
+        text = raw.decode("cp1252")   # what cantools assumes for a DBC file
+        return cantools.database.load_string(text, database_format="dbc", strict=True)
     except cantools.database.UnsupportedDatabaseFormatError as e:
         raise DbwConfigError(f"{p}: cantools cannot load this DBC: {e}") from None
     except (cantools.database.Error, UnicodeDecodeError, ValueError, KeyError) as e:

@@ -51,6 +51,7 @@ from typing import Annotated, Any, Mapping, Union, get_args, get_origin, get_typ
 import msgspec
 
 from cpad._deps import require
+from cpad._files import read_text
 from cpad.errors import InputError
 
 __all__ = [
@@ -420,8 +421,9 @@ def load_mapping(path: str | pathlib.Path | None = None) -> DbwMapping:
     if not p.is_file():
         raise DbwFileNotFound(f"drive-by-wire mapping not found: {p}")
     source = str(p)
+    text = read_text(p, "MAX_CONFIG_BYTES", "drive-by-wire mapping", error=DbwConfigError)
     try:
-        raw = _toml().loads(p.read_text(encoding="utf-8"))
+        raw = _toml().loads(text)
     except (UnicodeDecodeError, ValueError) as e:  # tomllib.TOMLDecodeError is a ValueError
         raise DbwConfigError(f"{source}: not valid TOML: {e}") from None
 

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import limits
+from .._files import read_bytes
 from ..errors import InputError
 
 __all__ = ["MapfFormatError", "GridMap", "ScenarioAgent", "load_map", "load_scenario",
@@ -83,6 +85,22 @@ class ScenarioAgent:
     line: int              # 1-based line number in the file
 
 
+def _lines(path: pathlib.Path, what: str) -> list[str]:
+    """The file's lines: UTF-8 text within ``cpad.limits.MAX_DATA_FILE_BYTES``, read by cpad's
+    bounded reader, else a MapfFormatError naming the file (and the line of a binary byte)."""
+    raw = read_bytes(path, "MAX_DATA_FILE_BYTES", what, error=MapfFormatError)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise MapfFormatError(f"{path}: line {line}: not a text {what} (byte "
+                              f"{raw[e.start]:#04x} at offset {e.start})") from None
+    if "\x00" in text:
+        line = text.count("\n", 0, text.index("\x00")) + 1
+        raise MapfFormatError(f"{path}: line {line}: not a text {what} (a NUL byte)")
+    return text.splitlines()
+
+
 def _header(lines: list[str], k: int, key: str, path: pathlib.Path) -> str:
     if k >= len(lines):
         raise MapfFormatError(f"{path}: line {k + 1}: expected '{key} ...', file ends")
@@ -113,13 +131,16 @@ def load_map(path: str | pathlib.Path) -> GridMap:
         terrain character (the message names the file, line and column).
     """
     path = pathlib.Path(path)
-    lines = path.read_text().splitlines()
+    lines = _lines(path, "map file")
     kind = _header(lines, 0, "type", path)
     if kind != "octile":
         raise MapfFormatError(f"{path}: line 1: map type must be 'octile', got {kind!r}")
     h = _positive_int(_header(lines, 1, "height", path), path, 2, "height")
     w = _positive_int(_header(lines, 2, "width", path), path, 3, "width")
     _header(lines, 3, "map", path)
+    if h * w > limits.MAX_GRID_CELLS:   # before the grid is allocated
+        raise MapfFormatError(f"{path}: line 3: a map of {w} x {h} cells is over the limit of "
+                              f"{limits.MAX_GRID_CELLS} (cpad.limits.MAX_GRID_CELLS)")
     rows = lines[4:4 + h]
     if len(rows) < h:
         raise MapfFormatError(f"{path}: height {h} but only {len(rows)} map rows")
@@ -151,7 +172,7 @@ def load_scenario(path: str | pathlib.Path) -> list[ScenarioAgent]:
         number (the message names the file, line and field).
     """
     path = pathlib.Path(path)
-    lines = path.read_text().splitlines()
+    lines = _lines(path, "scenario file")
     version = _header(lines, 0, "version", path)
     if version not in ("1", "1.0"):
         raise MapfFormatError(f"{path}: line 1: unsupported scenario version {version!r}")

@@ -205,7 +205,9 @@ def _connect(a: argparse.Namespace, *, user: str | None = None, password_file: s
     password_file = password_file or a.password_file
     password = None
     if password_file:
-        password = pathlib.Path(password_file).read_text().strip()
+        from cpad._files import read_text
+
+        password = read_text(password_file, "MAX_SECRET_BYTES", "password file").strip()
     try:
         tls = {"root_ca_certificate": a.tls_ca} if a.tls_ca else None
         tr: Any = ZenohTransport(zenoh_config(mode="client", connect=a.connect, user=user,

@@ -67,7 +67,6 @@ from typing import Any, Mapping
 
 import msgspec
 
-from cpad.limits import MAX_SCENARIO_BYTES
 
 from .checks import to_scenario
 from .errors import ScenarioError, fail, from_validation
@@ -83,32 +82,18 @@ else:  # Python 3.10: the same parser as the tomli package (a dependency there)
     import tomli as tomllib
 
 
-def read_text(path: pathlib.Path, what: str, limit: int) -> str:
-    """A UTF-8 text file, or a :class:`ScenarioError` naming it (and the line of a bad byte)."""
-    try:
-        size = path.stat().st_size
-        if size > limit:
-            raise ScenarioError(f"{path}: {what} of {size} bytes, over the limit of {limit} "
-                                "(cpad.limits)")
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such {what}") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{path}: is a directory, not a {what}") from None
-    except OSError as e:
-        raise ScenarioError(f"{path}: cannot read: {e.strerror or e}") from None
-    try:
-        return raw.decode("utf-8-sig")   # a byte-order mark (Windows editors) is dropped
-    except UnicodeDecodeError as e:
-        line = raw.count(b"\n", 0, e.start) + 1
-        raise ScenarioError(f"{path}:{line}: not UTF-8 text (byte {raw[e.start]:#04x} at offset "
-                            f"{e.start})") from None
+def read_text(path: pathlib.Path, what: str, limit: int | str) -> str:
+    """A UTF-8 text file within ``limit`` (bytes, or a cpad.limits name), or a
+    :class:`ScenarioError` naming it (and the line of a bad byte): cpad's bounded reader."""
+    from cpad._files import read_text as bounded
+
+    return bounded(path, limit, what, error=ScenarioError)
 
 
 def load_scenario(path: str | pathlib.Path) -> Scenario:
     """Read and validate a scenario file."""
     p = pathlib.Path(path)
-    text = read_text(p, "scenario file", MAX_SCENARIO_BYTES)
+    text = read_text(p, "scenario file", "MAX_SCENARIO_BYTES")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -31,8 +31,9 @@ import time
 from dataclasses import dataclass
 
 import can
-import cantools
 import numpy as np
+
+from vehicles._dbw_codec import load_dbc
 
 
 @dataclass
@@ -66,7 +67,7 @@ class DbwEcu:
                  report_rate: float = 30.0, physics_rate: float = 200.0,
                  params: EcuParams | None = None, speed_noise: float = 0.0,
                  rng: np.random.Generator | None = None, user_timeout: float = 0.25):
-        self.db = cantools.database.load_file(str(dbc))
+        self.db = load_dbc(dbc)
         self.p = params or EcuParams()
         self.report_dt = 1.0 / report_rate
         self.physics_dt = 1.0 / physics_rate
