@@ -274,6 +274,9 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
             raise _bad(f"{w}.radius must be a positive finite number [m], got {v.radius!r}")
         footprints[r] = Footprint(v.radius)
         speeds[r] = _finite(v.speed, f"{w}.speed", positive=True)
+        if speeds[r] > limits.MAX_SPEED:
+            raise _bad(f"{w}.speed = {v.speed!r} is over the limit of {limits.MAX_SPEED:g} m/s "
+                       "(cpad.limits.MAX_SPEED)")
         stops[r] = _finite(v.stopping_distance, f"{w}.stopping_distance", 0.0)
     obstacles = {}
     for o, v in doc.obstacles.items():

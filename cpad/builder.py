@@ -82,6 +82,7 @@ def _normalise_paths(paths: Mapping[RobotId, Any]) -> dict[RobotId, Path]:
     if not isinstance(paths, Mapping) or not paths:
         raise InputError("paths must be a non-empty mapping from robot id to a path")
     check_count(len(paths), limits.MAX_ROBOTS, "paths: robots")
+    limits.check_robot_ids(paths, "paths")
     out = {r: p if isinstance(p, Path) else Path(p, name=f"paths[{r!r}]") for r, p in paths.items()}
     check_count(sum(len(p) for p in out.values()), limits.MAX_TOTAL_WAYPOINTS, "paths: waypoints in all")
     return out
@@ -169,8 +170,9 @@ def build(
         given_hard=tuple(hard), _user_priorities=priorities, follow=follow,
         follow_gap=follow_gap, plan_order=check_flag(plan_order, "plan_order"))
     for r, v in coord.speeds.items():
-        if v <= 0:
-            raise InputError(f"speeds[{r!r}] must be positive, got {v}")
+        if not 0 < v <= limits.MAX_SPEED:
+            raise InputError(f"speeds[{r!r}] must be positive and at most {limits.MAX_SPEED:g} "
+                             f"m/s (cpad.limits.MAX_SPEED), got {v}")
     O.check_convoy_names(coord.convoys, P)
 
     idx = coord.segment_index = make_index(coord)

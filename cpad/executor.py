@@ -255,7 +255,9 @@ class Executor:
 
     def run(self, t_max: float | None = None) -> RunResult:
         t_max = self.bound() * 1.5 if t_max is None else check_range(t_max, "t_max", 0.0)
-        check_count(int(t_max / self.dt), MAX_SIM_STEPS, f"steps of t_max={t_max:g} s at dt={self.dt:g} s")
+        steps = t_max / self.dt
+        check_count(int(steps) if math.isfinite(steps) else MAX_SIM_STEPS + 1, MAX_SIM_STEPS,
+                    f"steps of t_max={t_max:g} s at dt={self.dt:g} s")
         arb, dt = self.arbiter, self.dt
         started: set = set()
         failed: set = set()

@@ -9,12 +9,14 @@ fleets: raise them here, in one place, if a real use needs more.
 from __future__ import annotations
 
 import math
+from typing import Iterable
 
 from .errors import InputError
 
 MAX_ROBOTS = 1000                 # robots (and obstacle paths) in one coordination
 MAX_WAYPOINTS = 1_000_000         # waypoints in one path
 MAX_TOTAL_WAYPOINTS = 2_000_000   # waypoints over all paths of one coordination
+MAX_TIMED_STEPS = 10_000_000      # robots x steps of one timed (MAPF) plan, its longest robot's
 MAX_OBSTACLES = 10_000            # static obstacle polygons in one scenario
 MAX_COORD = 1.0e6                 # [m] |x|, |y| of any point (a 2000 km square)
 MIN_DT = 1.0e-4                   # [s] smallest simulation or control step
@@ -56,6 +58,19 @@ def check_count(n: int, limit: int, what: str) -> int:
         raise InputError(f"{what}: {n} is over the limit of {limit} (cpad.limits)")
     return n
 
+def check_robot_ids(ids: Iterable[object], what: str) -> list:
+    """The robot ids of ``ids``, each a non-empty string, else an :class:`InputError` naming
+    ``what`` and the id. Strings, because a coordination document, a fleet key and a scenario
+    all name robots by text: an id of another type (``1``, ``None``, ``1.5``) could not come
+    back from the document the library writes."""
+    out = list(ids)
+    for r in out:
+        if not isinstance(r, str) or not r:
+            raise InputError(f"{what}: robot id {r!r} ({type(r).__name__}) must be a non-empty "
+                             "string (name robots like 'r0', 'r1', ...)")
+    return out
+
+
 # Scenario files (sim2d.scenario): the file itself, motion limits, and the size of the grids a
 # scenario makes the simulator allocate (its ROS map, the known map and the sensing grid).
 MAX_SCENARIO_BYTES = 64 << 20     # one scenario file (2M waypoints as TOML are about 30 MB)
@@ -85,4 +100,4 @@ MAX_FLEET_PERIOD = 60.0           # [s] largest report / decision period of a fr
 
 #: every limit above, and the checks
 __all__ = sorted(n for n in list(globals()) if n.startswith(("MAX_", "MIN_"))) + [
-    "check_count", "check_finite", "check_range"]
+    "check_count", "check_finite", "check_range", "check_robot_ids"]

@@ -159,3 +159,30 @@ def test_cpad_fleet_missing_and_truncated_files_exit_2(capsys, tmp_path):
     assert main([str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("cpad fleet: ") for line in err)
+
+
+def test_a_report_beyond_the_path_is_refused_and_the_next_tick_runs():
+    """Without a timer, a report is kept for the next decide: one beyond the path's end is
+    refused when it comes (naming the robot and s), never raised out of handle_control."""
+    svc = ArbiterService(crossing())
+    k = FleetKeys()
+    out = decode(svc.handle(k.arbiter("a"), encode("report", **dict(VALID["report"], s=1e6))))
+    assert out["type"] == "refused" and "report from 'a': s" in out["why"], out
+    reply = decode(svc.handle_control(k.control, encode("decide", step=0, t=0.0)))
+    assert reply["type"] != "refused", reply
+
+
+def test_cpad_node_world_with_another_scenarios_robots_names_them(tmp_path):
+    import argparse
+    import threading
+
+    from sim2d.fleet.world_node import WorldNode
+
+    coord = tmp_path / "c.json"
+    coord.write_text(crossing().to_json())
+    a = argparse.Namespace(scenario="examples/four_way.toml", coord=str(coord), seed=0,
+                           robots="a", fleet="cpad", credentials=None)
+    with pytest.raises(cpad.InputError) as e:
+        WorldNode(a, crossing(), threading.Event(), connect=lambda *x, **kw: None)
+    msg = str(e.value)
+    assert "only in the coordination ['a', 'b']" in msg and "c.json" in msg, msg

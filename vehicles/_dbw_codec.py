@@ -32,7 +32,7 @@ def load_dbc(path: str | pathlib.Path):
     vehicles._dbw_mapping.DbwFileNotFound: DBC file not found: missing.dbc
     """
     p = pathlib.Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise DbwFileNotFound(f"DBC file not found: {p}")
     cantools = require("cantools", "can")
     raw = read_bytes(p, "MAX_CONFIG_BYTES", "DBC file", error=DbwConfigError)

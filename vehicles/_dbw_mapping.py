@@ -418,7 +418,7 @@ def load_mapping(path: str | pathlib.Path | None = None) -> DbwMapping:
         Bad TOML, a missing or mistyped key; the message names the file and the key.
     """
     p = mapping_path(path)
-    if not p.is_file():
+    if not p.exists():
         raise DbwFileNotFound(f"drive-by-wire mapping not found: {p}")
     source = str(p)
     text = read_text(p, "MAX_CONFIG_BYTES", "drive-by-wire mapping", error=DbwConfigError)

@@ -47,6 +47,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from ..builder import Coordination
 from ..geometry import Path
+from ..limits import check_range
 from ..runtime import Arbiter, Decision, ObstacleState, RobotMode, RobotReport
 from ..transport import Subscription, Transport
 from ..types import ObstaclePath, RobotId
@@ -236,6 +237,9 @@ class ArbiterService:
             log.info("%s: report on path %s, now %s: not read", robot, msg["path"],
                      self._path[robot])
             return self._decision_reply(robot, msg["seq"], msg["session"])
+        # on its path, as the arbiter will take it (checked now: a tick reads it later)
+        check_range(msg["s"], f"report from {robot!r}: s", -Arbiter.progress_slack,
+                    self.coord.paths[robot].length + Arbiter.progress_slack)
         msg = dict(msg, mode=mode.value)
         if self._clock is not None:
             # Free-running: the robot's clock is not ours; its report is of now.

@@ -54,6 +54,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import Footprint, Path
 from ..types import Problem, RobotId
+from ._args import check_plan_fleet
 from .cells import PARKED_STUB, Cells4, Raster8, Space
 from .maps import as_cell_map
 from .protocol import check_point
@@ -458,6 +459,7 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
     >>> sorted(fp.problems[0].robots)  # a swap in a corridor: no plan can do it
     ['r0', 'r1']
     """
+    check_plan_fleet(starts, goals, seed=seed, time_limit=time_limit)
     from ..builder import DEFAULT_MARGIN, DEFAULT_STOPPING_DISTANCE, build
     from .replan import expected_times, improve
 

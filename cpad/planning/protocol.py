@@ -19,6 +19,7 @@ from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from .. import limits
 from ..errors import InputError
 from ..geometry import Path
 
@@ -87,7 +88,7 @@ def check_point(name: str, p: Any, dims: tuple[int, ...] = (2, 3)) -> np.ndarray
 def check_budget(time_budget: float) -> float:
     if isinstance(time_budget, bool) or not isinstance(time_budget, (int, float)) \
             or not math.isfinite(time_budget) or time_budget <= 0:
-        raise ValueError(f"time_budget must be a positive number of seconds, got {time_budget!r}")
+        raise InputError(f"time_budget must be a positive number of seconds, got {time_budget!r}")
     return float(time_budget)
 
 
@@ -110,9 +111,9 @@ def map_frame(m: Any) -> tuple[tuple[float, float, float, float], float]:
     else:
         raise TypeError(f"map {type(m).__name__} has neither bounds+resolution nor spec")
     if len(b) != 4 or not all(math.isfinite(v) for v in b) or b[2] <= b[0] or b[3] <= b[1]:
-        raise ValueError(f"map bounds must be (xmin, ymin, xmax, ymax) with max > min, got {b}")
+        raise InputError(f"map bounds must be (xmin, ymin, xmax, ymax) with max > min, got {b}")
     if not (math.isfinite(res) and res > 0):
-        raise ValueError(f"map resolution must be positive [m], got {res!r}")
+        raise InputError(f"map resolution must be positive [m], got {res!r}")
     return b, res
 
 
@@ -127,11 +128,11 @@ class Raster:
     def __init__(self, m: Any, radius: float, *, resolution: float | None = None,
                  unknown_is_free: bool | None = None) -> None:
         if not (math.isfinite(radius) and radius >= 0):
-            raise ValueError(f"footprint radius must be a non-negative number [m], got {radius!r}")
+            raise InputError(f"footprint radius must be a non-negative number [m], got {radius!r}")
         bounds, res = map_frame(m)
         if resolution is not None:
             if not (math.isfinite(resolution) and resolution > 0):
-                raise ValueError(f"resolution must be positive [m], got {resolution!r}")
+                raise InputError(f"resolution must be positive [m], got {resolution!r}")
             res = float(resolution)
         self.map = m
         self.radius = float(radius)
@@ -139,8 +140,13 @@ class Raster:
         self.resolution = res
         self.unknown_is_free = unknown_is_free
         x0, y0, x1, y1 = bounds
-        self.width = max(1, int(round((x1 - x0) / res)))
-        self.height = max(1, int(round((y1 - y0) / res)))
+        w, h = max(1.0, round((x1 - x0) / res)), max(1.0, round((y1 - y0) / res))
+        if w * h > limits.MAX_GRID_CELLS:   # refused before anything is allocated
+            raise InputError(f"map of {x1 - x0:g} x {y1 - y0:g} m at resolution {res:g} m is "
+                             f"{w:.0f} x {h:.0f} cells, over the limit of "
+                             f"{limits.MAX_GRID_CELLS} (cpad.limits.MAX_GRID_CELLS); give the "
+                             "map a coarser resolution")
+        self.width, self.height = int(w), int(h)
         xs = x0 + (np.arange(self.width) + 0.5) * res
         ys = y0 + (np.arange(self.height) + 0.5) * res
         gx, gy = np.meshgrid(xs, ys)

@@ -40,7 +40,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .. import limits
 from ..errors import InputError
+from ..limits import check_count
+from ._args import check_solve_on_grid, check_timed_paths
 from ..geometry import Footprint, Path
 from ..types import Convoy, HardPrecedence, ProblemKind, RobotId
 
@@ -116,11 +119,27 @@ def timed_positions(steps: Sequence[Any], nodes: Mapping[Any, Any] | None, robot
     except KeyError as e:
         raise InputError(f"timed path of robot {robot!r}: node {e.args[0]!r} has no position") \
             from None
+    check_count(len(pts), limits.MAX_WAYPOINTS, f"timed path of robot {robot!r}: steps")
     a = np.asarray(pts, dtype=float)
     if a.ndim != 2 or a.shape[1] != 2 or len(a) == 0 or not np.isfinite(a).all():
         raise InputError(f"timed path of robot {robot!r}: expected a non-empty sequence of finite "
                          f"(x, y) [m], got shape {a.shape}")
     return a
+
+
+def _refuse_shared_spots(P: np.ndarray, robots: list) -> None:
+    """An InputError naming the first step at which two robots of ``P`` (robots x steps x 2)
+    are on one spot. Only step 0 and the steps at which some robot moves can add a shared
+    spot, so only those are compared, all in one sort."""
+    n, T = P.shape[:2]
+    ks = np.concatenate([[0], 1 + np.nonzero(np.any(P[:, 1:] != P[:, :-1], axis=(0, 2)))[0]])
+    rows = np.column_stack([np.repeat(ks, n), P[:, ks].transpose(1, 0, 2).reshape(-1, 2)])
+    u, count = np.unique(rows, axis=0, return_counts=True)
+    if (count > 1).any():
+        k, x, y = u[np.argmax(count > 1)]
+        who = [robots[i] for i in np.nonzero(np.all(P[:, int(k)] == (x, y), axis=1))[0]]
+        raise InputError(f"from_timed_paths: robots {who[0]!r} and {who[1]!r} are both at "
+                         f"({x:g}, {y:g}) at step {int(k)}")
 
 
 def _schedule(pts: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,6 +227,7 @@ def from_timed_paths(timed_paths: Mapping[RobotId, Sequence[Any]],
     One step later, ``b`` would enter the crossing while ``a`` is still in it: an "overlap"
     (the runtime keeps the order, ``b`` waits a little longer than the plan says).
     """
+    check_timed_paths(timed_paths, places)
     from ..builder import DEFAULT_MARGIN, DEFAULT_STOPPING_DISTANCE, HardCycleError, build
     from . import _timed_orders as TO, _timed_trails as TT
 
@@ -233,14 +253,12 @@ def from_timed_paths(timed_paths: Mapping[RobotId, Sequence[Any]],
         sched[r] = (s, t)
     # a plan that puts two robots on one spot at one step is not a plan
     T = max(len(x) for x in raw.values())
+    check_count(sum(len(x) for x in raw.values()), limits.MAX_TOTAL_WAYPOINTS,
+                "from_timed_paths: steps over all robots")
+    check_count(T * len(robots), limits.MAX_TIMED_STEPS,
+                f"from_timed_paths: {len(robots)} robots x {T} steps")
     P = np.stack([np.vstack([x, np.repeat(x[-1:], T - len(x), axis=0)]) for x in raw.values()])
-    for k in range(T):
-        _, first_of, count = np.unique(P[:, k], axis=0, return_index=True, return_counts=True)
-        if (count > 1).any():
-            spot = P[first_of[count > 1][0], k]
-            who = [robots[i] for i in np.nonzero(np.all(P[:, k] == spot, axis=1))[0]]
-            raise InputError(f"from_timed_paths: robots {who[0]!r} and {who[1]!r} are both at "
-                             f"({spot[0]:g}, {spot[1]:g}) at step {k}")
+    _refuse_shared_spots(P, robots)
 
     def do_build(**kw):
         return build(paths, footprints, margin=margin, stopping_distance=stopping, speeds=speeds,
@@ -373,6 +391,7 @@ def solve_on_grid(cm: Any, starts: Mapping[RobotId, Any], goals: Mapping[RobotId
     extra ``cpad[mapf]``; its plans may hold rotations). Without a solution within
     ``time_limit`` [s], the result has no coordination and ``extra["solver_solved"] = False``
     (``extra["solver_reason"]`` says why)."""
+    check_solve_on_grid(starts, goals, seed=seed, time_limit=time_limit)
     from .maps import as_cell_map
     from .mapf_check import check
 

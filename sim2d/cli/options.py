@@ -15,7 +15,7 @@ import math
 import pathlib
 from typing import Callable
 
-__all__ = ["integer", "number", "input_file", "output_file", "picture_file", "progress", "ticker"]
+__all__ = ["integer", "seed_option", "number", "input_file", "output_file", "picture_file", "progress", "ticker"]
 
 
 def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
@@ -35,6 +35,14 @@ def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int
 
     parse.__name__ = "integer"  # argparse names the type in some messages
     return parse
+
+
+def seed_option(text: str) -> int:
+    """The one seed option of every subcommand (``cpad run``, ``sweep``, ``fleet``, ``node``):
+    an integer in [0, cpad.limits.MAX_SEED]."""
+    from cpad.limits import MAX_SEED
+
+    return integer(0, MAX_SEED)(text)
 
 
 def number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,

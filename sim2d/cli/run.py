@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from cpad.limits import MAX_SEED
-
-from .options import input_file, integer, output_file, progress, ticker
+from .options import input_file, output_file, progress, seed_option, ticker
 from .output import add_picture_options, print_summary, wants_pictures, write_json, write_pictures
 
 HELP = "run a scenario in the simulator"
@@ -23,7 +21,7 @@ POLICIES = ("cpad", "fixed", "none")
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("run", help=HELP, description=HELP)
     p.add_argument("scenario", type=input_file(text=True), help="scenario TOML")
-    p.add_argument("--seed", type=integer(0, MAX_SEED), help="world seed (default: the file's)")
+    p.add_argument("--seed", type=seed_option, help="world seed (default: the file's)")
     p.add_argument("--policy", choices=POLICIES, help="coordination policy (default: the file's)")
     p.add_argument("--record", type=output_file, help="write an MCAP log (opens in Foxglove)")
     p.add_argument("--json", type=output_file, help="write the outcome as JSON")

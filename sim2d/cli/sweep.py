@@ -10,7 +10,7 @@ import argparse
 from cpad.errors import InputError
 from cpad.limits import MAX_JOBS, MAX_SEED, MAX_SWEEP_SEEDS
 
-from .options import input_file, integer, output_file, picture_file, progress
+from .options import input_file, integer, output_file, picture_file, progress, seed_option
 
 HELP = "run many seeds in parallel and tabulate"
 
@@ -20,7 +20,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("scenario", type=input_file(text=True), help="scenario TOML")
     p.add_argument("--seeds", type=integer(1, MAX_SWEEP_SEEDS), default=8,
                    help="how many seeds (default 8)")
-    p.add_argument("--first-seed", type=integer(0, MAX_SEED), default=0)
+    p.add_argument("--first-seed", type=seed_option, default=0)
     p.add_argument("--jobs", type=integer(1, MAX_JOBS), default=2,
                    help="worker processes (default 2)")
     p.add_argument("--policy", choices=("cpad", "fixed", "none"))

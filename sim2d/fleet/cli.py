@@ -14,6 +14,8 @@ import pathlib
 import sys
 from typing import Any, Sequence
 
+from ..cli.options import seed_option
+
 __all__ = ["add_parser", "run", "main"]
 
 _HELP = "run a scenario as a fleet of processes over Zenoh"
@@ -33,7 +35,7 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--kinematic", action="store_true",
                     help="kinematic vehicles in the vehicle processes instead of the pymunk "
                          "world (compared with cpad.executor.Executor)")
-    ap.add_argument("--seed", type=int, default=None,
+    ap.add_argument("--seed", type=seed_option, default=None,
                     help="world seed (default: the scenario's; 0 with --kinematic)")
     ap.add_argument("--loss", type=float, default=0.0, help="injected message loss (0..1)")
     ap.add_argument("--delay", type=float, default=0.0, help="injected delay, max [s]")

@@ -35,6 +35,8 @@ import sys
 import threading
 from typing import Any, Sequence
 
+from ..cli.options import seed_option
+
 __all__ = ["add_parser", "run", "main"]
 
 _HELP = "run one node of a Zenoh fleet (arbiter, vehicle or watcher)"
@@ -77,7 +79,7 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--loss", type=float, default=0.0)
     ap.add_argument("--delay", type=float, default=0.0)
     ap.add_argument("--duplicate", type=float, default=0.0)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=seed_option, default=0)
     ap.add_argument("--clock-offset", type=float, default=0.0,
                     help="[s] added to this node's clock (tests: clocks that disagree)")
     ap.add_argument("--cut", help="AT,FOR: the link is cut FOR seconds, AT seconds after start "

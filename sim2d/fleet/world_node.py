@@ -60,6 +60,12 @@ class WorldNode:
         from ..scenario import load_scenario
 
         self.scn = load_scenario(a.scenario)
+        scn_ids, coord_ids = {r.id for r in self.scn.robots}, {str(r) for r in coord.paths}
+        if scn_ids != coord_ids:   # the world simulates the scenario's robots on coord's paths
+            raise InputError(f"--coord {a.coord}: its robots are not the scenario's "
+                             f"({a.scenario}): only in the coordination "
+                             f"{sorted(coord_ids - scn_ids)[:10]}, only in the scenario "
+                             f"{sorted(scn_ids - coord_ids)[:10]}")
         self.coord = coord
         self.world = build_world(self.scn, seed=a.seed, paths=coord.paths)
         self.stop, self.result = stop, a.result

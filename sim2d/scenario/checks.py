@@ -361,10 +361,15 @@ def check_geometry(scn: Scenario, file: str) -> None:
         key = f"robots[{i}]"
         if r.waypoints is None:
             continue
-        for j, (x, y) in enumerate(r.waypoints):
+        rad = r.radius   # the world's edge is a wall: the footprint stays inside it (a
+        for j, (x, y) in enumerate(r.waypoints):   # rectangle holds the segments between)
             if not (xmin <= x <= xmax and ymin <= y <= ymax):
                 raise fail(file, f"{key}.waypoints[{j}]", f"lies outside world.bounds "
                            f"{list(scn.bounds)}", [x, y])
+            if not (xmin + rad <= x <= xmax - rad and ymin + rad <= y <= ymax - rad):
+                raise fail(file, f"{key}.waypoints[{j}]", f"the footprint of robot {r.id!r} "
+                           f"(radius {rad:g} m) crosses the edge of world.bounds "
+                           f"{list(scn.bounds)} there", [x, y])
         start = shapely.Point(r.waypoints[0]).buffer(r.radius)
         line = shapely.LineString(_distinct(r.waypoints, file, f"{key}.waypoints"))
         for k in sorted(tree.query(start, predicate="intersects")):

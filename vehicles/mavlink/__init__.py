@@ -64,11 +64,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from .link import MavlinkConnectError, MavlinkError, MavlinkNotReady
+from .link import MavlinkConfigError, MavlinkConnectError, MavlinkError, MavlinkNotReady
 from .numbers import CONSTANTS, FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 
-__all__ = ["MavlinkVehicle", "MavlinkError", "MavlinkConnectError", "MavlinkNotReady", "ROVER_MODES",
-           "FORCE_ARM_MAGIC", "FORCE_DISARM_MAGIC"]
+__all__ = ["MavlinkVehicle", "MavlinkError", "MavlinkConfigError", "MavlinkConnectError",
+           "MavlinkNotReady", "ROVER_MODES", "FORCE_ARM_MAGIC", "FORCE_DISARM_MAGIC"]
 
 
 def __getattr__(name: str) -> Any:

@@ -29,7 +29,8 @@ from .._mavlink_frames import GeoOrigin, PlanarTransform, enu_to_ned
 from .commands import Command, CommandMachine
 from .engagement import Engagement
 from .follower import PathFollower
-from .link import MavlinkConnectError, MavlinkError, MavlinkLink, MavlinkNotReady
+from .link import (MavlinkConfigError, MavlinkConnectError, MavlinkError, MavlinkLink,
+                   MavlinkNotReady)
 from .numbers import numbers
 from .telemetry import Telemetry, finite
 
@@ -49,7 +50,7 @@ def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
           and math.isfinite(value) and (value >= 0 if allow_zero else value > 0))
     if not ok:
         kind = "a non-negative" if allow_zero else "a positive"
-        raise ValueError(f"MavlinkVehicle: {name} must be {kind} finite number, got {value!r}")
+        raise MavlinkConfigError(f"MavlinkVehicle: {name} must be {kind} finite number, got {value!r}")
     return float(value)
 
 
@@ -143,38 +144,41 @@ class MavlinkVehicle:
         dialect: str = "ardupilotmega",
     ):
         if not isinstance(url, str) or not url:
-            raise ValueError(f"MavlinkVehicle: url must be a pymavlink connection string, got {url!r}")
+            raise MavlinkConfigError(f"MavlinkVehicle: url must be a pymavlink connection string, got {url!r}")
         if frame not in ("local", "global"):
-            raise ValueError(f"MavlinkVehicle: frame must be 'local' or 'global', got {frame!r}")
+            raise MavlinkConfigError(f"MavlinkVehicle: frame must be 'local' or 'global', got {frame!r}")
         if hold_style not in ("target", "mode"):
-            raise ValueError(f"MavlinkVehicle: hold_style must be 'target' or 'mode', got {hold_style!r}")
+            raise MavlinkConfigError(f"MavlinkVehicle: hold_style must be 'target' or 'mode', got {hold_style!r}")
         for name, v, lo, hi in (("component_id", component_id, 0, 255),
                                 ("source_system", source_system, 1, 255),
                                 ("source_component", source_component, 0, 255),
                                 ("retries", retries, 0, 100)):
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ValueError(f"MavlinkVehicle: {name} must be an integer in [{lo}, {hi}], got {v!r}")
+                raise MavlinkConfigError(f"MavlinkVehicle: {name} must be an integer in [{lo}, {hi}], got {v!r}")
         if system_id is not None and (isinstance(system_id, bool) or not isinstance(system_id, int)
                                       or not 1 <= system_id <= 255):
-            raise ValueError(f"MavlinkVehicle: system_id must be None or an integer in [1, 255], "
+            raise MavlinkConfigError(f"MavlinkVehicle: system_id must be None or an integer in [1, 255], "
                              f"got {system_id!r}")
         if isinstance(origin, Pose):
             origin = (origin.x, origin.y, origin.yaw)
         try:
             ox, oy, oyaw = (float(c) for c in origin)
         except (TypeError, ValueError):
-            raise ValueError(
+            raise MavlinkConfigError(
                 f"MavlinkVehicle: origin must be a Pose or (x, y, yaw), got {origin!r}") from None
         if not finite(ox, oy, oyaw):
-            raise ValueError(f"MavlinkVehicle: origin must be finite, got {origin!r}")
+            raise MavlinkConfigError(f"MavlinkVehicle: origin must be finite, got {origin!r}")
         self._tf = PlanarTransform(ox, oy, oyaw)
         geo: GeoOrigin | None = None
         if geo_origin is not None:
             try:
                 lat, lon = (float(c) for c in geo_origin)
             except (TypeError, ValueError):
-                raise ValueError(
+                raise MavlinkConfigError(
                     f"MavlinkVehicle: geo_origin must be (lat, lon) [deg], got {geo_origin!r}") from None
+            if not (finite(lat, lon) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise MavlinkConfigError(f"MavlinkVehicle: geo_origin must be a finite (lat, lon) "
+                                         f"in [-90, 90] x [-180, 180] deg, got {geo_origin!r}")
             geo = GeoOrigin(lat, lon)
         self._period = 1.0 / _positive("rate", rate)
         self._report_rate = _positive("report_rate", report_rate)
@@ -546,7 +550,7 @@ class MavlinkVehicle:
         """Do not pass arc length ``s`` [m] of the current path: drive on to ``s`` and stop there;
         stop as soon as possible when ``s`` is None or already passed."""
         if s is not None and not finite(s):
-            raise ValueError(f"hold point must be a finite arc length [m] or None, got {s!r}")
+            raise MavlinkConfigError(f"hold point must be a finite arc length [m] or None, got {s!r}")
         n, f = self._n, self._follower
         with self._cv:
             self._check_open("hold")

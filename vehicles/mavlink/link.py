@@ -14,7 +14,7 @@ import socket
 import time
 from typing import Any, Iterator
 
-from cpad.errors import DriverError
+from cpad.errors import DriverError, InputError
 
 __all__ = ["MavlinkLink", "MavlinkError", "MavlinkConnectError", "MavlinkNotReady"]
 
@@ -27,6 +27,11 @@ MAX_MESSAGES_PER_READ = 500
 
 class MavlinkError(DriverError):
     """Base class of the MAVLink driver's errors."""
+
+
+class MavlinkConfigError(InputError):
+    """An option of the MAVLink driver that it refuses (the message names the option and the
+    value); an :class:`~cpad.InputError`, so also a ValueError."""
 
 
 class MavlinkConnectError(MavlinkError):
