@@ -221,7 +221,8 @@ def test_a_document_speed_beyond_the_limit_is_refused_not_an_overflow():
 @pytest.mark.parametrize("kw, field", [
     ({"connect_timeout": math.nan}, "connect_timeout"),
     ({"origin": (math.nan, 0.0, 0.0)}, "origin"),
-    ({"geo_origin": (95.0, 0.0)}, "geo_origin"),
+    ({"geo_origin": (95.0, 0.0)}, "geo_origin: geo origin latitude"),
+    ({"geo_origin": (0.0, math.nan)}, "longitude"),
     ({"retries": -1}, "retries"),
 ])
 def test_the_mavlink_driver_refuses_bad_options_with_its_input_error(kw, field):

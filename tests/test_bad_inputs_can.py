@@ -129,7 +129,7 @@ def test_missing_and_non_utf8_mapping_files(tmp_path):
         load_mapping(tmp_path / "nope.toml")
     p = tmp_path / "latin1.toml"
     p.write_bytes(b'format = 1\nname = "\xe9"\n')
-    with pytest.raises(DbwConfigError, match=r"latin1.toml: not valid TOML"):
+    with pytest.raises(DbwConfigError, match=r"latin1.toml:2: not UTF-8"):
         load_mapping(p)
 
 
@@ -333,7 +333,7 @@ def _refused_frame(codec):
                                                                 max_size=dlc[fid])))
     remote = st.sampled_from(rpt).map(lambda fid: (fid, False, True, b""))
     too_fast = st.floats(25.0, 300.0).map(lambda v: (
-        sp.frame_id, False, False, sp.encode({"VEHICLE_SPEED": v, "VEHICLE_SPEED_VALID": 1})))
+        sp.frame_id, False, False, sp.encode({"VEHICLE_SPEED": v})))
     too_far = st.floats(13.0, 32.0).map(lambda a: (st_.frame_id, False, False, st_.encode(
         {s.name: 0 for s in st_.signals} | {"OUTPUT_VALUE": a, "ENABLED": 1})))
     return st.one_of(wrong_dlc, unknown, id_format, remote, too_fast, too_far)

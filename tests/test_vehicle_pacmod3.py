@@ -103,6 +103,57 @@ def test_every_frame_advances_the_counter_and_carries_its_complement():
     assert seen == [i % 16 for i in range(20)]              # wraps modulo 2**4
 
 
+def test_speed_validity_by_the_dbc_value_table_of_vehicle_speed():
+    """DBC 14.1: VEHICLE_SPEED_RPT is 2 bytes of VEHICLE_SPEED alone; its value table marks
+    32766 ERROR, 32767 NOT_AVAIL and 32763-32765 RESERVED. The mapping names them; the codec
+    takes the raw numbers from the DBC, so such a frame is an invalid speed, not 327 m/s."""
+    codec = DbwCodec(load_dbc(DBC), load_mapping("pacmod3"), DBC.name)
+    m = codec.db.get_message_by_name("VEHICLE_SPEED_RPT")
+    assert m.length == 2 and [s.name for s in m.signals] == ["VEHICLE_SPEED"]
+    assert codec.decode(m.frame_id, False, m.encode({"VEHICLE_SPEED": -1.25})).values == {
+        "speed": pytest.approx(-1.25)}
+    for raw in (32763, 32764, 32765, 32766, 32767):
+        res = codec.decode(m.frame_id, False, raw.to_bytes(2, "big"))
+        assert res.values == {} and res.invalid == ("speed",), (raw, res)
+    assert codec.decode(m.frame_id, False, (32762).to_bytes(2, "big")) == "signal out of range"
+
+
+@pytest.mark.parametrize("edit, key, words", [
+    ('invalid_values = ["ERROR", "NOT_AVAIL", "RESERVED"]',
+     'invalid_values = ["ERROR", "NOT_AVAILABLE"]', ["'NOT_AVAILABLE' is not a value",
+                                                      "NOT_AVAIL"]),
+    ('invalid_values = ["ERROR", "NOT_AVAIL", "RESERVED"]', 'invalid_values = ["ERROR", "ERROR"]',
+     ["names a value twice"]),
+])
+def test_invalid_values_the_dbc_does_not_define_name_the_key(tmp_path, edit, key, words):
+    text = (pathlib.Path(vehicles.__file__).parent / "pacmod3.toml").read_text()
+    assert edit in text
+    p = tmp_path / "m.toml"
+    p.write_text(text.replace(edit, key))
+    with pytest.raises(DbwConfigError) as ei:
+        DbwCodec(load_dbc(DBC), load_mapping(p), DBC.name)
+    msg = str(ei.value)
+    assert "m.toml: reports.speed.invalid_values" in msg, msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_the_emulator_says_not_avail_until_the_vehicle_has_a_speed(channel):
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    e = Pacmod3Ecu(channel, DBC, speed_unavailable=2)
+    try:
+        m = e.db.get_message_by_name("VEHICLE_SPEED_RPT")
+        got, end = [], time.monotonic() + 5.0
+        while len(got) < 3 and time.monotonic() < end:
+            f = bus.recv(0.5)
+            if f is not None and f.arbitration_id == m.frame_id:
+                got.append(str(m.decode(f.data)["VEHICLE_SPEED"]))
+        assert got == ["NOT_AVAIL", "NOT_AVAIL", "0.0"], got
+    finally:
+        e.stop()
+        bus.shutdown()
+
+
 # ----------------------------------------------------------------------------------------
 # on the bus
 # ----------------------------------------------------------------------------------------

@@ -116,6 +116,7 @@ class DbwCodec:
             self._signal(m, rp.signal, f"reports.{role}.signal")
             if rp.valid_signal:
                 self._signal(m, rp.valid_signal, f"reports.{role}.valid_signal")
+        self._invalid_raw = self._invalid_values(mapping)
         for i, f in enumerate(mapping.faults):
             m = self._message(f.message, f"faults[{i}].message")
             self._signal(m, f.signal, f"faults[{i}].signal")
@@ -171,8 +172,38 @@ class DbwCodec:
         for m, roles, faults in self._rx.values():
             for rp in roles:
                 s = m.get_signal_by_name(rp.signal)
-                if s.choices:
+                # a value table that only marks unusable readings of a number (invalid_values)
+                # does not make the signal an enumeration
+                if s.choices and (m.name, s.name) not in self._invalid_raw:
                     self._enum_ok[(m.name, s.name)] = {int(k) for k in s.choices}
+
+    def _invalid_values(self, mapping: DbwMapping) -> dict[tuple[str, str], frozenset[int]]:
+        """(message, signal) -> the raw values its role's ``invalid_values`` name, from the
+        signal's DBC value table (every raw value of a name: PACMod 3 has three RESERVED)."""
+        out: dict[tuple[str, str], frozenset[int]] = {}
+        for role, rp in mapping.reports.items():
+            if not rp.invalid_values:
+                continue
+            key = f"reports.{role}.invalid_values"
+            sd = self._by_name[rp.message].get_signal_by_name(rp.signal)
+            table: dict[str, set[int]] = {}
+            for raw, name in (sd.choices or {}).items():
+                table.setdefault(str(name), set()).add(int(raw))
+            if not table or sd.scale == 0:
+                raise DbwConfigError(f"{mapping.source}: {key}: signal {rp.signal} of "
+                                     f"{rp.message} has no value table (or a zero scale) in "
+                                     f"{self._dbc}")
+            raws: set[int] = set()
+            for name in rp.invalid_values:
+                if name not in table:
+                    hint = difflib.get_close_matches(name, list(table), n=3)
+                    raise DbwConfigError(
+                        f"{mapping.source}: {key}: {name!r} is not a value of {rp.message}."
+                        f"{rp.signal} in {self._dbc} (its values: "
+                        f"{', '.join(hint or sorted(table)[:8])})")
+                raws |= table[name]
+            out[(rp.message, rp.signal)] = frozenset(raws)
+        return out
 
     # -- checks --------------------------------------------------------------------------
     def _message(self, name: str, key: str):
@@ -277,8 +308,9 @@ class DbwCodec:
            ``[minimum, maximum]`` or the role's ``range``, or is an enumerated value the DBC
            does not define.
 
-        A role whose ``valid_signal`` reads 0 is left out of ``values`` and listed in
-        ``invalid`` (the rest of the frame is used).
+        A role whose ``valid_signal`` reads 0, or whose signal reads one of its
+        ``invalid_values`` (a DBC value-table entry such as PACMod 3's ``NOT_AVAIL``), is left
+        out of ``values`` and listed in ``invalid`` (the rest of the frame is used).
         """
         entry = self._rx.get(frame_id)
         if entry is None:
@@ -296,6 +328,7 @@ class DbwCodec:
             return DropReason.UNDECODABLE
         sigs = {rp.signal for rp in roles} | {self.mapping.faults[i].signal for i in faults}
         num: dict[str, float] = {}
+        unusable: set[str] = set()     # signals reading one of their invalid_values
         for s in sigs:
             v = raw.get(s)
             sd = m.get_signal_by_name(s)
@@ -308,6 +341,10 @@ class DbwCodec:
             if not math.isfinite(v):
                 return DropReason.OUT_OF_RANGE
             num[s] = v
+            marks = self._invalid_raw.get((m.name, s))
+            if marks is not None and round((v - sd.offset) / sd.scale) in marks:
+                unusable.add(s)       # a marker, not a reading: no range applies to it
+                continue
             if (sd.minimum is not None and v < sd.minimum - 1e-9) or \
                (sd.maximum is not None and v > sd.maximum + 1e-9):
                 return DropReason.OUT_OF_RANGE
@@ -317,6 +354,9 @@ class DbwCodec:
         values: dict[str, float] = {}
         invalid: list[str] = []
         for rp in roles:
+            if rp.signal in unusable:
+                invalid.append(rp.role)
+                continue
             v = num[rp.signal] * rp.scale
             if not math.isfinite(v) or (rp.range is not None
                                         and not rp.range[0] <= v <= rp.range[1]):

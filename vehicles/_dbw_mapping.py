@@ -13,7 +13,11 @@ Commands (sent by the driver every control period):
   ``steering`` (steering-wheel angle [rad], optional ``rate_signal`` for its speed limit),
   ``gear`` (choice names for ``forward``/``neutral``/``park``/``reverse``), optional
   ``clear_override``.
-Reports (received): ``speed`` [m/s] (optional ``valid_signal``), ``steering``
+Reports (received): ``speed`` [m/s] (optional validity: ``valid_signal``, a signal of the
+  frame that reads 0 when the value is unusable, or ``invalid_values``, names in the signal's
+  own DBC value table that mark it unusable, as PACMod 3 (DBC 14) marks ``VEHICLE_SPEED``
+  ``ERROR`` / ``NOT_AVAIL`` / ``RESERVED``; the names are resolved to raw values with the
+  DBC, never written as numbers here), ``steering``
   (steering-wheel angle [rad]), ``enabled`` (1 when the by-wire system has control);
   any other named report role (``brake``, ``gear``, ...) is decoded and exposed as is.
 Faults: ``[[faults]]`` entries naming a report signal that is non-zero while the fault is
@@ -194,6 +198,7 @@ class ReportRole:
     scale: float = 1.0                 # driver units per signal unit
     valid_signal: str | None = None    # frame dropped for this role when this signal is 0
     range: tuple[float, float] | None = None  # driver units; outside -> dropped as corrupt
+    invalid_values: tuple[str, ...] = ()  # value-table names of ``signal`` that mark it unusable
 
 
 @dataclass(frozen=True, slots=True)
@@ -309,6 +314,7 @@ class _Report(_Table, kw_only=True):
     scale: Finite = 1.0
     valid_signal: Name | None = None
     range: tuple[Finite, Finite] | None = None
+    invalid_values: list[Name] = msgspec.field(default_factory=list)
 
 
 class _Fault(_Table, kw_only=True):
@@ -465,8 +471,10 @@ def load_mapping(path: str | pathlib.Path | None = None) -> DbwMapping:
         rp = _convert(t, _Report, source, key)
         if rp.range is not None and not rp.range[0] < rp.range[1]:
             raise err(f"{key}.range", f"must be [low, high] with low < high, got {list(rp.range)}")
+        if len(set(rp.invalid_values)) != len(rp.invalid_values):
+            raise err(f"{key}.invalid_values", f"names a value twice: {rp.invalid_values}")
         reports[role] = ReportRole(role, rp.message, rp.signal, rp.scale, rp.valid_signal,
-                                   rp.range)
+                                   rp.range, tuple(rp.invalid_values))
     for i, f in enumerate(doc.faults):
         if f.override and f.timeout:
             raise err(f"faults[{i}].timeout", "an override is not a communication timeout "

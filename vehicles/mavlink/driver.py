@@ -176,10 +176,10 @@ class MavlinkVehicle:
             except (TypeError, ValueError):
                 raise MavlinkConfigError(
                     f"MavlinkVehicle: geo_origin must be (lat, lon) [deg], got {geo_origin!r}") from None
-            if not (finite(lat, lon) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                raise MavlinkConfigError(f"MavlinkVehicle: geo_origin must be a finite (lat, lon) "
-                                         f"in [-90, 90] x [-180, 180] deg, got {geo_origin!r}")
-            geo = GeoOrigin(lat, lon)
+            try:
+                geo = GeoOrigin(lat, lon)
+            except ValueError as e:   # latitude / longitude out of range or not finite
+                raise MavlinkConfigError(f"MavlinkVehicle: geo_origin: {e}") from None
         self._period = 1.0 / _positive("rate", rate)
         self._report_rate = _positive("report_rate", report_rate)
         self._hb_period = 1.0 / _positive("heartbeat_rate", heartbeat_rate)

@@ -333,6 +333,9 @@ class Pacmod3Ecu(DbwEcu):
       ``CLEAR_FAULTS``: re-enabling takes ``CLEAR_FAULTS``, three good ``GLOBAL_CMD`` and a new
       ``ENABLE`` edge. The kit's timeout is 3 report periods (100 ms); the default here is
       0.25 s so that a loaded test machine does not trip it;
+    * **speed not available**: the first ``speed_unavailable`` VEHICLE_SPEED_RPTs carry
+      ``NOT_AVAIL`` (the DBC's value for it), as the kit does before the vehicle reports a
+      speed; setting :attr:`speed_unavailable` later sends that many more;
     * **override latching**: :meth:`press_pedal` latches ``OVERRIDE_ACTIVE`` on that system
       (unless its last command set ``IGNORE_OVERRIDES``) and disables every system until the
       system's ``CLEAR_OVERRIDE``; ``CLEAR_FAULTS`` clears the system fault and timeouts.
@@ -344,11 +347,19 @@ class Pacmod3Ecu(DbwEcu):
     REPORTS = {"accel": "ACCEL_RPT", "brake": "BRAKE_RPT", "shift": "SHIFT_RPT",
                "steer": "STEERING_RPT"}
 
-    def __init__(self, channel: str, dbc, *, command_timeout: float = 0.25, **kw):
+    def __init__(self, channel: str, dbc, *, command_timeout: float = 0.25,
+                 speed_unavailable: int = 3, **kw):
         self.command_timeout = command_timeout
+        self.speed_unavailable = speed_unavailable
         super().__init__(channel, dbc, **kw)
 
     def _setup(self) -> None:
+        # DBC 14.1 marks a speed it does not have by value (VEHICLE_SPEED's table): the first
+        # ``speed_unavailable`` reports (and as many as a test sets later) say NOT_AVAIL, as the
+        # kit does until the vehicle's own bus gives it a speed. Older layouts: VALID = 0.
+        sd = self.db.get_message_by_name("VEHICLE_SPEED_RPT").get_signal_by_name("VEHICLE_SPEED")
+        na = [int(k) for k, n in (sd.choices or {}).items() if str(n) == "NOT_AVAIL"]
+        self._not_avail = na[0] * sd.scale + sd.offset if na else 0.0
         self.flags = {"USR_CAN_TIMEOUT": 0, "STR_CAN_TIMEOUT": 0, "BRK_CAN_TIMEOUT": 0,
                       "VEH_CAN_TIMEOUT": 0}
         self.sys = {s: {"enabled": False, "override": False, "timeout": False, "last": None,
@@ -464,8 +475,12 @@ class Pacmod3Ecu(DbwEcu):
                 "COMMAND_TIMEOUT": int(s["timeout"]), "PACMOD_FAULT": int(self.system_fault),
                 "MANUAL_INPUT": 3 if system == "shift" else 0.0,
                 "COMMANDED_VALUE": cmd, "OUTPUT_VALUE": output}))
-        out.append(self._encode("VEHICLE_SPEED_RPT", {"VEHICLE_SPEED": v_rep,
-                                                      "VEHICLE_SPEED_VALID": 1}))
+        if self.speed_unavailable > 0:   # the kit has no speed from the vehicle yet
+            self.speed_unavailable -= 1
+            speed = {"VEHICLE_SPEED": self._not_avail, "VEHICLE_SPEED_VALID": 0}
+        else:
+            speed = {"VEHICLE_SPEED": v_rep, "VEHICLE_SPEED_VALID": 1}
+        out.append(self._encode("VEHICLE_SPEED_RPT", speed))
         return out
 
 
