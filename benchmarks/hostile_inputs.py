@@ -153,6 +153,12 @@ def _cli_cases() -> None:
     c = lambda name, argv, expect="nonsense", files=None: case(name, "cli", argv, expect, files)  # noqa: E731
     # files given where a scenario is expected
     c("plan/missing", ["plan", "{T}/nope.toml"])
+    # files without an end (issue 24) and seeds no subcommand takes
+    c("fleet/dev-zero", ["fleet", "/dev/zero"])
+    c("fleet/seed-negative", ["fleet", EX, "--seed", "-1"])
+    c("fleet/seed-1e23", ["fleet", EX, "--seed", str(10**23)])
+    c("node/coord-dev-zero", ["node", "arbiter", "--coord", "/dev/zero", "--connect",
+                              "tcp/127.0.0.1:9"])
     c("plan/directory", ["plan", "{T}"])
     c("plan/empty", ["plan", "{T}/e.toml"], files={"e.toml": b""})
     c("plan/binary", ["plan", "{T}/b.toml"], files={"b.toml": bytes(range(256)) * 8})
@@ -412,6 +418,9 @@ def _scenario_cases() -> None:
                    ("map_unknown", "maybe"), ("obstacle", [])):
         s(f"world/{key}={v if v is not DEL else 'missing'!r}"[:60], edit(B, f"world.{key}", v))
     s("world/map-not-yaml", edit(B, "world.map", "m.yaml"), files={"m.yaml": b"\x00\x01garbage"})
+    s("world/map-dev-zero", edit(B, "world.map", "/dev/zero"))
+    s("robots/footprint-across-the-edge", edit(B, "robots[0].waypoints",
+                                               [[0.2, 20], [6, 12], [32, 12], [42, 20]]))
     s("world/map-image-missing", edit(B, "world.map", "m.yaml"),
       files={"m.yaml": b"image: none.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n"
                        b"occupied_thresh: 0.65\nfree_thresh: 0.2\nnegate: 0\n"})
@@ -504,6 +513,36 @@ def _py_cases() -> None:
           f"Coordination.from_json({v})\n")
     p("from_json/roundtrip", build + "from cpad.builder import Coordination\n"
       "assert Coordination.from_json(c.to_json()).to_json() == c.to_json()\n", "ok")
+    # issue 24: allocations bounded before they happen, arguments checked by every function
+    pl = ("import numpy as np\nfrom cpad.planning import FreeSpace, from_timed_paths, "
+          "plan_fleet, solve_on_grid\nG = np.ones((6, 6), bool)\n"
+          "A = ({'a': (0.5, 0.5)}, {'a': (5.5, 5.5)})\n")
+    for k, v in (("freespace-1e6", "plan_fleet(FreeSpace((0, 0, 1e6, 1e6)), {'a': (1, 1)}, "
+                                   "{'a': (5, 5)}, 0.5)"),
+                 ("seed-str", "plan_fleet(G, *A, 0.3, seed='7')"),
+                 ("seed-negative", "plan_fleet(G, *A, 0.3, seed=-1)"),
+                 ("solve-time-limit-str", "solve_on_grid(G, *A, 0.3, time_limit='fast')"),
+                 ("solve-goal-without-start", "solve_on_grid(G, A[0], {**A[1], 'b': (2.5, 2.5)}, 0.3)"),
+                 ("solve-start-without-goal", "solve_on_grid(G, {**A[0], 'b': (2.5, 2.5)}, A[1], 0.3)"),
+                 ("timed-places-short", "from_timed_paths({'a': [(0, 0), (1, 0)]}, 0.3, "
+                                        "places={'a': [(0, 0)]})"),
+                 ("timed-3M-steps", "from_timed_paths({'a': [(0, 0)] * 3_000_000 + [(1, 0)], "
+                                    "'b': [(5, 5), (6, 5)]}, 0.3)")):
+        p(f"planning/{k}", pl + v + "\n")
+    for k, ids in (("none", "None, 'b'"), ("float", "1.5, 'b'"), ("int-and-str", "1, '1'")):
+        p(f"build/robot-id-{k}", pre + f"cpad.build(dict(zip(({ids}), [[(0, 0), (5, 0)], "
+          "[(2, -2), (2, 2)]])), 0.5)\n")
+    mai = ("import pathlib, tempfile\nfrom cpad.planning.movingai import load_map\n"
+           "f = pathlib.Path(tempfile.mkdtemp()) / 'x.map'\n")
+    p("movingai/width-1e12", mai + "f.write_text('type octile\\nheight 1\\nwidth "
+      "1000000000000\\nmap\\n.\\n')\nload_map(f)\n")
+    p("movingai/binary", mai + "f.write_bytes(b'type octile\\nheight 1\\n\\xff\\xfe')\nload_map(f)\n")
+    for k, v in (("connect_timeout", "math.nan"), ("origin", "(math.nan, 0.0, 0.0)")):
+        p(f"mavlink/{k}-nan", f"import math, vehicles\nvehicles.open('mavlink', "
+          f"url='udpin:127.0.0.1:9', {k}={v})\n")
+    p("from_json/speed-1e308", build + "import json\nfrom cpad.builder import Coordination\n"
+      "from cpad.executor import Executor\nd = json.loads(c.to_json())\n"
+      "d['robots']['a']['speed'] = 1e308\nExecutor(Coordination.from_json(json.dumps(d))).run()\n")
     arb = build + ("from cpad.runtime import Arbiter, RobotReport as R\n"
                    "a = Arbiter(c)\na.update(0.0, [R('a', 0.0, 0.0), R('b', 0.0, 0.0)])\n")
     for k, v in (("t-nan", "a.update(math.nan, [R('a', 1.0, 1.0)])"),

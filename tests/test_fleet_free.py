@@ -78,6 +78,55 @@ def test_a_cut_link_holds_the_robot_at_its_hold_point_once_the_lease_runs_out():
         svc.close()
 
 
+def test_the_fleet_watch_counts_each_robots_waiting_and_holds_from_its_states():
+    """A free-running robot that waits at its hold point for a slow one in the crossing: the
+    fleet's outcome (the watch reading the nodes' states) has its waiting time and the hold,
+    as the in-process run's controller counts them (issue 24: they were 0.0 and empty); a
+    node that restarts counts from 0 again, and the watch keeps what it had."""
+    from cpad.fleet import FleetKeys, encode
+    from sim2d.fleet.free import _Watch
+
+    paths = {"a": [(0, 0), (12, 0)], "b": [(6, -2), (6, 8)]}
+    c = cpad.build(paths, {r: Footprint(0.5) for r in paths}, margin=0.2,
+                   speeds={"a": 1.0, "b": 0.4})
+    base = InProcessTransport()
+    svc = ArbiterService(c, base, lease=1.0, report_timeout=5.0)
+    svc.run_every(0.02)
+    watch = _Watch(c, rate=20, deadlock_timeout=None)
+    sub = base.subscribe(f"{FleetKeys().root}/state/*", watch.got)
+    now = [0.0]
+    nodes = {r: FreeRunningNode(r, KinematicVehicle(c.paths[r], max_speed=c.speeds[r]), c, base,
+                                rate=20, clock=lambda: now[0]) for r in paths}
+    try:
+        for _ in range(800):
+            now[0] += 0.05
+            for n in nodes.values():
+                n.cycle()
+            time.sleep(0.001)
+            if all(n.arrived for n in nodes.values()):
+                break
+        assert all(n.arrived for n in nodes.values())
+        st = nodes["a"].ctl.stats
+        assert st.waiting_time > 2.0 and st.checkpoints_held == 1, st
+        with watch.lock:
+            assert watch.waiting_time("a") == pytest.approx(st.waiting_time, abs=0.06)
+            assert [h[1:] for h in watch.held["a"]] == [[s, w] for _, s, w in st.held_at]
+            assert watch.waiting_time("b") == 0.0 and watch.held["b"] == []
+            before = watch.waiting_time("a")
+        # a's node restarted: its own count starts at 0; the watch adds, never loses
+        base.publish(FleetKeys().state("a"), encode(
+            "state", robot="a", t=now[0] + 0.05, s=12.0, speed=0.0, mode="arrived",
+            waiting_time=0.5, checkpoints_held=1, last_hold=(0, "restarted")))
+        with watch.lock:
+            assert watch.waiting_time("a") == pytest.approx(before + 0.5)
+            assert len(watch.held["a"]) == 1 + len(st.held_at)
+    finally:
+        sub.close()
+        for n in nodes.values():
+            n.close()
+        svc.close()
+
+
 # -- processes over Zenoh ---------------------------------------------------------------------
 
 def _garbage(hub):
@@ -207,7 +256,8 @@ vehicle = {kind = "bicycle", driver = "can-dbw", channel = "x", dbc = "%s"}
 
 @pytest.mark.slow
 def test_cpad_fleet_realtime_runs_sim_mavlink_and_can_dbw_robots_free_running(tmp_path,
-                                                                               shared_data):
+                                                                               shared_data,
+                                                                               capsys):
     """One sim robot in the world process, a MAVLink rover against its emulator on its own UDP
     port, a drive-by-wire car against the ECU emulator on a virtual bus: all arrive, no region
     shared, and the JSON has cpad run --json's keys plus the fleet part."""
@@ -228,6 +278,11 @@ def test_cpad_fleet_realtime_runs_sim_mavlink_and_can_dbw_robots_free_running(tm
     assert rc == 0, (f["last"], f["stall"], f["timed_out"], f["dead"], f["counters"])
     assert sorted(k for k in d if k != "fleet") == sorted(OUTCOME_KEYS)
     assert d["fleet"]["drivers"] == {"A": "sim", "B": "mavlink", "C": "can-dbw"}
+    # they ran against test doubles: the outcome and the summary line say so
+    assert d["fleet"]["emulated"] == ["B", "C"]
+    assert "B mavlink (emulated), C can-dbw (emulated)" in capsys.readouterr().out
+    for r, v in d["robots"].items():   # each stop at a hold point is a held entry, and counted
+        assert (v["waiting_time"] > 0) == bool(d["held"][r]) == (v["checkpoints_held"] > 0), d
     assert all(r["arrived"] for r in d["robots"].values())
     assert d["region_violations"] == 0 and d["collisions"] == 0
     assert sorted(d["entries"]["0"]) == ["A", "B"] and sorted(d["entries"]["1"]) == ["A", "C"]

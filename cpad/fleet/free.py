@@ -205,6 +205,8 @@ class FreeRunningNode:
     def _publish_state(self, t: float) -> None:
         st = self.vehicle.status()
         why, whom = self.waiting()
+        ms = self.ctl.stats
+        last = ms.held_at[-1] if ms.held_at else None
         try:
             self.transport.publish(self.keys.state(self.robot), encode(
                 "state", robot=str(self.robot), t=t, s=self.ctl.s, speed=float(st.speed),
@@ -212,7 +214,9 @@ class FreeRunningNode:
                 path=self.ctl.path_id, started=self.started, layout=self.ctl.layout or "",
                 reason=why, waiting_for=whom, held_regions=self.ctl.held_regions(),
                 expired=sorted(self.ctl.expired.items()), fault=str(st.fault or "")[:200],
-                counters=self.counters))
+                counters=self.counters, waiting_time=float(ms.waiting_time),
+                checkpoints_held=int(ms.checkpoints_held),
+                last_hold=None if last is None else (last[1], str(last[2])[:200])))
         except Exception as e:  # noqa: BLE001 - state is best effort
             log.debug("%s: state not published: %s", self.robot, e)
 

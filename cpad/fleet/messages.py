@@ -252,6 +252,10 @@ class State(_Msg, tag="state"):
     expired: list[tuple[int, Num]] = []   # (section, hold_s): lease ran out, not held again
     fault: str = ""                    # the vehicle's fault text, if any
     counters: Union[NodeCounters, None] = None
+    # its mission's own account (cpad.mission.MissionStats), as the in-process run reports it
+    waiting_time: Num = 0.0            # [s] stopped at hold points so far
+    checkpoints_held: int = 0          # stops at hold points so far
+    last_hold: Union[tuple[Union[int, None], str], None] = None   # (section, why) of the last
 
 
 _TYPES = (Report, Ack, Poll, Sync, Replan, Decide, Status, Obstacles, Decision, Layout, Confirm, Decided,

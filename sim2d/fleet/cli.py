@@ -184,7 +184,8 @@ def _run_realtime(a: argparse.Namespace) -> int:
     f = out.parts["fleet"]
     f["procs"] = True
     ok = out.ok and not f["timed_out"]
-    kinds = ", ".join(f"{r} {d}" for r, d in f["drivers"].items())
+    kinds = ", ".join(f"{r} {d}" + (" (emulated)" if r in f["emulated"] else "")
+                      for r, d in f["drivers"].items())
     return _report(a, out, ok, f"{scn.name}: free-running ({kinds})")
 
 

@@ -33,7 +33,10 @@ from cpad.types import RobotId
 
 from .procs import Hub
 
-__all__ = ["run_free_fleet", "run_scenario_free", "RobotDriver"]
+__all__ = ["run_free_fleet", "run_scenario_free", "RobotDriver", "EMULATED"]
+
+#: drivers that ``emulate`` runs against their public test doubles (sim2d.fleet.emulate)
+EMULATED = ("mavlink", "can-dbw")
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +84,11 @@ class _Watch:
         self._run: dict[tuple, list] = {}           # (robot, region) -> [first, last] state no.
         self.double_grants: list[dict] = []
         self.lease_violations: list[dict] = []
+        # each robot's waiting at hold points, from its mission's own account in its states
+        # (a restarted node counts from 0 again: what it had is kept in the base)
+        self.waited: dict[RobotId, tuple[float, float]] = {r: (0.0, 0.0) for r in coord.paths}
+        self.holds: dict[RobotId, tuple[int, int]] = {r: (0, 0) for r in coord.paths}
+        self.held: dict[RobotId, list] = {r: [] for r in coord.paths}   # [t, section, why]
 
     def progress(self, robot: RobotId) -> float:
         return self.s[robot]
@@ -143,6 +151,7 @@ class _Watch:
             if msg.get("counters"):
                 self.counters[r] = msg["counters"]
             self.mode[r] = msg["mode"]
+            self._holds(r, msg, now)
             on_path = not msg["path"] or msg["path"] == self.path[r]
             if on_path:
                 s = min(max(msg["s"], 0.0), self.length[r])
@@ -215,6 +224,22 @@ class _Watch:
             parts.append(f"{r} dead")
         return {"t": round(now, 3), "for_s": self.deadlock_timeout, "waits": waits,
                 "silent": silent, "dead": list(dead), "summary": "; ".join(parts)}
+
+    def _holds(self, r: RobotId, msg: dict, now: float) -> None:
+        """Waiting time and hold stops from the robot's state (call with the lock held): a
+        stop the node counted since its last state is a ``held`` entry at the watcher's time
+        (the fleet's clock, as arrivals are); states lost in between lose only the entry."""
+        (base, last), (hbase, hlast) = self.waited[r], self.holds[r]
+        w, n = float(msg["waiting_time"]), int(msg["checkpoints_held"])
+        if w + 1e-9 < last or n < hlast:   # its node restarted: its counts start again
+            base, hbase, last, hlast = base + last, hbase + hlast, 0.0, 0
+        if n > hlast and msg["last_hold"] is not None:
+            sec, why = msg["last_hold"]
+            self.held[r].append([round(now, 3), sec, why])
+        self.waited[r], self.holds[r] = (base, w), (hbase, n)
+
+    def waiting_time(self, r: RobotId) -> float:
+        return sum(self.waited[r])
 
     def report(self) -> dict:
         """Each robot's latest state, counters and the totals (call with the lock held)."""
@@ -327,7 +352,7 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                     "--clock-offset", repr(float(offsets.get(r, 0.0)))]
             for ok, ov in d.options.items():
                 args += ["--option", f"{ok}={json.dumps(ov)}"]
-            if emulate and d.driver in ("mavlink", "can-dbw"):
+            if emulate and d.driver in EMULATED:
                 args.append("--emulate")
             if r in cut:
                 args += ["--cut", f"{cut[r][0]!r},{cut[r][1]!r}"]
@@ -416,7 +441,11 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
     watched = _watcher_part(hub, watcher_died) if watcher else None
     hub.cleanup()
     robots = {str(r): RobotOutcome(r in watch.arrival, watch.arrival.get(r),
-                                   replans=int(replans.get(str(r), 0))) for r in coord.paths}
+                                   waiting_time=watch.waiting_time(r),
+                                   replans=int(replans.get(str(r), 0)),
+                                   checkpoints_held=sum(watch.holds[r])) for r in coord.paths}
+    emulated = sorted(str(r) for r in coord.paths if emulate and str(r) not in in_world
+                      and drivers[r].driver in EMULATED)
     mon = watch.monitor
     kinds = ("robot-robot", "robot-obstacle", "robot-person")
     with watch.lock:
@@ -426,6 +455,7 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                    deadlock=stall is not None, entries={str(k): [str(x) for x in v]
                                                         for k, v in sorted(mon.entries.items())},
                    region_violations=mon.violations, events=events,
+                   held={str(r): list(v) for r, v in watch.held.items()},
                    problems=[p.to_dict() for p in coord.problems],
                    parts={"fleet": {"mode": "free-running", "dead": dead, "frozen": frozen,
                                     "timed_out": timed_out, "stall": stall,
@@ -433,6 +463,8 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                                     "contacts": contacts, "arbiter": arbiter_stats,
                                     "drivers": {str(r): ("sim" if str(r) in in_world else
                                                          drivers[r].driver) for r in coord.paths},
+                                    # robots that drove their driver's test double, not a vehicle
+                                    "emulated": emulated,
                                     "final_s": {str(r): round(s, 3) for r, s in watch.s.items()},
                                     "replanned": sorted(map(str, watch.replanned)),
                                     "layouts": watch.layouts,
