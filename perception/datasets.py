@@ -10,6 +10,7 @@ from typing import Iterator
 import numpy as np
 
 from cpad._deps import require
+from cpad._files import read_bytes
 from cpad.errors import Error
 
 __all__ = ["VideoError", "read_video", "video_info", "GroundTruthBox", "load_cvml"]
@@ -89,8 +90,9 @@ def load_cvml(path: str | os.PathLike, *, scale: tuple[float, float] = (1.0, 1.0
     """
     p = os.fspath(path)
     try:
-        root = ET.parse(p).getroot()
-    except (ET.ParseError, OSError) as e:
+        data = read_bytes(p, "MAX_DATA_FILE_BYTES", "CVML ground truth", error=ValueError)
+        root = ET.fromstring(data)
+    except (ET.ParseError, OSError, ValueError) as e:
         raise ValueError(f"cannot read CVML ground truth {p}: {e}") from e
     sx, sy = scale
     out: dict[int, list[GroundTruthBox]] = {}
