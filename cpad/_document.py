@@ -284,8 +284,13 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
         if o in paths:
             raise _bad(f"{w}: id {o!r} is also a robot id")
         p = _path(v.path, f"{w}.path")
-        obstacles[o] = ObstaclePath(p, _finite(v.radius, f"{w}.radius", positive=True),
-                                    _finite(v.speed, f"{w}.speed"), v.active)
+        try:
+            obstacles[o] = ObstaclePath(p, _finite(v.radius, f"{w}.radius", positive=True),
+                                        _finite(v.speed, f"{w}.speed"), v.active)
+        except CoordinationFormatError:
+            raise
+        except InputError as e:   # the speed beyond cpad.limits.MAX_SPEED
+            raise _bad(f"{w}: {e}") from None
     length = {**{r: p.length for r, p in paths.items()},
               **{o: op.path.length for o, op in obstacles.items()}}
 

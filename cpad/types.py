@@ -341,6 +341,15 @@ class ObstaclePath:
             object.__setattr__(self, "path", Path(self.path, name="obstacle path"))
         if not (math.isfinite(self.radius) and self.radius > 0):
             raise InputError(f"obstacle path radius must be positive and finite, got {self.radius!r}")
+        from .limits import MAX_SPEED
+
+        try:
+            ok = not isinstance(self.speed, bool) and 0.0 <= float(self.speed) <= MAX_SPEED
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputError(f"obstacle path speed must be in [0, {MAX_SPEED:g}] m/s "
+                             f"(cpad.limits.MAX_SPEED), got {self.speed!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form: ``{"path": [[x, y], ...], "radius": r, "speed": v, "active": b}``

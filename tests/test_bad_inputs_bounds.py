@@ -216,6 +216,12 @@ def test_a_document_speed_beyond_the_limit_is_refused_not_an_overflow():
     with pytest.raises(CoordinationFormatError) as e:
         Coordination.from_json(json.dumps(d))
     one_line(e.value, CoordinationFormatError, "robots['a'].speed", "MAX_SPEED")
+    d = json.loads(cpad.build(CROSS, 0.5, obstacles={
+        "o": cpad.ObstaclePath([(5, -5), (5, 5)], 0.3, 1.0)}).to_json())
+    d["obstacles"]["o"]["speed"] = 1e308
+    with pytest.raises(CoordinationFormatError) as e:
+        Coordination.from_json(json.dumps(d))
+    one_line(e.value, CoordinationFormatError, "obstacles['o']", "MAX_SPEED")
 
 
 @pytest.mark.parametrize("kw, field", [
