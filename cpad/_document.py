@@ -201,20 +201,9 @@ def read_document(path: str | os.PathLike, what: str = "file") -> bytes:
     """The bytes of the file ``path``, or an :class:`~cpad.InputError` naming it: no such
     ``what``, over ``cpad.limits.MAX_DOCUMENT_BYTES`` (refused before reading), or it cannot
     be read."""
-    p = pathlib.Path(path)
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such {what}") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
-    if size > limits.MAX_DOCUMENT_BYTES:
-        raise InputError(f"{path}: {size} bytes is over the limit of "
-                         f"{limits.MAX_DOCUMENT_BYTES} (cpad.limits.MAX_DOCUMENT_BYTES)")
-    try:
-        return p.read_bytes()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    from ._files import read_bytes
+
+    return read_bytes(path, "MAX_DOCUMENT_BYTES", what)
 
 
 def read_json_object(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:
@@ -285,6 +274,9 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
             raise _bad(f"{w}.radius must be a positive finite number [m], got {v.radius!r}")
         footprints[r] = Footprint(v.radius)
         speeds[r] = _finite(v.speed, f"{w}.speed", positive=True)
+        if speeds[r] > limits.MAX_SPEED:
+            raise _bad(f"{w}.speed = {v.speed!r} is over the limit of {limits.MAX_SPEED:g} m/s "
+                       "(cpad.limits.MAX_SPEED)")
         stops[r] = _finite(v.stopping_distance, f"{w}.stopping_distance", 0.0)
     obstacles = {}
     for o, v in doc.obstacles.items():
@@ -292,8 +284,13 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
         if o in paths:
             raise _bad(f"{w}: id {o!r} is also a robot id")
         p = _path(v.path, f"{w}.path")
-        obstacles[o] = ObstaclePath(p, _finite(v.radius, f"{w}.radius", positive=True),
-                                    _finite(v.speed, f"{w}.speed"), v.active)
+        try:
+            obstacles[o] = ObstaclePath(p, _finite(v.radius, f"{w}.radius", positive=True),
+                                        _finite(v.speed, f"{w}.speed"), v.active)
+        except CoordinationFormatError:
+            raise
+        except InputError as e:   # the speed beyond cpad.limits.MAX_SPEED
+            raise _bad(f"{w}: {e}") from None
     length = {**{r: p.length for r, p in paths.items()},
               **{o: op.path.length for o, op in obstacles.items()}}
 
