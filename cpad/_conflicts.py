@@ -63,19 +63,34 @@ def point_segment_distance(q: np.ndarray, p0: np.ndarray, unit: np.ndarray,
     return np.hypot(*(q - foot).T)
 
 
+def _point_segment_xy(qx, qy, px, py, ux, uy, length):
+    """:func:`point_segment_distance` on coordinate columns (the same arithmetic)."""
+    t = np.clip((qx - px) * ux + (qy - py) * uy, 0.0, length)
+    return np.hypot(qx - (px + ux * t), qy - (py + uy * t))
+
+
+def _segment_distance_xy(a, b) -> np.ndarray:
+    """:func:`segment_distance` on columns ``(x0, y0, x1, y1, ux, uy, length)`` of each side."""
+    ax0, ay0, ax1, ay1, aux, auy, al = a
+    bx0, by0, bx1, by1, bux, buy, bl = b
+    d = np.minimum(np.minimum(_point_segment_xy(ax0, ay0, bx0, by0, bux, buy, bl),
+                              _point_segment_xy(ax1, ay1, bx0, by0, bux, buy, bl)),
+                   np.minimum(_point_segment_xy(bx0, by0, ax0, ay0, aux, auy, al),
+                              _point_segment_xy(bx1, by1, ax0, ay0, aux, auy, al)))
+
+    def orient(px, py, qx, qy, rx, ry):
+        return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
+
+    crossing = ((orient(ax0, ay0, ax1, ay1, bx0, by0) * orient(ax0, ay0, ax1, ay1, bx1, by1) < 0)
+                & (orient(bx0, by0, bx1, by1, ax0, ay0) * orient(bx0, by0, bx1, by1, ax1, ay1) < 0))
+    d[crossing] = 0.0
+    return d
+
+
 def segment_distance(a0, a1, au, al, b0, b1, bu, bl) -> np.ndarray:
     """Distance between segments (vectorised over rows)."""
-    d = np.minimum.reduce([
-        point_segment_distance(a0, b0, bu, bl), point_segment_distance(a1, b0, bu, bl),
-        point_segment_distance(b0, a0, au, al), point_segment_distance(b1, a0, au, al)])
-
-    def orient(p, q, r):
-        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1])
-                       - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
-
-    crossing = ((orient(a0, a1, b0) * orient(a0, a1, b1) < 0)
-                & (orient(b0, b1, a0) * orient(b0, b1, a1) < 0))
-    return np.where(crossing, 0.0, d)
+    return _segment_distance_xy((a0[:, 0], a0[:, 1], a1[:, 0], a1[:, 1], au[:, 0], au[:, 1], al),
+                                (b0[:, 0], b0[:, 1], b1[:, 0], b1[:, 1], bu[:, 0], bu[:, 1], bl))
 
 
 def _line_disc(o, e, c, R):
@@ -130,19 +145,23 @@ PAIR_CHUNK = 1 << 21
 _PIECES_PER_SEGMENT = 16
 
 
-def candidate_pairs(seg: SegmentTable, margin: float, *,
-                    allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def candidate_pairs(seg: SegmentTable, margin: float, *, allowed: np.ndarray | None = None,
+                    obstacles_from: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Segment pairs (i, j) of different owners closer than ``r_i + r_j + margin``, each
     unordered pair once with ``owner[i] < owner[j]``. ``allowed[owner_i, owner_j]`` (a boolean
-    matrix) may exclude owner pairs (e.g. obstacle-obstacle).
+    matrix) may exclude owner pairs; ``obstacles_from``: owners from this index on (obstacles)
+    are never paired with each other (the same as such a matrix, without its n^2 memory).
 
     Broad phase on a uniform grid in numpy: segments are cut into pieces no longer than the
     reach, each piece is filed under the cell of its midpoint, and pieces of *different*
     owners in the same or neighbouring cells are paired (pieces of one owner, however densely a
-    recorded track folds on itself, are never paired); the narrow phase is the exact segment
-    distance. Pairs are generated and filtered in chunks of :data:`PAIR_CHUNK`, so memory stays
-    proportional to the pieces plus the pairs that are really near, whatever the distribution of
-    segment lengths.
+    recorded track folds on itself, are never paired). Pieces are sorted by (cell, owner), so
+    the pieces of one owner in one cell (a *group*) share their partner ranges: the ranges are
+    found once per group and per neighbouring cell. Each candidate passes a box test on the
+    pieces' boxes padded by their radii and half the margin, then the narrow phase (the exact
+    segment distance). Pairs are generated and filtered in chunks of :data:`PAIR_CHUNK`, so
+    memory stays proportional to the pieces plus the pairs that are really near, whatever the
+    distribution of segment lengths.
     """
     empty = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if len(seg) == 0 or seg.owner.max() == 0:
@@ -155,13 +174,17 @@ def candidate_pairs(seg: SegmentTable, margin: float, *,
     piece = max(reach, float(seg.length.sum()) / (_PIECES_PER_SEGMENT * len(seg)),
                 extent / float(1 << 20), 1e-6)
     n_cut = np.maximum(1, np.ceil(seg.length / piece).astype(np.int64))
-    row = np.repeat(np.arange(len(seg)), n_cut)
-    k = np.arange(len(row)) - np.repeat(np.cumsum(n_cut) - n_cut, n_cut)
-    d = (seg.p1 - seg.p0)[row] / n_cut[row][:, None]
-    a0 = seg.p0[row] + d * k[:, None]            # the piece's ends
-    a1 = a0 + d
+    if int(n_cut.max()) == 1:
+        row = np.arange(len(seg))
+        a0, a1 = seg.p0, seg.p1
+    else:
+        row = np.repeat(np.arange(len(seg)), n_cut)
+        k = np.arange(len(row)) - np.repeat(np.cumsum(n_cut) - n_cut, n_cut)
+        d = (seg.p1 - seg.p0)[row] / n_cut[row][:, None]
+        a0 = seg.p0[row] + d * k[:, None]            # the piece's ends
+        a1 = a0 + d
+        del k, d
     mid = 0.5 * (a0 + a1)
-    del k, d
     # two pieces closer than `reach` have midpoints closer than reach + both half lengths
     h = reach + float((seg.length / n_cut).max())
     cell = np.floor((mid - mid.min(axis=0)) / h).astype(np.int64)
@@ -171,60 +194,91 @@ def candidate_pairs(seg: SegmentTable, margin: float, *,
     ckey = (cell[:, 0] + 1) * ny + (cell[:, 1] + 1)
     del cell
     own = seg.owner[row]
-    order = np.argsort(ckey * n_own + own, kind="stable")
-    row, own, ckey = row[order], own[order], ckey[order]
-    # the pieces' boxes, for a box test far tighter than a long segment's box
-    p_lo = np.minimum(a0, a1)[order]
-    p_hi = np.maximum(a0, a1)[order]
-    del a0, a1, order
     skey = ckey * n_own + own
-    # Partner ranges in the sorted pieces: for each piece and each of the 5 cells of a half
-    # neighbourhood, the pieces of other owners there (for its own cell, of larger owners only).
+    order = np.argsort(skey, kind="stable")
+    row, own, skey = row[order], own[order], skey[order]
+    # the pieces' boxes padded by their radius and half the margin (two boxes overlap exactly
+    # when the pieces' boxes are within r_i + r_j + margin), a hair wider for rounding
+    pad = (seg.radius[row] + 0.5 * margin) * (1.0 + 1e-9) + 1e-12
+    lo = np.minimum(a0, a1)[order]
+    hi = np.maximum(a0, a1)[order]
+    box = [lo[:, 0] - pad, lo[:, 1] - pad, hi[:, 0] + pad, hi[:, 1] + pad]
+    del a0, a1, order, lo, hi, pad
+    # groups: the pieces of one owner in one cell; cells: the groups of one cell
+    n = len(row)
+    g_first = np.flatnonzero(np.concatenate([[True], skey[1:] != skey[:-1]]))
+    g_end = np.append(g_first[1:], n)
+    g_key = skey[g_first]
+    g_own = own[g_first]
+    g_cell = g_key // n_own
+    del skey
+    c_at = np.flatnonzero(np.concatenate([[True], g_cell[1:] != g_cell[:-1]]))
+    c_key = g_cell[c_at]
+    c_first = g_first[c_at]
+    c_end = np.append(c_first[1:], n)
+    # Partner ranges of each group: for each of the 5 cells of a half neighbourhood, the
+    # pieces of other owners there (for its own cell, of larger owners only).
     starts, stops = [], []
     for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):
-        base = (ckey + dx * ny + dy) * n_own
-        c_lo = np.searchsorted(skey, base, side="left")
-        c_hi = np.searchsorted(skey, base + n_own, side="left")
-        o_lo = np.searchsorted(skey, base + own, side="left")
-        o_hi = np.searchsorted(skey, base + own + 1, side="left")
         if dx == 0 and dy == 0:
-            starts.append(o_hi)
-            stops.append(c_hi)
-        else:
-            starts += [c_lo, o_hi]
-            stops += [o_lo, c_hi]
+            c = np.searchsorted(c_key, g_cell)
+            starts.append(g_end)
+            stops.append(c_end[c])
+            continue
+        target = g_cell + dx * ny + dy
+        c = np.minimum(np.searchsorted(c_key, target), len(c_key) - 1)
+        hit = c_key[c] == target
+        lo_c = np.where(hit, c_first[c], 0)
+        hi_c = np.where(hit, c_end[c], 0)
+        # my owner's group in that cell, if any: [o_lo, o_hi) splits the cell's range
+        g = np.searchsorted(g_key, target * n_own + g_own)
+        o_lo = np.where(g < len(g_key), g_first[np.minimum(g, len(g_key) - 1)], n)
+        there = (g < len(g_key)) & (g_key[np.minimum(g, len(g_key) - 1)] == target * n_own + g_own)
+        o_hi = np.where(there, g_end[np.minimum(g, len(g_key) - 1)], o_lo)
+        o_lo = np.clip(o_lo, lo_c, hi_c)
+        o_hi = np.clip(o_hi, lo_c, hi_c)
+        starts += [lo_c, o_hi]
+        stops += [o_lo, hi_c]
     starts, stops = np.stack(starts, axis=1), np.stack(stops, axis=1)
     counts = np.maximum(stops - starts, 0)
-    del ckey, skey
-    out_i, out_j = [], []
-    per_piece = counts.sum(axis=1)
+    del stops
+    g_size = g_end - g_first
+    per_piece = np.repeat(counts.sum(axis=1), g_size)   # partners of each (sorted) piece
+    piece_group = np.repeat(np.arange(len(g_first)), g_size)
     cum = np.cumsum(per_piece)
+    cols = [np.ascontiguousarray(x) for x in (seg.p0[:, 0], seg.p0[:, 1], seg.p1[:, 0],
+                                              seg.p1[:, 1], seg.unit[:, 0], seg.unit[:, 1])]
+    cols.append(seg.length)
+    out_i, out_j = [], []
     first = 0
-    while first < len(row):
+    while first < n:
         # the next chunk of pieces whose pairs fit in PAIR_CHUNK (at least one piece)
         done = cum[first - 1] if first else 0
         last = max(int(np.searchsorted(cum, done + PAIR_CHUNK, side="right")), first + 1)
-        c = counts[first:last].ravel()
+        grp = piece_group[first:last]
+        c = counts[grp].ravel()
         total = int(c.sum())
         if total:
-            pa = np.repeat(np.arange(first, last), counts[first:last].sum(axis=1))
-            pb = np.repeat(starts[first:last].ravel(), c)
-            pb += np.arange(total) - np.repeat(np.cumsum(c) - c, c)
-            if allowed is not None:
+            pa = np.repeat(np.arange(first, last), per_piece[first:last])
+            pb = np.repeat(starts[grp].ravel() - (np.cumsum(c) - c), c)
+            pb += np.arange(total)
+            if allowed is not None or obstacles_from is not None:
                 oa, ob = own[pa], own[pb]
-                keep = allowed[np.minimum(oa, ob), np.maximum(oa, ob)]
+                keep = np.ones(total, bool)
+                if allowed is not None:
+                    keep &= allowed[np.minimum(oa, ob), np.maximum(oa, ob)]
+                if obstacles_from is not None:
+                    keep &= (oa < obstacles_from) | (ob < obstacles_from)
                 pa, pb = pa[keep], pb[keep]
-            R = seg.radius[row[pa]] + seg.radius[row[pb]] + margin
-            near = ((p_lo[pa] <= p_hi[pb] + R[:, None])
-                    & (p_lo[pb] <= p_hi[pa] + R[:, None])).all(axis=1)
+                del oa, ob, keep
+            near = ((box[0][pa] <= box[2][pb]) & (box[0][pb] <= box[2][pa])
+                    & (box[1][pa] <= box[3][pb]) & (box[1][pb] <= box[3][pa]))
             i, j = row[pa[near]], row[pb[near]]
-            del pa, pb, R
+            del pa, pb, near
             swap = seg.owner[i] > seg.owner[j]
             i, j = np.where(swap, j, i), np.where(swap, i, j)
             R = seg.radius[i] + seg.radius[j] + margin
-            d = segment_distance(seg.p0[i], seg.p1[i], seg.unit[i], seg.length[i],
-                                 seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
-            close = d < R
+            close = _segment_distance_xy([c[i] for c in cols], [c[j] for c in cols]) < R
             out_i.append(i[close])
             out_j.append(j[close])
         first = last

@@ -158,10 +158,15 @@ def precedence_cycle(coord: Coordination, precs: list[HardPrecedence]):
 def event_cycle(coord: Coordination, precs: list[HardPrecedence], every: bool = False):
     """A cycle in the event graph (:func:`event_graph`), as its edges ``(u, v, precedence or
     None)``, or None; ``every``: a list of edge-disjoint cycles instead, covering every
-    strongly connected component (:func:`graph_cycles`)."""
+    strongly connected component (:func:`graph_cycles`). The graph is first checked for a
+    topological order without networkx (:func:`_acyclic`); only a graph with a cycle is
+    built to name it."""
     if not precs:
         return None
-    return graph_cycles(event_graph(coord, precs), every)
+    events, edges = _event_edges(coord, precs)
+    if _acyclic(events, edges):
+        return None
+    return graph_cycles(_graph(events, edges), every)
 
 
 def event_graph(coord: Coordination, precs: list[HardPrecedence]):
@@ -172,9 +177,12 @@ def event_graph(coord: Coordination, precs: list[HardPrecedence]):
     follower sharing a region behind its leader waits for the leader's progress too: an edge
     from where the leader must be to each event of the follower while it follows
     (:func:`_follow_edges`)."""
-    import networkx as nx
+    return _graph(*_event_edges(coord, precs))
 
-    g = nx.DiGraph()
+
+def _event_edges(coord: Coordination, precs: list[HardPrecedence]) -> tuple[dict, list]:
+    """The event graph's events (robot -> set of s) and its edges other than path order,
+    ``(u, v, precedence or None)``."""
     events: dict[RobotId, set] = {r: set() for r in coord.paths}
     edges = []
     for h in precs:
@@ -186,6 +194,14 @@ def event_graph(coord: Coordination, precs: list[HardPrecedence]):
         edges.append((a, b, h))
     if coord.plan_order:
         edges += _follow_edges(coord, precs, events)
+    return events, edges
+
+
+def _graph(events: dict, edges: list):
+    """The networkx graph of :func:`_event_edges`' events (chained in path order) and edges."""
+    import networkx as nx
+
+    g = nx.DiGraph()
     for r, ss in events.items():
         ss = sorted(ss)
         for x, y in zip(ss, ss[1:]):
@@ -199,6 +215,45 @@ def event_graph(coord: Coordination, precs: list[HardPrecedence]):
         else:
             g.add_edge(a, b, precs=[] if h is None else [h])
     return g
+
+
+def _acyclic(events: dict, edges: list) -> bool:
+    """Whether the graph of :func:`_graph` has no cycle (Kahn's topological sort on integer
+    nodes: linear time, no graph objects)."""
+    ids: dict = {}
+    succ: list[list[int]] = []
+
+    def node(v) -> int:
+        k = ids.get(v)
+        if k is None:
+            k = ids[v] = len(succ)
+            succ.append([])
+        return k
+
+    for r, ss in events.items():
+        prev = -1
+        for s in sorted(ss):
+            k = node((r, s))
+            if prev >= 0:
+                succ[prev].append(k)
+            prev = k
+    for a, b, _ in edges:
+        if a != b:
+            succ[node(a)].append(node(b))
+    indeg = [0] * len(succ)
+    for out in succ:
+        for k in out:
+            indeg[k] += 1
+    ready = [k for k, d in enumerate(indeg) if d == 0]
+    done = 0
+    while ready:
+        k = ready.pop()
+        done += 1
+        for m in succ[k]:
+            indeg[m] -= 1
+            if indeg[m] == 0:
+                ready.append(m)
+    return done == len(succ)
 
 
 def graph_cycles(g, every: bool = False):

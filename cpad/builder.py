@@ -176,9 +176,8 @@ def build(
     idx = coord.segment_index = make_index(coord)
     owners, seg = idx.owners, idx.seg
     n_rob = len(robots)
-    allowed = np.ones((len(owners), len(owners)), dtype=bool)
-    allowed[n_rob:, n_rob:] = False  # obstacles do not conflict with each other
-    i, j = K.candidate_pairs(seg, coord.margin, allowed=allowed)
+    # obstacles do not conflict with each other
+    i, j = K.candidate_pairs(seg, coord.margin, obstacles_from=n_rob)
     comp = K.conflict_components(seg, i, j, coord.margin, SAME_DIRECTION_COS)
     regions = _regions_from_components(comp, owners, n_rob)
     coord.regions = regions

@@ -107,6 +107,7 @@ class Coordination:
     _user_priorities: Any = None
     segment_index: Any = None            # the builder's spatial index over the segments
     _cache: Any = None
+    _convoy_lookup: Any = None           # (the convoys list it was made from, its length, dict)
 
     # -- queries ---------------------------------------------------------------------------
     @property
@@ -140,6 +141,7 @@ class Coordination:
         """Drop the cached :meth:`region_index` after regions or sections changed (the builder
         calls it; the next lookup rebuilds it)."""
         self._cache = None
+        self._convoy_lookup = None
 
     def region_index(self) -> RegionIndex:
         """Regions by id, regions by robot in path order and sections by id; cached until the
@@ -182,10 +184,19 @@ class Coordination:
         return got[1]
 
     def convoy(self, a: RobotId, b: RobotId) -> Convoy | None:
-        for c in self.convoys:
-            if {c.leader, c.follower} == {a, b}:
-                return c
-        return None
+        """The convoy of robots ``a`` and ``b`` (either order), or None: a dict lookup, made
+        again whenever ``convoys`` is rebound or grows or shrinks (after editing an item in
+        place, call :meth:`forget_lookups`)."""
+        if not self.convoys:
+            return None
+        look = self._convoy_lookup
+        if look is None or look[0] is not self.convoys or look[1] != len(self.convoys):
+            pairs: dict = {}
+            for c in self.convoys:      # the first convoy given for a pair, as a scan finds it
+                pairs.setdefault((c.leader, c.follower), c)
+                pairs.setdefault((c.follower, c.leader), c)
+            look = self._convoy_lookup = (self.convoys, len(self.convoys), pairs)
+        return look[2].get((a, b))
 
     def summary(self) -> str:
         kinds = {}

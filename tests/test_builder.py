@@ -466,7 +466,7 @@ def test_property_translation_invariant(case, dx, dy):
 
 # -- broad phase -------------------------------------------------------------------------------
 
-def brute_force_pairs(seg, margin, allowed=None):
+def brute_force_pairs(seg, margin, allowed=None, obstacles_from=None):
     """Every pair of segments of different owners, the exact distance: the reference."""
     from cpad import _conflicts as K
 
@@ -478,6 +478,9 @@ def brute_force_pairs(seg, margin, allowed=None):
     i, j = np.where(swap, j, i), np.where(swap, i, j)
     if allowed is not None:
         ok = allowed[seg.owner[i], seg.owner[j]]
+        i, j = i[ok], j[ok]
+    if obstacles_from is not None:
+        ok = seg.owner[i] < obstacles_from
         i, j = i[ok], j[ok]
     d = K.segment_distance(seg.p0[i], seg.p1[i], seg.unit[i], seg.length[i],
                            seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
@@ -540,8 +543,8 @@ def test_regions_are_those_of_the_brute_force_broad_phase(monkeypatch, seed):
     paths = mixed_scene(100 + seed)
     c = cpad.build(paths, 0.4, margin=MARGIN)
 
-    def brute(seg, margin, *, allowed=None):
-        pairs = sorted(brute_force_pairs(seg, margin, allowed))
+    def brute(seg, margin, *, allowed=None, obstacles_from=None):
+        pairs = sorted(brute_force_pairs(seg, margin, allowed, obstacles_from))
         return (np.array([p[0] for p in pairs], np.int64), np.array([p[1] for p in pairs], np.int64))
 
     monkeypatch.setattr(K, "candidate_pairs", brute)
