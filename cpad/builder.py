@@ -13,8 +13,10 @@ per-robot mission plans.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -149,6 +151,29 @@ def build(
     Default priority: whoever reaches the region first at nominal speed; ties go to the robot
     listed first in ``paths``.
     """
+    with _collector_paused():
+        return _build(paths, footprints, margin, stopping_distance, speeds, hard, convoys,
+                      obstacles, priorities, follow, follow_gap, plan_order)
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused (and resumed if it ran before). A build makes
+    about ten small objects per region (regions, intervals, sections, checkpoints, actions),
+    none of them in a reference cycle; with the collector on, each full collection in the
+    middle of a build walks every object of the process: measured, 0.1 s of a 0.63 s build at
+    1,000 robots and 4.5 s of a 15 s one at 10,000 (benchmarks/bench_builder.py)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _build(paths, footprints, margin, stopping_distance, speeds, hard, convoys, obstacles,
+           priorities, follow, follow_gap, plan_order) -> Coordination:
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin < 0:
         raise InputError(f"margin must be a non-negative finite number [m], got {margin!r}")
     if not isinstance(follow, bool):
@@ -353,6 +378,7 @@ def assign_priorities(coord: Coordination, regions: list[ConflictRegion], priori
             if unknown:
                 raise InputError(f"priorities: unknown robots {unknown!r}")
     prog = progress or {}
+    speeds = coord.speeds
     for reg in regions:
         if reg.obstacle:
             if per_region.get(reg.id, reg.b) != reg.b:
@@ -368,10 +394,11 @@ def assign_priorities(coord: Coordination, regions: list[ConflictRegion], priori
             w = pair[frozenset((reg.a, reg.b))]
         elif rank is not None and (reg.a in rank or reg.b in rank):
             w = min((reg.a, reg.b), key=lambda r: rank.get(r, math.inf))
-        else:
-            def eta(r):
-                return max(0.0, reg.interval(r).lo - prog.get(r, 0.0)) / coord.speeds[r]
-            w = min((reg.a, reg.b), key=lambda r: (round(eta(r), 9), order[r]))
+        else:   # who gets there first at nominal speed (to 1e-9 s), then who is listed first
+            a, b = reg.a, reg.b
+            ka = (round(max(0.0, reg.on_a.lo - prog.get(a, 0.0)) / speeds[a], 9), order[a])
+            kb = (round(max(0.0, reg.on_b.lo - prog.get(b, 0.0)) / speeds[b], 9), order[b])
+            w = a if ka <= kb else b
         coord.priority[reg.id] = w
 
 
@@ -379,16 +406,18 @@ def _sections_for(coord: Coordination, robot: RobotId, next_id: int):
     """Critical sections of ``robot``: regions merged where no hold point fits between them."""
     regs = coord.regions_of(robot)
     d = coord.stopping_distance[robot]
-    sections: list[tuple[Interval, list[int]]] = []
+    groups: list[list] = []   # [lo, hi, region ids, the first region's interval]
     for r in regs:
         iv = r.interval(robot)
-        if sections and iv.lo - d < sections[-1][0].hi + _EPS:
-            span, ids = sections[-1]
-            sections[-1] = (span.hull(iv), ids + [r.id])
+        if groups and iv.lo - d < groups[-1][1] + _EPS:
+            g = groups[-1]
+            g[0], g[1] = min(g[0], iv.lo), max(g[1], iv.hi)
+            g[2].append(r.id)
         else:
-            sections.append((iv, [r.id]))
+            groups.append([iv.lo, iv.hi, [r.id], iv])
     out = []
-    for span, ids in sections:
+    for lo, hi, ids, first in groups:
+        span = first if len(ids) == 1 else Interval(lo, hi)
         hold = max(0.0, span.lo - d) if span.lo > _EPS else 0.0
         if out and hold < out[-1].span.hi:
             hold = out[-1].span.hi
@@ -564,13 +593,15 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
                 blocking_of.setdefault(who, []).append(p)
     coord.checkpoints = []
     coord.plans = {}
+    on_obstacles = {g.id for g in coord.regions if g.obstacle}
+    none: frozenset = frozenset()
     for r in robots:
         actions: list[Action] = []
+        ordered = hard_after.get(r, none)
         for sec in coord.sections[r]:
-            regs = [by_id[k] for k in sec.regions]
-            if any(g.obstacle for g in regs):
+            if on_obstacles and not on_obstacles.isdisjoint(sec.regions):
                 kind = CheckpointKind.OBSTACLE
-            elif set(sec.regions) & hard_after.get(r, set()):
+            elif ordered and not ordered.isdisjoint(sec.regions):
                 kind = CheckpointKind.HARD
             else:
                 kind = CheckpointKind.SOFT
@@ -578,7 +609,7 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
                 coord.checkpoints.append(Checkpoint(r, sec.hold_s, sec.id, sec.regions, kind))
                 actions.append(Action(ActionKind.DRIVE_TO, sec.hold_s, sec.id))
                 actions.append(Action(ActionKind.HOLD, sec.hold_s, sec.id, kind.value))
-            for g in regs:
+            for g in ([by_id[k] for k in sec.regions] if coord.convoys else ()):
                 cv = coord.convoy(g.a, g.b)
                 if cv is not None and cv.follower == r and g.kind is RegionKind.SAME_DIRECTION:
                     actions.append(Action(ActionKind.FOLLOW_LEADER, g.interval(r).lo, sec.id,

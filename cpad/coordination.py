@@ -72,6 +72,10 @@ class RegionIndex(NamedTuple):
     sections: dict     # section id -> CriticalSection
 
 
+def _first(pair: tuple):
+    return pair[0]
+
+
 @dataclass(eq=False)
 class Coordination:
     """The CPAD: regions, critical sections, checkpoints, priorities and mission plans.
@@ -148,12 +152,14 @@ class Coordination:
         coordination changes (treat the dicts as read-only)."""
         if self._cache is None:
             by_id = {r.id: r for r in self.regions}
-            by_robot: dict[RobotId, list[ConflictRegion]] = {}
+            keyed: dict[RobotId, list[tuple[float, ConflictRegion]]] = {}
             for r in self.regions:
-                by_robot.setdefault(r.a, []).append(r)
-                by_robot.setdefault(r.b, []).append(r)
-            for who, regs in by_robot.items():
-                regs.sort(key=lambda r, w=who: r.interval(w).lo)
+                keyed.setdefault(r.a, []).append((r.on_a.lo, r))
+                keyed.setdefault(r.b, []).append((r.on_b.lo, r))
+            by_robot: dict[RobotId, list[ConflictRegion]] = {}
+            for who, regs in keyed.items():
+                regs.sort(key=_first)   # stable: regions starting together keep their order
+                by_robot[who] = [r for _, r in regs]
             secs = {s.id: s for v in self.sections.values() for s in v}
             self._cache = RegionIndex(by_id, by_robot, secs)
         return self._cache
