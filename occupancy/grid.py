@@ -50,6 +50,7 @@ import numpy as np
 
 from cpad.types import Observation
 
+from . import _kernels
 from ._raycast import exit_parameter, mark_free_cells
 from .models import DynamicModel, SensorModel, check_probability, expit, logit
 from .moving_cells import group_moving_cells
@@ -184,6 +185,8 @@ class OccupancyGrid:
         self.last_update: ScanUpdate | None = None
         # near-disc fill of free cells: a speed-up with identical results (tests compare both ways)
         self.near_fill = True
+        # the compiled kernels (numba, the ``fast`` extra) where installed: identical results
+        self.compiled = True
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
@@ -363,9 +366,10 @@ class OccupancyGrid:
             su0 = lu0 + (leu - lu0) * (rho / lens)
             sv0 = lv0 + (lev - lv0) * (rho / lens)
         free_2d = free_mask.reshape(wh, ww)
+        mark = _kernels.mark_free_cells if self.compiled else mark_free_cells
         for c in range(0, leu.size, _RAY_CHUNK):
             sl = slice(c, c + _RAY_CHUNK)
-            mark_free_cells(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
+            mark(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask[hit_local] = False  # occupied wins
@@ -459,6 +463,13 @@ class OccupancyGrid:
         f32 = np.float32
         ls = self._ls[window]
         ld = self._ld[window]
+        if self.compiled:
+            consts = np.array([sm.l_miss, logit(dm.p_miss), sm.l_hit, logit(dm.p_static_hit),
+                               logit(dm.p_moving_hit), sm.l_min, sm.l_max, logit(dm.p_min),
+                               logit(dm.p_max), 0.0, dm.absorb * sm.l_hit], dtype=f32)
+            if _kernels.apply_update(ls, ld, self._observed[window], free_w, static_l,
+                                     moving_l, consts):
+                return
         # bool times a float32 scalar: one pass, the same values as a cast then a multiply.
         delta_s = np.multiply(free_w, f32(sm.l_miss), dtype=f32)
         delta_d = np.multiply(free_w, f32(logit(dm.p_miss)), dtype=f32)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-HEAVY = ["pymunk", "ompl", "matplotlib", "cv2", "pymavlink", "can", "cantools", "zenoh", "mcap"]
+HEAVY = ["numba", "pymunk", "ompl", "matplotlib", "cv2", "pymavlink", "can", "cantools", "zenoh", "mcap"]
 
 
 @pytest.mark.parametrize("stmt", [

@@ -1,0 +1,80 @@
+"""Compiled (numba) versions of the scan update's two inner loops, with the numpy code of
+:mod:`occupancy._raycast` and :meth:`occupancy.OccupancyGrid._apply` as the fallback.
+
+:func:`mark_free_cells` marks the cells of :func:`occupancy._raycast.free_cell_ids` and
+:func:`apply_update` adds one scan's log-odds to both layers. Each repeats the numpy code's
+floating-point operations one by one, in the same order, so the grids come out bit for bit
+the same (``tests/test_occupancy_kernels.py`` runs both): along one axis of one ray the k-th
+crossing's other coordinate is ``base + g * db`` where ``g`` is the crossing's place in the
+numpy code's flat output (rays that rise along the other axis first, then the falling ones, in
+ray order) and ``base = b_at0 + snap - start * db``; the numpy code's int32 ids wrap only in
+intermediates, so exact int64 arithmetic gives the same ids.
+
+numba is optional (the ``fast`` extra): :func:`kernels` imports it on first use (never when
+``occupancy`` is imported), compiles with ``cache=True`` (the machine code is kept beside
+this file, so later processes load it in a fraction of a second) and returns None when numba
+is missing or fails to compile.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+__all__ = ["kernels", "mark_free_cells", "apply_update"]
+
+log = logging.getLogger(__name__)
+
+_compiled: dict = {}
+
+
+def kernels():
+    """The compiled kernels ``(mark_free, apply)``, or None without numba."""
+    if "k" not in _compiled:
+        try:
+            _compiled["k"] = _compile()
+        except Exception as e:  # ImportError, or a numba that cannot compile here
+            log.info("occupancy: compiled kernels unavailable (%s); using numpy", e)
+            _compiled["k"] = None
+    return _compiled["k"]
+
+
+def _compile():
+    import importlib
+
+    nb = importlib.import_module(f"{__package__}._kernels_nb")   # imports numba
+    return nb.mark_free, nb.apply
+
+
+def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:
+    """:func:`occupancy._raycast.mark_free_cells`, compiled (numpy without numba)."""
+    k = kernels()
+    if k is None:
+        from ._raycast import mark_free_cells as numpy_mark
+
+        numpy_mark(mask, u0, v0, u1, v1)
+        return
+    if mask.ndim != 2 or mask.dtype != bool or not mask.flags.c_contiguous:
+        raise ValueError(f"mask must be a C-contiguous 2-D bool array, got {mask.dtype} "
+                         f"{mask.shape}")
+    u1 = np.ascontiguousarray(u1, dtype=float)
+    v1 = np.ascontiguousarray(v1, dtype=float)
+    u0 = np.ascontiguousarray(np.broadcast_to(np.asarray(u0, dtype=float), u1.shape))
+    v0 = np.ascontiguousarray(np.broadcast_to(np.asarray(v0, dtype=float), u1.shape))
+    k[0](mask.reshape(-1), mask.shape[1], u0, v0, u1, v1)
+
+
+def apply_update(ls, ld, obs, free_w, static_l, moving_l, consts) -> bool:
+    """Add a scan to the window views ``ls``, ``ld`` (float32) and ``obs`` (bool) in place, as
+    ``OccupancyGrid._apply`` does; False (nothing done) without numba. ``consts``: l_miss,
+    d_miss, l_hit, d_static_hit, d_moving_hit, l_min, l_max, d_min, d_max, unused,
+    absorb * l_hit (float64)."""
+    k = kernels()
+    if k is None:
+        return False
+    kind = np.zeros(free_w.size, np.int8)
+    kind[static_l] = 1
+    kind[moving_l] = 2
+    k[1](ls, ld, obs, free_w, kind, consts)
+    return True
