@@ -11,7 +11,12 @@ warm) and its peak memory (the subprocess's peak RSS, and above the warmed-up pr
 and the same at ``--track-baseline`` waypoints with the old broad phase (which paired the
 track's pieces with each other too) and the current one, for the ratio.
 
+``large``: ``--large`` robots (10,000 by default) of ``--large-segments`` segments in a fresh
+subprocess: the median build time over ``--repeat`` builds and the subprocess's peak memory
+(VmHWM), against the targets of < 15 s and < 4 GB.
+
     python benchmarks/bench_builder.py [--sizes 100 300 1000 3000] [--repeat 3] [--track 100000]
+                                       [--large 10000] [--large-segments 100]
 """
 
 from __future__ import annotations
@@ -37,15 +42,16 @@ STEP = 1.0           # [m] segment length
 AREA_PER_ROBOT = 400.0  # [m^2]: constant density
 
 
-def random_paths(n: int, seed: int) -> dict[str, np.ndarray]:
-    """Smooth random walks of SEGMENTS segments inside a square that grows with n."""
+def random_paths(n: int, seed: int, segments: int = SEGMENTS) -> dict[str, np.ndarray]:
+    """Smooth random walks of ``segments`` segments inside a square that grows with n (the
+    same density of path length whatever ``segments``)."""
     rng = np.random.default_rng(seed)
-    side = float(np.sqrt(n * AREA_PER_ROBOT))
+    side = float(np.sqrt(n * AREA_PER_ROBOT * segments / SEGMENTS))
     out = {}
     for k in range(n):
         p = rng.uniform(0, side, 2)
         h = rng.uniform(-np.pi, np.pi)
-        turns = np.cumsum(rng.normal(0, 0.25, SEGMENTS))
+        turns = np.cumsum(rng.normal(0, 0.25, segments))
         heads = h + turns
         steps = STEP * np.stack([np.cos(heads), np.sin(heads)], axis=1)
         pts = np.vstack([p, p + np.cumsum(steps, axis=0)])
@@ -133,10 +139,38 @@ def track_child(n: int, broad: str) -> dict:
             "regions": len(c.regions)}
 
 
-def run_track(n: int, broad: str) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--track-child", str(n), broad],
-                         capture_output=True, text=True, check=True)
+def run_child(*args: str) -> dict:
+    """This script with ``args`` in a fresh process: the JSON it prints last."""
+    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                         check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_track(n: int, broad: str) -> dict:
+    return run_child("--track-child", str(n), broad)
+
+
+def large_child(n: int, segments: int, repeat: int) -> dict:
+    """In this (fresh) process: ``repeat`` builds of n robots with ``segments``-segment paths,
+    their median time and the process's peak memory (paths and the result included)."""
+    cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]}, 0.5)   # imports warm
+    paths = random_paths(n, seed=n, segments=segments)
+    base = peak_rss_mb()
+    foot = cpad.Footprint(RADIUS)
+    ts, cpu, c = [], [], None
+    for _ in range(repeat):
+        c = None   # the previous result freed first: one coordination in memory at a time
+        t0, c0 = time.perf_counter(), time.process_time()
+        c = cpad.build(paths, foot, margin=MARGIN)
+        ts.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    peak = peak_rss_mb()
+    return {"robots": n, "segments_per_path": segments,
+            "waypoints": n * (segments + 1), "build_s": round(statistics.median(ts), 3),
+            "build_s_runs": [round(t, 3) for t in ts],
+            # CPU seconds of this process: the steadier figure when other jobs load the machine
+            "build_cpu_s": round(statistics.median(cpu), 3), "peak_mb": round(peak, 1),
+            "peak_above_paths_mb": round(peak - base, 1), "regions": len(c.regions)}
 
 
 def old_candidate_pairs(seg: K.SegmentTable, margin: float, *,
@@ -223,10 +257,17 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--track", type=int, default=100_000)
     ap.add_argument("--track-baseline", type=int, default=6_000)
+    ap.add_argument("--large", type=int, default=10_000,
+                    help="robots of the large case, built in a fresh process (0: skip)")
+    ap.add_argument("--large-segments", type=int, default=SEGMENTS)
     ap.add_argument("--track-child", nargs=2, metavar=("N", "BROAD"), help=argparse.SUPPRESS)
+    ap.add_argument("--large-child", nargs=3, type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.track_child:
         print(json.dumps(track_child(int(args.track_child[0]), args.track_child[1])))
+        return 0
+    if args.large_child:
+        print(json.dumps(large_child(*args.large_child)))
         return 0
     res = {"segments_per_path": SEGMENTS, "area_per_robot_m2": AREA_PER_ROBOT, "sizes": {}}
     for n in args.sizes:
@@ -247,6 +288,12 @@ def main(argv=None) -> int:
     ts = np.array([v["build_s"] for v in res["sizes"].values()])
     if len(ns) >= 2:
         res["loglog_exponent"] = round(float(np.polyfit(np.log(ns), np.log(ts), 1)[0]), 3)
+    if args.large:
+        big = run_child("--large-child", str(args.large), str(args.large_segments),
+                        str(args.repeat))
+        big["target_met"] = big["build_s"] < 15.0 and big["peak_mb"] < 4096.0
+        res["large"] = big
+        print(f"large: {big}", flush=True)
     if args.track:
         old, new = run_track(args.track_baseline, "old"), run_track(args.track_baseline, "new")
         big = run_track(args.track, "new")

@@ -10,6 +10,11 @@
 The room run also reports precision and recall of the moving cells against the caster's ground
 truth (``room_moving_cells``).
 
+A plain compiled traversal of the same rays (:mod:`_plain_c_dda`: a C DDA built with gcc at
+run time, called through ctypes; skipped, with the reason, without gcc) is timed in the same
+run, and the grid's ratio to it reported (``*_ratio_to_plain_c``); so is the numpy code alone
+(``*_numpy_scans_per_s``: what runs without numba).
+
 The same rays are inserted into an OctoMap ``OcTree`` (resolution 5 cm, OctoMap's own sensor
 model defaults, ``insertPointCloud`` with ``max_range``) in the same run when ``pyoctomap``
 imports. Timings are medians over repeated runs. Prints one JSON object on the last line.
@@ -29,7 +34,9 @@ import time
 
 import numpy as np
 
+from _plain_c_dda import compile_dda, scan_rays
 from occupancy import GridSpec, OccupancyGrid
+from occupancy._kernels import kernels
 from occupancy.testing import WalkingRoom
 
 RES = 0.05  # [m]
@@ -73,12 +80,27 @@ def _timed(run, n: int, repeats: int) -> tuple[list[float], list[float]]:
     return wall, cpu
 
 
-def _time_grid(scans, spec, repeats: int):
+def _time_grid(scans, spec, repeats: int, compiled: bool = True):
     def run():
         grid = OccupancyGrid(spec)
+        grid.compiled = compiled
         for s in scans:
             grid.insert_scan(s)
     return _timed(run, len(scans), repeats)
+
+
+def _time_plain_c(dda, scans, spec, repeats: int):
+    """The plain C traversal of the same rays (rays computed before the clock starts)."""
+    from occupancy import SensorModel
+
+    rays = [scan_rays(spec, s) for s in scans]
+    sensor = SensorModel()
+
+    def run():
+        ls = np.zeros(spec.shape, dtype=np.float32)
+        for r in rays:
+            dda(r, spec.width, spec.height, ls, sensor)
+    return _timed(run, len(rays), repeats)
 
 
 def _octomap_clouds(scans):
@@ -117,7 +139,7 @@ def main(argv=None) -> int:
     result: dict = {"benchmark": "occupancy.insert_scan", "beams": N_BEAMS, "resolution_m": RES,
                     "max_range_m": MAX_RANGE, "scans": args.scans, "repeats": args.repeats,
                     "python": platform.python_version(), "numpy": np.__version__,
-                    "target_scans_per_s": 200}
+                    "target_scans_per_s": 1000}
     room_pairs, room_spec = _room(args.scans, args.seed)
     workloads = {"room": ([sc for sc, _ in room_pairs], room_spec),
                  "open": _open_scans(args.scans, args.seed)}
@@ -133,8 +155,12 @@ def main(argv=None) -> int:
     except ImportError as e:
         pyoctomap = None
         result["baseline"] = f"pyoctomap not installed ({e}); no baseline measured"
+    result["compiled_kernels"] = kernels() is not None   # numba (the fast extra) installed
+    dda, why = compile_dda()
+    result["plain_c"] = ("C DDA of the same rays, gcc -O2, via ctypes (benchmarks/_plain_c_dda.py)"
+                         if dda else f"not measured: {why}")
     for name, (scans, spec) in workloads.items():
-        _time_grid(scans[:10], spec, 1)  # warm-up (imports, caches)
+        _time_grid(scans[:10], spec, 1)  # warm-up (imports, caches, the kernels' JIT cache)
         wall, cpu = _time_grid(scans, spec, args.repeats)
         med, cmed = statistics.median(wall), statistics.median(cpu)
         print(f"{name}: grid {med:.1f} scans/s wall, {cmed:.1f} per CPU s "
@@ -142,6 +168,19 @@ def main(argv=None) -> int:
         result[f"{name}_scans_per_s"] = round(med, 1)
         result[f"{name}_scans_per_cpu_s"] = round(cmed, 1)
         result[f"{name}_ms_per_scan"] = round(1000.0 / med, 3)
+        # the numpy code alone (what runs without numba), in the same run
+        nwall, ncpu = _time_grid(scans, spec, args.repeats, compiled=False)
+        result[f"{name}_numpy_scans_per_s"] = round(statistics.median(nwall), 1)
+        result[f"{name}_numpy_scans_per_cpu_s"] = round(statistics.median(ncpu), 1)
+        print(f"{name}: numpy path {statistics.median(nwall):.1f} scans/s wall")
+        if dda is not None:
+            cwall, ccpu = _time_plain_c(dda, scans, spec, args.repeats)
+            c_med, c_cmed = statistics.median(cwall), statistics.median(ccpu)
+            result[f"{name}_plain_c_scans_per_s"] = round(c_med, 1)
+            result[f"{name}_plain_c_scans_per_cpu_s"] = round(c_cmed, 1)
+            result[f"{name}_ratio_to_plain_c"] = round(med / c_med, 3)
+            result[f"{name}_cpu_ratio_to_plain_c"] = round(cmed / c_cmed, 3)
+            print(f"{name}: plain C {c_med:.1f} scans/s wall; grid / C = {med / c_med:.3f}")
         if pyoctomap is not None:
             owall, ocpu = _time_octomap(pyoctomap, scans, args.octomap_repeats)
             omed, ocmed = statistics.median(owall), statistics.median(ocpu)
@@ -150,7 +189,7 @@ def main(argv=None) -> int:
             result[f"{name}_octomap_scans_per_cpu_s"] = round(ocmed, 1)
             result[f"{name}_speedup_vs_octomap"] = round(med / omed, 2)
     result["load_average_1min"] = round(os.getloadavg()[0], 2)
-    result["meets_target"] = {n: result[f"{n}_scans_per_s"] >= 200 for n in workloads}
+    result["meets_target"] = {n: result[f"{n}_scans_per_s"] >= 1000 for n in workloads}
     print(json.dumps(result))
     return 0
 

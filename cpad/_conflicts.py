@@ -246,9 +246,10 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, allowed: np.ndarray | N
     per_piece = np.repeat(counts.sum(axis=1), g_size)   # partners of each (sorted) piece
     piece_group = np.repeat(np.arange(len(g_first)), g_size)
     cum = np.cumsum(per_piece)
-    cols = [np.ascontiguousarray(x) for x in (seg.p0[:, 0], seg.p0[:, 1], seg.p1[:, 0],
-                                              seg.p1[:, 1], seg.unit[:, 0], seg.unit[:, 1])]
-    cols.append(seg.length)
+    # the narrow phase's columns in the pieces' (sorted) order: gathers stay near each other
+    cols = [x[row] for x in (seg.p0[:, 0], seg.p0[:, 1], seg.p1[:, 0], seg.p1[:, 1],
+                             seg.unit[:, 0], seg.unit[:, 1], seg.length)]
+    rad = seg.radius[row]
     out_i, out_j = [], []
     first = 0
     while first < n:
@@ -273,14 +274,16 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, allowed: np.ndarray | N
                 del oa, ob, keep
             near = ((box[0][pa] <= box[2][pb]) & (box[0][pb] <= box[2][pa])
                     & (box[1][pa] <= box[3][pb]) & (box[1][pb] <= box[3][pa]))
-            i, j = row[pa[near]], row[pb[near]]
-            del pa, pb, near
-            swap = seg.owner[i] > seg.owner[j]
-            i, j = np.where(swap, j, i), np.where(swap, i, j)
-            R = seg.radius[i] + seg.radius[j] + margin
-            close = _segment_distance_xy([c[i] for c in cols], [c[j] for c in cols]) < R
-            out_i.append(i[close])
-            out_j.append(j[close])
+            pa, pb = pa[near], pb[near]
+            del near
+            # the distance is symmetric (the same four point-segment distances and crossing
+            # test either way round), so the pair is ordered by owner afterwards
+            R = rad[pa] + rad[pb] + margin
+            close = _segment_distance_xy([c[pa] for c in cols], [c[pb] for c in cols]) < R
+            pa, pb = pa[close], pb[close]
+            swap = own[pa] > own[pb]
+            out_i.append(row[np.where(swap, pb, pa)])
+            out_j.append(row[np.where(swap, pa, pb)])
         first = last
     if not out_i:
         return empty

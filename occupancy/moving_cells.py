@@ -36,7 +36,7 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
 
     W = spec.width
     cells = np.column_stack([moving_g % W, moving_g // W])
-    sensor_cell = spec.to_grid_frame([sensor])[0] / spec.resolution  # [cells]
+    sensor_cell = spec.to_grid_frame(np.array([sensor], dtype=float))[0] / spec.resolution
     reach = dm.cluster_gap / spec.resolution + math.sqrt(2.0) + 1e-6  # [cells]
     far = None
     if beam_gap is not None and dm.cluster_beams > 0:
@@ -103,24 +103,13 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
 
 
 def connected_components(n: int, pairs: np.ndarray) -> np.ndarray:
-    """Connected-component labels 0..k-1 of ``n`` nodes joined by ``pairs`` (M, 2): min-label
-    propagation with pointer jumping (a few vectorised passes; far cheaper than building a
-    sparse graph for the ~100 cells of a scan)."""
-    lab = np.arange(n)
-    if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        while True:
-            m = np.minimum(lab[i], lab[j])
-            new = lab.copy()
-            np.minimum.at(new, i, m)
-            np.minimum.at(new, j, m)
-            while True:  # pointer jumping: every node to its root
-                nxt = new[new]
-                if np.array_equal(nxt, new):
-                    break
-                new = nxt
-            if np.array_equal(new, lab):
-                break
-            lab = new
-    _, dense = np.unique(lab, return_inverse=True)
-    return dense.ravel()
+    """Connected-component labels 0..k-1 of ``n`` nodes joined by ``pairs`` (M, 2), numbered
+    in the order of each component's smallest node (scipy's graph search from node 0 up)."""
+    if not len(pairs):
+        return np.arange(n)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as components
+
+    g = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])),
+                   shape=(n, n))
+    return components(g, directed=False)[1].astype(np.int64)

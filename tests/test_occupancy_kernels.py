@@ -102,3 +102,26 @@ def test_without_numba_the_numpy_code_runs(monkeypatch):
         g.insert_scan((5.0, 5.0, 0.0), ang, np.full(360, 3.0), 10.0)
     assert np.array_equal(grid.logodds, ref.logodds) and (grid.logodds < 0).any()
     assert bool(grid.is_free([(6.0, 5.0)])[0]) and not bool(grid.is_free([(8.0, 5.0)])[0])
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(1, 40), st.lists(st.tuples(st.integers(0, 39), st.integers(0, 39)),
+                                    max_size=60))
+def test_moving_cell_components_are_numbered_by_their_smallest_cell(n, edges):
+    from occupancy.moving_cells import connected_components
+
+    pairs = np.array([(a, b) for a, b in edges if a < n and b < n and a != b],
+                     dtype=np.int64).reshape(-1, 2)
+    root = list(range(n))
+
+    def find(x):
+        while root[x] != x:
+            x = root[x]
+        return x
+
+    for a, b in pairs.tolist():
+        ra, rb = find(a), find(b)
+        root[max(ra, rb)] = min(ra, rb)
+    firsts = sorted({find(x) for x in range(n)})
+    want = [firsts.index(find(x)) for x in range(n)]
+    assert connected_components(n, pairs).tolist() == want
