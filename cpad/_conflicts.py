@@ -93,11 +93,11 @@ def segment_distance(a0, a1, au, al, b0, b1, bu, bl) -> np.ndarray:
                                 (b0[:, 0], b0[:, 1], b1[:, 0], b1[:, 1], bu[:, 0], bu[:, 1], bl))
 
 
-def _line_disc(o, e, c, R):
-    """Interval of t with |o + t e - c| < R (e unit): (lo, hi), NaN where empty."""
-    w = o - c
-    b = np.einsum("ij,ij->i", w, e)
-    cc = np.einsum("ij,ij->i", w, w) - R * R
+def _line_disc(ox, oy, ex, ey, cx, cy, R):
+    """Interval of t with |o + t e - c| < R (e unit): (lo, hi), NaN where empty (columns)."""
+    wx, wy = ox - cx, oy - cy
+    b = wx * ex + wy * ey
+    cc = (wx * wx + wy * wy) - R * R
     disc = b * b - cc
     root = np.sqrt(np.where(disc > 0, disc, np.nan))
     return -b - root, -b + root
@@ -119,24 +119,34 @@ def _linear_between(c0, c1, lo, hi):
 def capsule_interval(o, e, L, b0, bu, bl, R):
     """Interval of ``t`` in ``[0, L]`` where ``o + t e`` lies in the open capsule of radius ``R``
     around segment (b0, bu, bl). Returns (lo, hi); NaN where empty. Vectorised over rows."""
-    w = o - b0
-    nb = np.stack([-bu[:, 1], bu[:, 0]], axis=1)
-    # rectangle: 0 <= longitudinal <= bl and |lateral| < R
-    l_lo, l_hi = _linear_between(np.einsum("ij,ij->i", w, bu), np.einsum("ij,ij->i", e, bu),
+    return _capsule_interval_xy((o[:, 0], o[:, 1], e[:, 0], e[:, 1], L),
+                                (b0[:, 0], b0[:, 1], bu[:, 0], bu[:, 1], bl), R)
+
+
+def _capsule_interval_xy(a, b, R):
+    """:func:`capsule_interval` on columns ``(x0, y0, ux, uy, length)`` of the moving point's
+    segment ``a`` and of the capsule's segment ``b``."""
+    ox, oy, ex, ey, L = a
+    bx, by, bux, buy, bl = b
+    wx, wy = ox - bx, oy - by
+    # rectangle: 0 <= longitudinal <= bl and |lateral| < R (lateral along (-buy, bux))
+    l_lo, l_hi = _linear_between(wx * bux + wy * buy, ex * bux + ey * buy,
                                  -1e-12 * (1 + bl), bl * (1 + 1e-12))
-    n_lo, n_hi = _linear_between(np.einsum("ij,ij->i", w, nb), np.einsum("ij,ij->i", e, nb), -R, R)
+    n_lo, n_hi = _linear_between(wx * -buy + wy * bux, ex * -buy + ey * bux, -R, R)
     r_lo, r_hi = np.maximum(l_lo, n_lo), np.minimum(l_hi, n_hi)
     empty = ~(r_lo < r_hi)
-    r_lo = np.where(empty, np.nan, r_lo)
-    r_hi = np.where(empty, np.nan, r_hi)
-    d0_lo, d0_hi = _line_disc(o, e, b0, R)
-    d1_lo, d1_hi = _line_disc(o, e, b0 + bu * bl[:, None], R)
+    r_lo[empty] = np.nan
+    r_hi[empty] = np.nan
+    d0_lo, d0_hi = _line_disc(ox, oy, ex, ey, bx, by, R)
+    d1_lo, d1_hi = _line_disc(ox, oy, ex, ey, bx + bux * bl, by + buy * bl, R)
     lo = np.fmin(np.fmin(r_lo, d0_lo), d1_lo)
     hi = np.fmax(np.fmax(r_hi, d0_hi), d1_hi)
     lo = np.maximum(lo, 0.0)
     hi = np.minimum(hi, L)
     bad = ~(lo < hi)
-    return np.where(bad, np.nan, lo), np.where(bad, np.nan, hi)
+    lo[bad] = np.nan
+    hi[bad] = np.nan
+    return lo, hi
 
 
 #: candidate pairs materialised at once in the broad phase (memory ~ 100 bytes each)
@@ -335,10 +345,11 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
     R = seg.radius[i] + seg.radius[j] + margin
 
     # Projections of each convex piece onto each path.
-    ua_lo, ua_hi = capsule_interval(seg.p0[i], seg.unit[i], seg.length[i],
-                                    seg.p0[j], seg.unit[j], seg.length[j], R)
-    ub_lo, ub_hi = capsule_interval(seg.p0[j], seg.unit[j], seg.length[j],
-                                    seg.p0[i], seg.unit[i], seg.length[i], R)
+    side_i = (seg.p0[i, 0], seg.p0[i, 1], seg.unit[i, 0], seg.unit[i, 1], seg.length[i])
+    side_j = (seg.p0[j, 0], seg.p0[j, 1], seg.unit[j, 0], seg.unit[j, 1], seg.length[j])
+    ua_lo, ua_hi = _capsule_interval_xy(side_i, side_j, R)
+    ub_lo, ub_hi = _capsule_interval_xy(side_j, side_i, R)
+    del side_i, side_j
     # Pieces that only touch (distance == R within rounding) have empty projections: drop them.
     ok = np.isfinite(ua_lo) & np.isfinite(ub_lo)
     if not ok.all():
@@ -356,12 +367,13 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
     order = np.argsort(key, kind="stable")
     skey = key[order]
     rows, cols = [], []
-    for da, db in ((1, 0), (0, 1)):
-        nkey = (pair * span + la + da) * span + lb + db
-        pos = np.searchsorted(skey, nkey)
-        pos_c = np.minimum(pos, n - 1)
+    for da, step in ((1, span), (0, 1)):
+        # the neighbour's key is the key plus `step` (la + 1 and lb + 1 stay below span): the
+        # queries come sorted, which keeps the binary searches in cache
+        nkey = skey + step
+        pos_c = np.minimum(np.searchsorted(skey, nkey), n - 1)
         hit = skey[pos_c] == nkey
-        src = np.flatnonzero(hit)
+        src = order[hit]
         dst = order[pos_c[hit]]
         if da:  # shared vertex: end of A's segment i, tested against B's segment j
             q = seg.p1[i[src]]

@@ -278,15 +278,13 @@ def _radius(coord: Coordination, owner: RobotId) -> float:
 
 def _regions_from_components(comp, owners, n_rob, first_id: int = 0) -> list[ConflictRegion]:
     order = np.lexsort((comp["a_lo"], comp["b"], comp["a"]))
-    out = []
-    for rid, k in enumerate(order, start=first_id):
-        a, b = int(comp["a"][k]), int(comp["b"][k])
-        out.append(ConflictRegion(
-            rid, owners[a], owners[b],
-            Interval(float(comp["a_lo"][k]), float(comp["a_hi"][k])),
-            Interval(float(comp["b_lo"][k]), float(comp["b_hi"][k])),
-            region_kind(float(comp["cos"][k])), obstacle=b >= n_rob))
-    return out
+    # Python lists first: one conversion per column instead of a numpy scalar per value
+    a, b, a_lo, a_hi, b_lo, b_hi, cos = (comp[k][order].tolist() for k in (
+        "a", "b", "a_lo", "a_hi", "b_lo", "b_hi", "cos"))
+    return [ConflictRegion(rid, owners[a[k]], owners[b[k]], Interval(a_lo[k], a_hi[k]),
+                           Interval(b_lo[k], b_hi[k]), region_kind(cos[k]),
+                           obstacle=b[k] >= n_rob)
+            for k, rid in enumerate(range(first_id, first_id + len(order)))]
 
 
 def regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: Path):

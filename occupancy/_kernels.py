@@ -22,7 +22,8 @@ import logging
 
 import numpy as np
 
-__all__ = ["kernels", "mark_free_cells", "apply_update"]
+__all__ = ["kernels", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
+           "components"]
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +31,7 @@ _compiled: dict = {}
 
 
 def kernels():
-    """The compiled kernels ``(mark_free, apply)``, or None without numba."""
+    """The module of compiled kernels (:mod:`occupancy._kernels_nb`), or None without numba."""
     if "k" not in _compiled:
         try:
             _compiled["k"] = _compile()
@@ -43,8 +44,7 @@ def kernels():
 def _compile():
     import importlib
 
-    nb = importlib.import_module(f"{__package__}._kernels_nb")   # imports numba
-    return nb.mark_free, nb.apply
+    return importlib.import_module(f"{__package__}._kernels_nb")   # imports numba
 
 
 def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:
@@ -62,19 +62,55 @@ def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:
     v1 = np.ascontiguousarray(v1, dtype=float)
     u0 = np.ascontiguousarray(np.broadcast_to(np.asarray(u0, dtype=float), u1.shape))
     v0 = np.ascontiguousarray(np.broadcast_to(np.asarray(v0, dtype=float), u1.shape))
-    k[0](mask.reshape(-1), mask.shape[1], u0, v0, u1, v1)
+    k.mark_free(mask.reshape(-1), mask.shape[1], u0, v0, u1, v1)
 
 
-def apply_update(ls, ld, obs, free_w, static_l, moving_l, consts) -> bool:
-    """Add a scan to the window views ``ls``, ``ld`` (float32) and ``obs`` (bool) in place, as
-    ``OccupancyGrid._apply`` does; False (nothing done) without numba. ``consts``: l_miss,
-    d_miss, l_hit, d_static_hit, d_moving_hit, l_min, l_max, d_min, d_max, unused,
-    absorb * l_hit (float64)."""
+def apply_update(ls, ld, obs, window, free_w, static_l, moving_l, consts) -> bool:
+    """Add a scan to the ``window`` (row and column slices) of the C-contiguous grids ``ls``,
+    ``ld`` (float32) and ``obs`` (bool) in place, as ``OccupancyGrid._apply`` does; False
+    (nothing done) without numba. ``consts`` (float32): l_miss, d_miss, l_hit, d_static_hit,
+    d_moving_hit, l_min, l_max, d_min, d_max, unused, absorb * l_hit."""
     k = kernels()
     if k is None:
         return False
-    kind = np.zeros(free_w.size, np.int8)
-    kind[static_l] = 1
-    kind[moving_l] = 2
-    k[1](ls, ld, obs, free_w, kind, consts)
+    k.apply(ls.reshape(-1), ld.reshape(-1), obs.reshape(-1), ls.shape[1], window[0].start,
+            window[1].start, free_w, np.ascontiguousarray(static_l, dtype=np.int64),
+            np.ascontiguousarray(moving_l, dtype=np.int64), consts)
     return True
+
+
+#: at most this many moving cells are paired by testing every pair (else a KD-tree)
+PAIR_ALL_MAX = 4096
+
+
+def close_pairs(cells: np.ndarray, r: float, compiled: bool = True) -> np.ndarray:
+    """Pairs (i < j) of the integer ``cells`` (N, 2) at most ``r`` apart, (M, 2) int64 in
+    no particular order: every pair tested (compiled) for a few thousand cells, else (or
+    ``compiled=False``) scipy's KD-tree (the same set)."""
+    k = kernels() if compiled else None
+    if k is None or len(cells) > PAIR_ALL_MAX:
+        from scipy.spatial import cKDTree
+
+        return cKDTree(cells).query_pairs(r, output_type="ndarray")
+    c = np.asarray(cells, dtype=float)
+    return k.close_pairs(np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]),
+                         float(r))
+
+
+def neighbourhood(hit_g: np.ndarray, ls: np.ndarray, obs: np.ndarray, m: int):
+    """``(neigh, seen)`` of ``OccupancyGrid._classify_hits``, compiled; None without numba."""
+    k = kernels()
+    if k is None:
+        return None
+    h, w = ls.shape
+    return k.neighbourhood(np.ascontiguousarray(hit_g, dtype=np.int64), ls.reshape(-1),
+                           obs.reshape(-1), w, h, m)
+
+
+def components(n: int, pairs: np.ndarray) -> np.ndarray | None:
+    """Component labels numbered by each component's smallest node, compiled; None without
+    numba."""
+    k = kernels()
+    if k is None:
+        return None
+    return k.components(n, np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2))

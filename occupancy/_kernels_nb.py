@@ -94,28 +94,131 @@ def mark_free(flat, width, u0, v0, u1, v1):
 
 
 @jit
-def apply(ls, ld, obs, free_w, kind, c):
-    """Both layers of a window: ``kind`` 1 a static hit, 2 a motion hit, else free_w's
-    miss or nothing; ``c`` the float32 constants (see :func:`occupancy._kernels.apply_update`)."""
+def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
+    """Both layers of the window of ``free_w``'s shape at row ``v0``, column ``u0`` of the
+    flat (row-major, ``width`` wide) grids ``ls``, ``ld``, ``obs``; ``static_l``/``moving_l``
+    the window's flat ids of static and motion hits (never free cells); ``c`` the float32
+    constants (see :func:`occupancy._kernels.apply_update`). Three passes: the hits' old
+    values kept, every window cell plus its miss (0 where not free, so hits only clamped),
+    then the hits from their old values; the same values as one pass of numpy."""
     h, w = free_w.shape
+    ns, nm = static_l.size, moving_l.size
+    qs = np.empty(ns, np.int64)
+    qm = np.empty(nm, np.int64)
+    for k in range(ns):
+        qs[k] = (v0 + static_l[k] // w) * width + u0 + static_l[k] % w
+    for k in range(nm):
+        qm[k] = (v0 + moving_l[k] // w) * width + u0 + moving_l[k] % w
+    old_s = np.empty(ns + nm, np.float32)
+    old_d = np.empty(ns + nm, np.float32)
+    for k in range(ns):
+        old_s[k], old_d[k] = ls[qs[k]], ld[qs[k]]
+    seen_m = np.empty(nm, np.bool_)
+    for k in range(nm):
+        old_s[ns + k], old_d[ns + k] = ls[qm[k]], ld[qm[k]]
+        seen_m[k] = obs[qm[k]]
     zero = np.float32(0.0)
+    # the constants as scalars: read from `c` in the loop they would be reloaded (c might alias
+    # the grids, as far as the compiler knows) and the loop would not vectorise
+    miss_s, miss_d = c[0], c[1]
+    lo_s, hi_s, lo_d, hi_d = c[5], c[6], c[7], c[8]
     for i in range(h):
+        row = (v0 + i) * width + u0
         for j in range(w):
-            kk = kind[i * w + j]
-            if kk == 1:
-                ds, dd = c[2], c[3]
-            elif kk == 2:
-                ds = np.float32(c[10] * (1.0 if obs[i, j] else 0.0))
-                dd = c[4]
-            elif free_w[i, j]:
-                ds, dd = c[0], c[1]
-            else:
-                ds, dd = zero, zero
-            x = ls[i, j] + ds
-            x = c[5] if x < c[5] else x
-            ls[i, j] = c[6] if x > c[6] else x
-            y = ld[i, j] + dd
-            y = c[7] if y < c[7] else y
-            ld[i, j] = c[8] if y > c[8] else y
-            if kk == 1 or free_w[i, j]:
-                obs[i, j] = True
+            f = free_w[i, j]
+            x = ls[row + j] + (miss_s if f else zero)
+            x = lo_s if x < lo_s else x
+            ls[row + j] = hi_s if x > hi_s else x
+            y = ld[row + j] + (miss_d if f else zero)
+            y = lo_d if y < lo_d else y
+            ld[row + j] = hi_d if y > hi_d else y
+            obs[row + j] = obs[row + j] | f
+    for k in range(ns + nm):
+        q = qs[k] if k < ns else qm[k - ns]
+        if k < ns:
+            ds, dd = c[2], c[3]
+        else:
+            ds, dd = (c[10] if seen_m[k - ns] else zero), c[4]
+        x = old_s[k] + ds
+        x = c[5] if x < c[5] else x
+        ls[q] = c[6] if x > c[6] else x
+        y = old_d[k] + dd
+        y = c[7] if y < c[7] else y
+        ld[q] = c[8] if y > c[8] else y
+        if k < ns:
+            obs[q] = True
+
+
+@jit
+def neighbourhood(hit_g, ls, obs, width, height, m):
+    """For each hit cell: the largest static log-odds and whether every cell is observed in
+    its (2m + 1)^2 neighbourhood, clamped at the grid's edge (``OccupancyGrid._classify_hits``)."""
+    n = hit_g.size
+    neigh = np.full(n, -np.inf, np.float32)
+    seen = np.ones(n, np.bool_)
+    for k in range(n):
+        iy, ix = hit_g[k] // width, hit_g[k] % width
+        best = neigh[k]
+        ok = True
+        for dy in range(-m, m + 1):
+            yy = min(max(iy + dy, 0), height - 1) * width
+            for dx in range(-m, m + 1):
+                nb = yy + min(max(ix + dx, 0), width - 1)
+                if ls[nb] > best:
+                    best = ls[nb]
+                ok = ok and obs[nb]
+        neigh[k] = best
+        seen[k] = ok
+    return neigh, seen
+
+
+@jit
+def close_pairs(x, y, r):
+    """All pairs (i < j) of points with ``|p_i - p_j| <= r``, by testing every pair (for the
+    few hundred moving cells of a scan; cKDTree.query_pairs' set, in another order)."""
+    n = x.size
+    r2 = r * r
+    count = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[i] - x[j], y[i] - y[j]
+            if dx * dx + dy * dy <= r2:
+                count += 1
+    out = np.empty((count, 2), np.int64)
+    c = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[i] - x[j], y[i] - y[j]
+            if dx * dx + dy * dy <= r2:
+                out[c, 0] = i
+                out[c, 1] = j
+                c += 1
+    return out
+
+
+@jit
+def components(n, pairs):
+    """Connected-component labels numbered by each component's smallest node (union-find)."""
+    root = np.arange(n)
+    for k in range(pairs.shape[0]):
+        a, b = pairs[k, 0], pairs[k, 1]
+        while root[a] != a:
+            a = root[a]
+        while root[b] != b:
+            b = root[b]
+        if a < b:
+            root[b] = a
+        elif b < a:
+            root[a] = b
+    lab = np.empty(n, np.int64)
+    nxt = 0
+    for i in range(n):        # a root is its component's smallest node: met first
+        r = i
+        while root[r] != r:
+            r = root[r]
+        if r == i:
+            lab[i] = nxt
+            nxt += 1
+        else:
+            lab[i] = lab[r]
+    return lab

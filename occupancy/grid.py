@@ -402,7 +402,8 @@ class OccupancyGrid:
                     hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
         observations, reported = group_moving_cells(self.spec, self.dynamic, moving_g, t, (x, y),
-                                                    hit_range[moving_hit] * spacing)
+                                                    hit_range[moving_hit] * spacing,
+                                                    self.compiled)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
@@ -431,7 +432,14 @@ class OccupancyGrid:
         if not_through.size:
             confident_free &= ~not_through
         m = dm.static_margin
-        if m > 0:
+        fast = _kernels.neighbourhood(hit_g, self._ls, self._observed, m) \
+            if m > 0 and self.compiled else None
+        if fast is not None:
+            neigh, seen = fast
+            if dense is not None:
+                seen |= ~dense
+            confident_free &= (neigh <= logit(sm.occupied_threshold)) & seen
+        elif m > 0:
             W, H = self.spec.width, self.spec.height
             iy, ix = hit_g // W, hit_g % W
             neigh = np.full(hit_g.size, -np.inf, dtype=np.float32)
@@ -467,8 +475,8 @@ class OccupancyGrid:
             consts = np.array([sm.l_miss, logit(dm.p_miss), sm.l_hit, logit(dm.p_static_hit),
                                logit(dm.p_moving_hit), sm.l_min, sm.l_max, logit(dm.p_min),
                                logit(dm.p_max), 0.0, dm.absorb * sm.l_hit], dtype=f32)
-            if _kernels.apply_update(ls, ld, self._observed[window], free_w, static_l,
-                                     moving_l, consts):
+            if _kernels.apply_update(self._ls, self._ld, self._observed, window, free_w,
+                                     static_l, moving_l, consts):
                 return
         # bool times a float32 scalar: one pass, the same values as a cast then a multiply.
         delta_s = np.multiply(free_w, f32(sm.l_miss), dtype=f32)

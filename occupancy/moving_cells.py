@@ -1,4 +1,4 @@
-"""Moving cells of one scan grouped into moving objects: connected components (a KD-tree over
+"""Moving cells of one scan grouped into moving objects: connected components (close pairs of
 the cells, joined within a gap or within neighbouring beams' spacing far from the sensor), each
 reported as a :class:`cpad.Observation` whose size is its spread across the line of sight and
 whose position is the centre of the disc behind the visible cells (the model is
@@ -12,6 +12,7 @@ import numpy as np
 
 from cpad.types import Observation
 
+from ._kernels import close_pairs, components as compiled_components
 from .models import DynamicModel
 from .spec import GridSpec
 
@@ -19,21 +20,21 @@ __all__ = ["group_moving_cells", "connected_components"]
 
 
 def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t: float,
-                       sensor: tuple[float, float], beam_gap: np.ndarray | None = None
-                       ) -> tuple[list[Observation], np.ndarray]:
+                       sensor: tuple[float, float], beam_gap: np.ndarray | None = None,
+                       compiled: bool = True) -> tuple[list[Observation], np.ndarray]:
     """Connected components of moving cells -> observations (and the cells reported).
 
     Cells whose centres are within ``cluster_gap`` plus one cell diagonal of each other are
     connected (8-connectivity when the gap is 0), and so are cells within ``cluster_beams``
     times the gap between neighbouring beams at their range across the line of sight
     (``beam_gap`` per cell [cells]; far away the beams on one person end cells apart) and
-    within that or ``min_size / 2`` along it. A KD-tree keeps this proportional to the
-    number of moving cells, not to the area they spread over.
+    within that or ``min_size / 2`` along it. Pairs come from testing every pair (compiled,
+    up to ``occupancy._kernels.PAIR_ALL_MAX`` cells) or a KD-tree: either way proportional
+    to the moving cells, not to the area they spread over. ``compiled=False``: numpy and
+    scipy only (the same result).
     """
     if moving_g.size == 0:
         return [], moving_g
-    from scipy.spatial import cKDTree
-
     W = spec.width
     cells = np.column_stack([moving_g % W, moving_g // W])
     sensor_cell = spec.to_grid_frame(np.array([sensor], dtype=float))[0] / spec.resolution
@@ -44,14 +45,14 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
         if not (far > reach).any():
             far = None
     if far is None:
-        pairs = cKDTree(cells).query_pairs(reach, output_type="ndarray")
+        pairs = close_pairs(cells, reach, compiled)
     else:
         # Neighbouring beams on one object: across the line of sight within the beam reach,
         # along it within that or half of min_size (the edge beams of a round object end
         # deeper than the middle ones).
         depth = np.maximum(far, 0.5 * dm.min_size / spec.resolution)  # [cells]
         query = float(np.hypot(far.max(), depth.max()))
-        pairs = cKDTree(cells).query_pairs(max(query, reach), output_type="ndarray")
+        pairs = close_pairs(cells, max(query, reach), compiled)
         if len(pairs):
             i, j = pairs[:, 0], pairs[:, 1]
             d = (cells[i] - cells[j]).astype(float)
@@ -62,7 +63,7 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
             f = np.maximum(far[i], far[j])
             near = np.hypot(d[:, 0], d[:, 1]) <= reach
             pairs = pairs[near | ((across <= f) & (along <= np.maximum(depth[i], depth[j])))]
-    lab = connected_components(len(cells), pairs)
+    lab = connected_components(len(cells), pairs, compiled)
     n_comp = int(lab.max()) + 1
     counts = np.bincount(lab, minlength=n_comp)
     k = np.maximum(counts, 1)
@@ -102,11 +103,15 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
     return obs, moving_g[good]
 
 
-def connected_components(n: int, pairs: np.ndarray) -> np.ndarray:
+def connected_components(n: int, pairs: np.ndarray, compiled: bool = True) -> np.ndarray:
     """Connected-component labels 0..k-1 of ``n`` nodes joined by ``pairs`` (M, 2), numbered
-    in the order of each component's smallest node (scipy's graph search from node 0 up)."""
+    in the order of each component's smallest node (a compiled union-find, or scipy's graph
+    search from node 0 up)."""
     if not len(pairs):
         return np.arange(n)
+    fast = compiled_components(n, pairs) if compiled else None
+    if fast is not None:
+        return fast
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components as components
 

@@ -125,3 +125,4 @@ def test_moving_cell_components_are_numbered_by_their_smallest_cell(n, edges):
     firsts = sorted({find(x) for x in range(n)})
     want = [firsts.index(find(x)) for x in range(n)]
     assert connected_components(n, pairs).tolist() == want
+    assert connected_components(n, pairs, compiled=False).tolist() == want
