@@ -167,6 +167,7 @@ def main(argv=None) -> int:
               f"(runs: {', '.join(f'{r:.0f}' for r in wall)})")
         result[f"{name}_scans_per_s"] = round(med, 1)
         result[f"{name}_scans_per_cpu_s"] = round(cmed, 1)
+        result[f"{name}_best_scans_per_s"] = round(max(wall), 1)   # the least disturbed run
         result[f"{name}_ms_per_scan"] = round(1000.0 / med, 3)
         # the numpy code alone (what runs without numba), in the same run
         nwall, ncpu = _time_grid(scans, spec, args.repeats, compiled=False)
@@ -178,6 +179,8 @@ def main(argv=None) -> int:
             c_med, c_cmed = statistics.median(cwall), statistics.median(ccpu)
             result[f"{name}_plain_c_scans_per_s"] = round(c_med, 1)
             result[f"{name}_plain_c_scans_per_cpu_s"] = round(c_cmed, 1)
+            result[f"{name}_plain_c_best_scans_per_s"] = round(max(cwall), 1)
+            result[f"{name}_best_ratio_to_plain_c"] = round(max(wall) / max(cwall), 3)
             result[f"{name}_ratio_to_plain_c"] = round(med / c_med, 3)
             result[f"{name}_cpu_ratio_to_plain_c"] = round(cmed / c_cmed, 3)
             print(f"{name}: plain C {c_med:.1f} scans/s wall; grid / C = {med / c_med:.3f}")

@@ -23,7 +23,7 @@ import logging
 import numpy as np
 
 __all__ = ["kernels", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
-           "components"]
+           "not_seen_through", "components"]
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +105,19 @@ def neighbourhood(hit_g: np.ndarray, ls: np.ndarray, obs: np.ndarray, m: int):
     h, w = ls.shape
     return k.neighbourhood(np.ascontiguousarray(hit_g, dtype=np.int64), ls.reshape(-1),
                            obs.reshape(-1), w, h, m)
+
+
+def not_seen_through(eu, ev, ch, sh, ls: np.ndarray, obs: np.ndarray, behind: int,
+                     l_free: float) -> np.ndarray | None:
+    """The "seen through before" test of ``OccupancyGrid.insert_scan`` per hit beam
+    (ends ``eu``, ``ev`` [cells], directions ``ch``, ``sh``), compiled; None without numba."""
+    k = kernels()
+    if k is None:
+        return None
+    h, w = ls.shape
+    return k.not_seen_through(*(np.ascontiguousarray(a, dtype=float) for a in (eu, ev, ch, sh)),
+                              ls.reshape(-1), obs.reshape(-1), w, h, int(behind),
+                              np.float32(l_free))
 
 
 def components(n: int, pairs: np.ndarray) -> np.ndarray | None:

@@ -222,3 +222,20 @@ def components(n, pairs):
         else:
             lab[i] = lab[r]
     return lab
+
+
+@jit
+def not_seen_through(eu, ev, ch, sh, ls, obs, width, height, behind, l_free):
+    """Per hit beam: whether a cell 1 .. ``behind`` cells beyond its end (along the beam,
+    clamped at the grid's edge) is unobserved or not confidently free (``ls > l_free``, a
+    float32 as numpy compares it)."""
+    n = eu.size
+    bad = np.zeros(n, np.bool_)
+    for r in range(n):
+        for k in range(1, behind + 1):
+            bu = min(max(int(eu[r] + k * ch[r]), 0), width - 1)
+            bv = min(max(int(ev[r] + k * sh[r]), 0), height - 1)
+            q = bv * width + bu
+            if not obs[q] or ls[q] > l_free:
+                bad[r] = True
+    return bad

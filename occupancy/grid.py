@@ -382,13 +382,17 @@ class OccupancyGrid:
         not_through = np.zeros(0, dtype=np.int64)
         if self.dynamic.behind > 0 and is_hit.any():
             ch, sh = np.cos(theta[is_hit]), np.sin(theta[is_hit])
-            bad = np.zeros(int(is_hit.sum()), dtype=bool)
             ls, obs = self._ls, self._observed
             l_free = logit(self.dynamic.free_confidence)
-            for k in range(1, self.dynamic.behind + 1):
-                bu = np.clip((eu[is_hit] + k * ch).astype(np.int64), 0, spec.width - 1)
-                bv = np.clip((ev[is_hit] + k * sh).astype(np.int64), 0, spec.height - 1)
-                bad |= ~obs[bv, bu] | (ls[bv, bu] > l_free)
+            bad = _kernels.not_seen_through(eu[is_hit], ev[is_hit], ch, sh, ls, obs,
+                                            self.dynamic.behind, l_free) \
+                if self.compiled else None
+            if bad is None:
+                bad = np.zeros(int(is_hit.sum()), dtype=bool)
+                for k in range(1, self.dynamic.behind + 1):
+                    bu = np.clip((eu[is_hit] + k * ch).astype(np.int64), 0, spec.width - 1)
+                    bv = np.clip((ev[is_hit] + k * sh).astype(np.int64), 0, spec.height - 1)
+                    bad |= ~obs[bv, bu] | (ls[bv, bu] > l_free)
             not_through_mask = np.zeros(ww * wh, dtype=bool)
             not_through_mask[hit_local[bad]] = True
             not_through = not_through_mask[hit_l]
@@ -436,9 +440,6 @@ class OccupancyGrid:
             if m > 0 and self.compiled else None
         if fast is not None:
             neigh, seen = fast
-            if dense is not None:
-                seen |= ~dense
-            confident_free &= (neigh <= logit(sm.occupied_threshold)) & seen
         elif m > 0:
             W, H = self.spec.width, self.spec.height
             iy, ix = hit_g // W, hit_g % W
@@ -451,6 +452,7 @@ class OccupancyGrid:
                     nb = yy + col
                     neigh = np.maximum(neigh, ls[nb])
                     seen &= obs[nb]
+        if m > 0:
             # No static obstacle next to it, and no unknown cell either: a surface at the edge of
             # the known region (first seen after grazing rays cleared its cells) is not motion.
             # Unknown cells count only where the beams are dense enough to have seen them.
