@@ -10,24 +10,9 @@ import cpad
 from cpad import Convoy, Path
 from cpad import _conflicts as K
 from cpad import _orders as O
+from test_builder import brute_force_pairs  # the reference: every pair, the exact distance
 
 MARGIN = 0.2
-
-
-def brute_pairs(seg, margin, obstacles_from=None):
-    """Every pair of segments of different owners (not two obstacles), exact distance."""
-    i, j = np.triu_indices(len(seg), k=1)
-    keep = seg.owner[i] != seg.owner[j]
-    i, j = i[keep], j[keep]
-    swap = seg.owner[i] > seg.owner[j]
-    i, j = np.where(swap, j, i), np.where(swap, i, j)
-    if obstacles_from is not None:
-        ok = seg.owner[i] < obstacles_from
-        i, j = i[ok], j[ok]
-    d = K.segment_distance(seg.p0[i], seg.p1[i], seg.unit[i], seg.length[i],
-                           seg.p0[j], seg.p1[j], seg.unit[j], seg.length[j])
-    close = d < seg.radius[i] + seg.radius[j] + margin
-    return set(zip(i[close].tolist(), j[close].tolist()))
 
 
 def walks(rng, n, side):
@@ -65,7 +50,7 @@ def test_grid_broad_phase_finds_the_pairs_of_every_pair(seed, n, side, radius, o
     got = list(zip(i.tolist(), j.tolist()))
     assert len(got) == len(set(got)), "each pair once"
     assert all(seg.owner[a] < seg.owner[b] for a, b in got)
-    assert set(got) == brute_pairs(seg, MARGIN, obstacles_from)
+    assert set(got) == brute_force_pairs(seg, MARGIN, obstacles_from=obstacles_from)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
