@@ -83,12 +83,17 @@ def naive(paths: dict[str, np.ndarray]) -> int:
     return count
 
 
-def median_time(fn, repeat: int) -> float:
-    ts = []
+def median_time(fn, repeat: int, cpu: list | None = None) -> float:
+    """Median wall time of ``repeat`` calls; ``cpu`` gets the median CPU time of this process
+    (the steadier figure when other jobs load the machine)."""
+    ts, cs = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if cpu is not None:
+        cpu.append(statistics.median(cs))
     return statistics.median(ts)
 
 
@@ -274,14 +279,18 @@ def main(argv=None) -> int:
         paths = random_paths(n, seed=n)
         foot = cpad.Footprint(RADIUS)
         c = cpad.build(paths, foot, margin=MARGIN)
-        t_build = median_time(lambda: cpad.build(paths, foot, margin=MARGIN), args.repeat)
+        cpu: list = []
+        t_build = median_time(lambda: cpad.build(paths, foot, margin=MARGIN), args.repeat, cpu)
         t_pairs = median_time(lambda: pair_search_only(paths), args.repeat)
-        row = {"build_s": round(t_build, 4), "pair_search_s": round(t_pairs, 4),
+        row = {"build_s": round(t_build, 4), "build_cpu_s": round(cpu[0], 4),
+               "pair_search_s": round(t_pairs, 4),
                "regions": len(c.regions), "checkpoints": len(c.checkpoints)}
         if n <= args.naive_max:
-            t_naive = median_time(lambda: naive(paths), 1 if n >= 1000 else args.repeat)
+            t_naive = median_time(lambda: naive(paths), 1 if n >= 1000 else args.repeat, cpu)
             row["naive_s"] = round(t_naive, 4)
+            row["naive_cpu_s"] = round(cpu[1], 4)
             row["speedup_vs_naive"] = round(t_naive / t_build, 2)
+            row["cpu_speedup_vs_naive"] = round(cpu[1] / cpu[0], 2)
         res["sizes"][str(n)] = row
         print(f"n={n}: {row}", flush=True)
     ns = np.array([int(k) for k in res["sizes"]], dtype=float)

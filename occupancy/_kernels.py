@@ -19,11 +19,12 @@ is missing or fails to compile.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
 __all__ = ["kernels", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
-           "not_seen_through", "components"]
+           "not_seen_through", "fill_disc", "components"]
 
 log = logging.getLogger(__name__)
 
@@ -42,9 +43,25 @@ def kernels():
 
 
 def _compile():
+    """The kernels' module, each kernel run once on a tiny problem (with the argument types
+    of the real calls), so that a numba that cannot compile here fails now, inside
+    :func:`kernels`, and the numpy code takes over."""
     import importlib
 
-    return importlib.import_module(f"{__package__}._kernels_nb")   # imports numba
+    nb = importlib.import_module(f"{__package__}._kernels_nb")   # imports numba
+    f64, i64, f32 = np.float64, np.int64, np.float32
+    one = np.ones(1, f64)
+    grid = np.zeros((2, 2), f32)
+    seen = np.zeros((2, 2), bool)
+    nb.mark_free(seen.reshape(-1), 2, one * 0.5, one * 0.5, one * 1.5, one * 1.5)
+    nb.apply(grid.reshape(-1), grid.copy().reshape(-1), seen.reshape(-1), 2, 0, 0, seen,
+             np.zeros(0, i64), np.zeros(0, i64), np.zeros(11, f32))
+    nb.neighbourhood(np.zeros(1, i64), grid.reshape(-1), seen.reshape(-1), 2, 2, 1)
+    nb.close_pairs(one, one, 1.0)
+    nb.components(2, np.zeros((0, 2), i64))
+    nb.fill_disc(seen, 1.0, 1.0, 0.5)
+    nb.not_seen_through(one, one, one, one, grid.reshape(-1), seen.reshape(-1), 2, 2, 1, f32(0))
+    return nb
 
 
 def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:
@@ -118,6 +135,24 @@ def not_seen_through(eu, ev, ch, sh, ls: np.ndarray, obs: np.ndarray, behind: in
     return k.not_seen_through(*(np.ascontiguousarray(a, dtype=float) for a in (eu, ev, ch, sh)),
                               ls.reshape(-1), obs.reshape(-1), w, h, int(behind),
                               np.float32(l_free))
+
+
+def fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float,
+              compiled: bool = True) -> None:
+    """Set the cells of ``mask`` whose nearest point lies within ``rho`` of ``(u0, v0)``
+    (compiled, or numpy without numba or with ``compiled=False``: the same cells)."""
+    k = kernels() if compiled else None
+    if k is not None:
+        k.fill_disc(mask, float(u0), float(v0), float(rho))
+        return
+    h, w = mask.shape
+    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
+    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
+    xs = np.arange(x0, x1 + 1, dtype=float)
+    ys = np.arange(y0, y1 + 1, dtype=float)
+    dx = np.maximum(np.maximum(xs - u0, u0 - (xs + 1.0)), 0.0)
+    dy = np.maximum(np.maximum(ys - v0, v0 - (ys + 1.0)), 0.0)
+    mask[y0:y1 + 1, x0:x1 + 1] |= (dy * dy)[:, None] + (dx * dx)[None, :] < rho * rho
 
 
 def components(n: int, pairs: np.ndarray) -> np.ndarray | None:

@@ -239,3 +239,22 @@ def not_seen_through(eu, ev, ch, sh, ls, obs, width, height, behind, l_free):
             if not obs[q] or ls[q] > l_free:
                 bad[r] = True
     return bad
+
+
+@jit
+def fill_disc(mask, u0, v0, rho):
+    """``occupancy._kernels.fill_disc``: set the cells of the 2-D ``mask`` whose nearest point
+    lies within ``rho`` of ``(u0, v0)`` (the same float expressions, cell by cell)."""
+    h, w = mask.shape
+    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
+    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
+    r2 = rho * rho
+    for y in range(y0, y1 + 1):
+        ys = float(y)
+        dy = max(max(ys - v0, v0 - (ys + 1.0)), 0.0)
+        dy2 = dy * dy
+        for x in range(x0, x1 + 1):
+            xs = float(x)
+            dx = max(max(xs - u0, u0 - (xs + 1.0)), 0.0)
+            if dy2 + dx * dx < r2:
+                mask[y, x] = True

@@ -361,7 +361,7 @@ class OccupancyGrid:
         widest, spacing = _angle_gaps(theta)  # [rad]
         rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self.near_fill else 0.0
         if rho > 0:
-            _fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho)
+            _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, self.compiled)
             lens = np.hypot(leu - lu0, lev - lv0)
             su0 = lu0 + (leu - lu0) * (rho / lens)
             sv0 = lv0 + (lev - lv0) * (rho / lens)
@@ -568,18 +568,6 @@ def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
     a = np.sort(np.mod(theta, 2 * math.pi))
     widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
     return widest, (2 * math.pi - widest) / (theta.size - 1)
-
-
-def _fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float) -> None:
-    """Set the cells of ``mask`` whose nearest point lies within ``rho`` of ``(u0, v0)``."""
-    h, w = mask.shape
-    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
-    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
-    xs = np.arange(x0, x1 + 1, dtype=float)
-    ys = np.arange(y0, y1 + 1, dtype=float)
-    dx = np.maximum(np.maximum(xs - u0, u0 - (xs + 1.0)), 0.0)
-    dy = np.maximum(np.maximum(ys - v0, v0 - (ys + 1.0)), 0.0)
-    mask[y0:y1 + 1, x0:x1 + 1] |= (dy * dy)[:, None] + (dx * dx)[None, :] < rho * rho
 
 
 def _view(a: np.ndarray) -> np.ndarray:
