@@ -36,6 +36,7 @@ import numpy as np
 
 from _plain_c_dda import compile_dda, scan_rays
 from occupancy import GridSpec, OccupancyGrid
+from occupancy import _kernels
 from occupancy._kernels import kernels
 from occupancy.testing import WalkingRoom
 
@@ -156,6 +157,7 @@ def main(argv=None) -> int:
         pyoctomap = None
         result["baseline"] = f"pyoctomap not installed ({e}); no baseline measured"
     result["compiled_kernels"] = kernels() is not None   # numba (the fast extra) installed
+    _kernels.START_AFTER = 0   # steady state: the kernels from the first scan (not the 31st)
     dda, why = compile_dda()
     result["plain_c"] = ("C DDA of the same rays, gcc -O2, via ctypes (benchmarks/_plain_c_dda.py)"
                          if dda else f"not measured: {why}")

@@ -23,12 +23,27 @@ import math
 
 import numpy as np
 
-__all__ = ["kernels", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
+__all__ = ["kernels", "active", "START_AFTER", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
            "not_seen_through", "fill_disc", "components"]
 
 log = logging.getLogger(__name__)
 
 _compiled: dict = {}
+
+#: scans of this process (with ``compiled`` asked for) before the kernels are used: a short
+#: run (a test, a few seconds of simulation) never imports numba nor loads its machine code
+#: (about 0.5 s), a long one uses them from there on (the results are the same either way)
+START_AFTER = 30
+_asked = [0]
+
+
+def active(compiled: bool) -> bool:
+    """Whether this scan runs the compiled kernels: ``compiled`` asked, numba there, and
+    :data:`START_AFTER` scans asked for them before in this process."""
+    if not compiled:
+        return False
+    _asked[0] += 1
+    return _asked[0] > START_AFTER and kernels() is not None
 
 
 def kernels():

@@ -185,8 +185,10 @@ class OccupancyGrid:
         self.last_update: ScanUpdate | None = None
         # near-disc fill of free cells: a speed-up with identical results (tests compare both ways)
         self.near_fill = True
-        # the compiled kernels (numba, the ``fast`` extra) where installed: identical results
+        # the compiled kernels (numba, the ``fast`` extra) where installed, from the process's
+        # ``_kernels.START_AFTER``-th scan on (short runs never import numba): identical results
         self.compiled = True
+        self._fast = False   # this scan uses them (set by insert_scan)
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
@@ -309,6 +311,7 @@ class OccupancyGrid:
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         spec = self.spec
+        self._fast = fast = _kernels.active(self.compiled)
         res = spec.resolution
         sensor_g = spec.to_grid_frame([(x, y)])[0] / res
         su, sv = float(sensor_g[0]), float(sensor_g[1])
@@ -361,12 +364,12 @@ class OccupancyGrid:
         widest, spacing = _angle_gaps(theta)  # [rad]
         rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self.near_fill else 0.0
         if rho > 0:
-            _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, self.compiled)
+            _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, fast)
             lens = np.hypot(leu - lu0, lev - lv0)
             su0 = lu0 + (leu - lu0) * (rho / lens)
             sv0 = lv0 + (lev - lv0) * (rho / lens)
         free_2d = free_mask.reshape(wh, ww)
-        mark = _kernels.mark_free_cells if self.compiled else mark_free_cells
+        mark = _kernels.mark_free_cells if fast else mark_free_cells
         for c in range(0, leu.size, _RAY_CHUNK):
             sl = slice(c, c + _RAY_CHUNK)
             mark(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
@@ -386,7 +389,7 @@ class OccupancyGrid:
             l_free = logit(self.dynamic.free_confidence)
             bad = _kernels.not_seen_through(eu[is_hit], ev[is_hit], ch, sh, ls, obs,
                                             self.dynamic.behind, l_free) \
-                if self.compiled else None
+                if fast else None
             if bad is None:
                 bad = np.zeros(int(is_hit.sum()), dtype=bool)
                 for k in range(1, self.dynamic.behind + 1):
@@ -407,7 +410,7 @@ class OccupancyGrid:
         moving_g = hit_g[moving_hit]
         observations, reported = group_moving_cells(self.spec, self.dynamic, moving_g, t, (x, y),
                                                     hit_range[moving_hit] * spacing,
-                                                    self.compiled)
+                                                    fast)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
@@ -437,7 +440,7 @@ class OccupancyGrid:
             confident_free &= ~not_through
         m = dm.static_margin
         fast = _kernels.neighbourhood(hit_g, self._ls, self._observed, m) \
-            if m > 0 and self.compiled else None
+            if m > 0 and self._fast else None
         if fast is not None:
             neigh, seen = fast
         elif m > 0:
@@ -473,7 +476,7 @@ class OccupancyGrid:
         f32 = np.float32
         ls = self._ls[window]
         ld = self._ld[window]
-        if self.compiled:
+        if self._fast:
             consts = np.array([sm.l_miss, logit(dm.p_miss), sm.l_hit, logit(dm.p_static_hit),
                                logit(dm.p_moving_hit), sm.l_min, sm.l_max, logit(dm.p_min),
                                logit(dm.p_max), 0.0, dm.absorb * sm.l_hit], dtype=f32)

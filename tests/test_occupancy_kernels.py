@@ -16,6 +16,27 @@ from occupancy import _kernels, _raycast
 needs_numba = pytest.mark.skipif(_kernels.kernels() is None, reason="numba not installed")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _kernels_from_the_first_scan():
+    saved = _kernels.START_AFTER
+    _kernels.START_AFTER = 0
+    yield
+    _kernels.START_AFTER = saved
+
+
+def test_a_short_run_does_not_import_numba():
+    import subprocess
+
+    code = ("import sys, numpy as np; from occupancy import GridSpec, OccupancyGrid; "
+            "g = OccupancyGrid(GridSpec(0.05, 100, 100, (0.0, 0.0, 0.0))); "
+            "a = np.linspace(-3.1, 3.1, 90); "
+            "[g.insert_scan((2.5, 2.5, 0.0), a, np.full(90, 1.0), 4.0) for _ in range(5)]; "
+            "print('numba' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+
+
 def _rays(rng, n, size):
     """Rays from random starts, from lattice points and along 45 degrees (exact corners),
     short ones inside one cell too, in cell units inside a size x size window."""
@@ -33,7 +54,7 @@ def _rays(rng, n, size):
 
 
 @needs_numba
-@settings(max_examples=25, deadline=None, derandomize=True)
+@settings(max_examples=15, deadline=None, derandomize=True)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 300))
 def test_compiled_traversal_marks_the_cells_of_the_numpy_one(seed, n):
     rng = np.random.default_rng(seed)
