@@ -349,12 +349,12 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
     side_j = (seg.p0[j, 0], seg.p0[j, 1], seg.unit[j, 0], seg.unit[j, 1], seg.length[j])
     ua_lo, ua_hi = _capsule_interval_xy(side_i, side_j, R)
     ub_lo, ub_hi = _capsule_interval_xy(side_j, side_i, R)
-    del side_i, side_j
     # Pieces that only touch (distance == R within rounding) have empty projections: drop them.
     ok = np.isfinite(ua_lo) & np.isfinite(ub_lo)
     if not ok.all():
         i, j, oa, ob, la, lb, R = (x[ok] for x in (i, j, oa, ob, la, lb, R))
         ua_lo, ua_hi, ub_lo, ub_hi = ua_lo[ok], ua_hi[ok], ub_lo[ok], ub_hi[ok]
+        side_i, side_j = tuple(x[ok] for x in side_i), tuple(x[ok] for x in side_j)
         n = len(i)
         if n == 0:
             return {"a": np.zeros(0, np.int64), "b": np.zeros(0, np.int64), **empty}
@@ -375,12 +375,11 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
         hit = skey[pos_c] == nkey
         src = order[hit]
         dst = order[pos_c[hit]]
-        if da:  # shared vertex: end of A's segment i, tested against B's segment j
-            q = seg.p1[i[src]]
-            dist = point_segment_distance(q, seg.p0[j[src]], seg.unit[j[src]], seg.length[j[src]])
-        else:
-            q = seg.p1[j[src]]
-            dist = point_segment_distance(q, seg.p0[i[src]], seg.unit[i[src]], seg.length[i[src]])
+        # shared vertex: the end of A's segment i tested against B's segment j (or the other
+        # way round)
+        end, other = (i, side_j) if da else (j, side_i)
+        x0, y0, ux, uy, length = (c[src] for c in other)
+        dist = _point_segment_xy(seg.p1[end[src], 0], seg.p1[end[src], 1], x0, y0, ux, uy, length)
         link = dist < R[src]
         rows.append(src[link])
         cols.append(dst[link])
@@ -395,7 +394,8 @@ def conflict_components(seg: SegmentTable, i: np.ndarray, j: np.ndarray, margin:
     # a piece's weight: its extent on the shorter side, so that many short segments (a
     # sampled arc) against one long segment do not outweigh a long parallel stretch
     w = np.minimum(ua_hi - ua_lo, ub_hi - ub_lo)
-    cosang = np.einsum("ij,ij->i", seg.unit[i], seg.unit[j])
+    cosang = side_i[2] * side_j[2] + side_i[3] * side_j[3]
+    del side_i, side_j
 
     out_a = np.zeros(ncomp, np.int64)
     out_b = np.zeros(ncomp, np.int64)

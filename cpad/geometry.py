@@ -89,17 +89,20 @@ class Path:
             i = int(np.flatnonzero(far.any(axis=1))[0])
             raise InputError(f"{name}: waypoint {i} {pts[i].tolist()} is beyond "
                              f"|x|, |y| <= {limits.MAX_COORD:g} m (cpad.limits.MAX_COORD)")
-        if len(pts) > 1:
-            keep = np.ones(len(pts), dtype=bool)
-            keep[1:] = np.any(np.diff(pts, axis=0) != 0.0, axis=1)
-            pts = pts[keep]
+        d = np.diff(pts, axis=0)
+        moved = (d[:, 0] != 0.0) | (d[:, 1] != 0.0)
+        if not moved.all():   # repeated waypoints dropped
+            pts = pts[np.concatenate([[True], moved])]
+            d = np.diff(pts, axis=0)
         if len(pts) < 2:
             raise InputError(f"{name}: needs at least two distinct waypoints, got {len(pts)}")
-        d = np.diff(pts, axis=0)
         seg = np.hypot(d[:, 0], d[:, 1])
         self._pts = _readonly(pts)
         self._seg_len = _readonly(seg)
-        self._s = _readonly(np.concatenate([[0.0], np.cumsum(seg)]))
+        s = np.empty(len(pts))
+        s[0] = 0.0
+        np.cumsum(seg, out=s[1:])
+        self._s = _readonly(s)
         self._dirs = _readonly(d / seg[:, None])
         self._s_list = self._s.tolist()
         self._headings = np.arctan2(self._dirs[:, 1], self._dirs[:, 0]).tolist()
