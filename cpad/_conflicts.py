@@ -87,6 +87,21 @@ def _segment_distance_xy(a, b) -> np.ndarray:
     return d
 
 
+def _closer_than_xy(a, b, R) -> np.ndarray:
+    """``_segment_distance_xy(a, b) < R``, the same decisions with less work: the distance
+    is the least of four point-segment distances (0 where the segments cross), so a pair is
+    closer than R exactly when one of them is, or they cross (and R > 0); the first one
+    settles most pairs, the others are computed for the rest only."""
+    ax0, ay0, ax1, ay1, aux, auy, al = a
+    bx0, by0, bx1, by1, bux, buy, bl = b
+    close = _point_segment_xy(ax0, ay0, bx0, by0, bux, buy, bl) < R
+    rest = np.flatnonzero(~close)
+    if rest.size:
+        sub = _segment_distance_xy([c[rest] for c in a], [c[rest] for c in b])
+        close[rest] = sub < R[rest]
+    return close
+
+
 def segment_distance(a0, a1, au, al, b0, b1, bu, bl) -> np.ndarray:
     """Distance between segments (vectorised over rows)."""
     return _segment_distance_xy((a0[:, 0], a0[:, 1], a1[:, 0], a1[:, 1], au[:, 0], au[:, 1], al),
@@ -271,7 +286,9 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, allowed: np.ndarray | N
         total = int(c.sum())
         if total:
             pa = np.repeat(np.arange(first, last), per_piece[first:last])
-            pb = np.repeat(starts[grp].ravel() - (np.cumsum(c) - c), c)
+            nz = np.flatnonzero(c)   # most of the 9 ranges of a piece are empty
+            cn = c[nz]
+            pb = np.repeat(starts[grp].ravel()[nz] - (np.cumsum(cn) - cn), cn)
             pb += np.arange(total)
             if allowed is not None or obstacles_from is not None:
                 oa, ob = own[pa], own[pb]
@@ -289,7 +306,7 @@ def candidate_pairs(seg: SegmentTable, margin: float, *, allowed: np.ndarray | N
             # the distance is symmetric (the same four point-segment distances and crossing
             # test either way round), so the pair is ordered by owner afterwards
             R = rad[pa] + rad[pb] + margin
-            close = _segment_distance_xy([c[pa] for c in cols], [c[pb] for c in cols]) < R
+            close = _closer_than_xy([c[pa] for c in cols], [c[pb] for c in cols], R)
             pa, pb = pa[close], pb[close]
             swap = own[pa] > own[pb]
             out_i.append(row[np.where(swap, pb, pa)])
