@@ -355,8 +355,6 @@ class OccupancyGrid:
         lev = np.clip(ev - v_lo, 0.0, np.nextafter(wh, 0))
         end_local = lev.astype(np.int64) * ww + leu.astype(np.int64)
         hit_local = end_local[is_hit]
-        hit_mask = np.zeros(ww * wh, dtype=bool)
-        hit_mask[hit_local] = True
         free_mask = np.zeros(ww * wh, dtype=bool)
         # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
         # beams from its rim only (exactly the same cells, see _near_disc).
@@ -376,7 +374,7 @@ class OccupancyGrid:
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask[hit_local] = False  # occupied wins
-        hit_l = np.flatnonzero(hit_mask)
+        hit_l = np.unique(hit_local)   # the hit cells, sorted (a cell several beams end in once)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
         # "Seen through before": where the cells just beyond a beam's end are not confidently
