@@ -3,6 +3,7 @@ code, and the numpy code is used when numba is missing."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import sys
 
@@ -13,7 +14,8 @@ from hypothesis import given, settings, strategies as st
 from occupancy import GridSpec, OccupancyGrid
 from occupancy import _kernels, _raycast
 
-needs_numba = pytest.mark.skipif(_kernels.kernels() is None, reason="numba not installed")
+needs_numba = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
+                                 reason="numba not installed")
 
 
 @pytest.fixture(autouse=True, scope="module")
