@@ -15,12 +15,12 @@ from .errors import InputError
 MAX_ROBOTS = 10_000               # robots (and obstacle paths) in one coordination
 MAX_WAYPOINTS = 1_000_000         # waypoints in one path
 MAX_TOTAL_WAYPOINTS = 2_000_000   # waypoints over all paths of one coordination
-# Measured at these limits (benchmarks/bench_builder.py --large N --large-segments S, a fresh
-# process; a 2-core machine shared with other jobs, load average 7-14, so wall times are high
-# and CPU times the steadier figure): 10,000 robots x 100 segments (83,536 regions) built in
-# 12.8-26 s wall (8.8 s CPU), peak 0.8 GB; 10,000 x 199 segments (2,000,000 waypoints,
-# 159,428 regions) in 28 s wall (12.3 s CPU), peak 1.4 GB. Time and memory grow about
-# linearly in the segments at a constant density of paths.
+# Measured at these limits (`python benchmarks/bench_builder.py --large 10000` and `--large
+# 10000 --large-segments 199`: a fresh process each; a 2-core machine shared with other jobs,
+# load average 7-17, so wall times are high and CPU times the steadier figure): 10,000 robots
+# x 100 segments (83,536 regions) build in 13-34 s wall, 5.5-9.1 s CPU, peak 0.8 GB; 10,000 x
+# 199 segments (2,000,000 waypoints, 159,428 regions) in 28 s wall, 12.3 s CPU, peak 1.4 GB.
+# Time and memory grow about linearly in the segments at a constant density of paths.
 MAX_OBSTACLES = 10_000            # static obstacle polygons in one scenario
 MAX_COORD = 1.0e6                 # [m] |x|, |y| of any point (a 2000 km square)
 MIN_DT = 1.0e-4                   # [s] smallest simulation or control step
