@@ -325,11 +325,11 @@ def regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: Pa
 
 def _sections_for(coord: Coordination, robot: RobotId, next_id: int):
     """Critical sections of ``robot``: regions merged where no hold point fits between them."""
-    regs = coord.regions_of(robot)
+    regs = coord.region_index().by_robot.get(robot, ())   # read only: no copy
     d = coord.stopping_distance[robot]
     groups: list[list] = []   # [lo, hi, region ids, the first region's interval]
     for r in regs:
-        iv = r.interval(robot)
+        iv = r.on_a if r.a == robot else r.on_b   # r.interval(robot), without the call
         if groups and iv.lo - d < groups[-1][1] + _EPS:
             g = groups[-1]
             g[0], g[1] = min(g[0], iv.lo), max(g[1], iv.hi)
@@ -441,12 +441,12 @@ def _endpoint_problems(coord: Coordination, robots: list, by_id: Mapping
     # Goals inside regions: the robot parks there for good, so the other must pass first.
     forced: list[HardPrecedence] = []
     parked: dict[int, list[RobotId]] = {}
+    ends = {r: p.length - _EPS for r, p in coord.paths.items()}
     for reg in coord.regions:
         for who in (reg.a, reg.b):
             if who in coord.obstacles:
                 continue
-            path = coord.paths[who]
-            if reg.interval(who).hi >= path.length - _EPS:
+            if (reg.on_a if who == reg.a else reg.on_b).hi >= ends[who]:
                 parked.setdefault(reg.id, []).append(who)
     for rid, whos in parked.items():
         reg = by_id[rid]
