@@ -13,8 +13,10 @@ per-robot mission plans.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from . import _conflicts as K
 from . import _orders as O
+from ._priorities import assign_priorities, check_priority_names
 from .coordination import ConvoyError, Coordination, HardCycleError, PrecedenceError
 from .errors import InputError
 from . import limits
@@ -150,6 +153,29 @@ def build(
     Default priority: whoever reaches the region first at nominal speed; ties go to the robot
     listed first in ``paths``.
     """
+    with _collector_paused():
+        return _build(paths, footprints, margin, stopping_distance, speeds, hard, convoys,
+                      obstacles, priorities, follow, follow_gap, plan_order)
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector paused (and resumed if it ran before). A build makes
+    about ten small objects per region (regions, intervals, sections, checkpoints, actions),
+    none of them in a reference cycle; with the collector on, each full collection in the
+    middle of a build walks every object of the process: measured, 0.1 s of a 0.63 s build at
+    1,000 robots and 4.5 s of a 15 s one at 10,000 (benchmarks/bench_builder.py)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _build(paths, footprints, margin, stopping_distance, speeds, hard, convoys, obstacles,
+           priorities, follow, follow_gap, plan_order) -> Coordination:
     if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not math.isfinite(margin) or margin < 0:
         raise InputError(f"margin must be a non-negative finite number [m], got {margin!r}")
     if not isinstance(follow, bool):
@@ -178,14 +204,13 @@ def build(
     idx = coord.segment_index = make_index(coord)
     owners, seg = idx.owners, idx.seg
     n_rob = len(robots)
-    allowed = np.ones((len(owners), len(owners)), dtype=bool)
-    allowed[n_rob:, n_rob:] = False  # obstacles do not conflict with each other
-    i, j = K.candidate_pairs(seg, coord.margin, allowed=allowed)
+    # obstacles do not conflict with each other
+    i, j = K.candidate_pairs(seg, coord.margin, obstacles_from=n_rob)
     comp = K.conflict_components(seg, i, j, coord.margin, SAME_DIRECTION_COS)
     regions = _regions_from_components(comp, owners, n_rob)
     coord.regions = regions
     O.check_convoy_regions(coord)
-    _check_priority_names(coord, priorities)
+    check_priority_names(coord, priorities)
     assign_priorities(coord, regions, priorities, None)
     finish(coord, set(robots), strict=True)
     return coord
@@ -195,34 +220,6 @@ def check_flag(value: Any, name: str) -> bool:
     if not isinstance(value, bool):
         raise InputError(f"{name} must be True or False, got {value!r}")
     return value
-
-
-def _check_priority_names(coord: Coordination, priorities) -> None:
-    """Priorities that name robots or regions the coordination does not have."""
-    if isinstance(priorities, (str, bytes)) or not isinstance(priorities, (Mapping, Sequence,
-                                                                            type(None))):
-        raise InputError(f"priorities must be a ranking of robots or a mapping, got "
-                         f"{priorities!r}")
-    if priorities is None:
-        return
-    if not isinstance(priorities, Mapping):   # a ranking: each robot once, every one known
-        seen: set = set()
-        for who in priorities:
-            if who not in coord.paths:
-                raise InputError(f"priorities: unknown robot {who!r} in the ranking")
-            if who in seen:
-                raise InputError(f"priorities: robot {who!r} is ranked twice")
-            seen.add(who)
-        return
-    ids = {r.id for r in coord.regions}
-    for key, winner in priorities.items():
-        if isinstance(key, int) and not isinstance(key, bool):
-            if key not in ids:
-                raise InputError(f"priorities[{key!r}]: there is no region {key}")
-            continue
-        for who in (key if isinstance(key, tuple) else ()):
-            if who not in coord.paths:
-                raise InputError(f"priorities[{key!r}]: unknown robot {who!r}")
 
 
 def checked_obstacles(obstacles: Mapping[RobotId, Any], robots: Mapping[RobotId, Any]
@@ -256,15 +253,13 @@ def _radius(coord: Coordination, owner: RobotId) -> float:
 
 def _regions_from_components(comp, owners, n_rob, first_id: int = 0) -> list[ConflictRegion]:
     order = np.lexsort((comp["a_lo"], comp["b"], comp["a"]))
-    out = []
-    for rid, k in enumerate(order, start=first_id):
-        a, b = int(comp["a"][k]), int(comp["b"][k])
-        out.append(ConflictRegion(
-            rid, owners[a], owners[b],
-            Interval(float(comp["a_lo"][k]), float(comp["a_hi"][k])),
-            Interval(float(comp["b_lo"][k]), float(comp["b_hi"][k])),
-            region_kind(float(comp["cos"][k])), obstacle=b >= n_rob))
-    return out
+    # Python lists first: one conversion per column instead of a numpy scalar per value
+    a, b, a_lo, a_hi, b_lo, b_hi, cos = (comp[k][order].tolist() for k in (
+        "a", "b", "a_lo", "a_hi", "b_lo", "b_hi", "cos"))
+    return [ConflictRegion(rid, owners[a[k]], owners[b[k]], Interval(a_lo[k], a_hi[k]),
+                           Interval(b_lo[k], b_hi[k]), region_kind(cos[k]),
+                           obstacle=b[k] >= n_rob)
+            for k, rid in enumerate(range(first_id, first_id + len(order)))]
 
 
 def regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: Path):
@@ -330,68 +325,22 @@ def regions_for_owner(idx: _Index, coord: Coordination, robot: RobotId, path: Pa
     return rows_out
 
 
-def assign_priorities(coord: Coordination, regions: list[ConflictRegion], priorities,
-                       progress: Mapping[RobotId, float] | None) -> None:
-    order = {r: k for k, r in enumerate(coord.paths)}
-    rank = None
-    pair: dict = {}
-    per_region: dict = {}
-    if priorities is not None:
-        if isinstance(priorities, Mapping):
-            for key, winner in priorities.items():
-                if isinstance(key, int):
-                    per_region[key] = winner
-                else:
-                    try:
-                        i, j = key
-                    except (TypeError, ValueError):
-                        raise InputError(f"priorities: key {key!r} must be a region id or a pair "
-                                         "(i, j)") from None
-                    if winner not in (i, j):
-                        raise InputError(f"priorities[{key!r}] = {winner!r} is not one of the pair")
-                    pair[frozenset((i, j))] = winner
-        else:
-            rank = {r: k for k, r in enumerate(priorities)}
-            unknown = [r for r in rank if r not in coord.paths]
-            if unknown:
-                raise InputError(f"priorities: unknown robots {unknown!r}")
-    prog = progress or {}
-    for reg in regions:
-        if reg.obstacle:
-            if per_region.get(reg.id, reg.b) != reg.b:
-                raise InputError(f"priorities[{reg.id}]: region {reg.id} lies on moving obstacle "
-                                 f"{reg.b!r}'s virtual path; its top priority cannot be lowered")
-            coord.priority[reg.id] = reg.b
-            continue
-        if reg.id in per_region:
-            w = per_region[reg.id]
-            if w not in (reg.a, reg.b):
-                raise InputError(f"priorities[{reg.id}] = {w!r} is not a robot of that region")
-        elif frozenset((reg.a, reg.b)) in pair:
-            w = pair[frozenset((reg.a, reg.b))]
-        elif rank is not None and (reg.a in rank or reg.b in rank):
-            w = min((reg.a, reg.b), key=lambda r: rank.get(r, math.inf))
-        else:
-            def eta(r):
-                return max(0.0, reg.interval(r).lo - prog.get(r, 0.0)) / coord.speeds[r]
-            w = min((reg.a, reg.b), key=lambda r: (round(eta(r), 9), order[r]))
-        coord.priority[reg.id] = w
-
-
 def _sections_for(coord: Coordination, robot: RobotId, next_id: int):
     """Critical sections of ``robot``: regions merged where no hold point fits between them."""
-    regs = coord.regions_of(robot)
+    regs = coord.region_index().by_robot.get(robot, ())   # read only: no copy
     d = coord.stopping_distance[robot]
-    sections: list[tuple[Interval, list[int]]] = []
+    groups: list[list] = []   # [lo, hi, region ids, the first region's interval]
     for r in regs:
-        iv = r.interval(robot)
-        if sections and iv.lo - d < sections[-1][0].hi + _EPS:
-            span, ids = sections[-1]
-            sections[-1] = (span.hull(iv), ids + [r.id])
+        iv = r.on_a if r.a == robot else r.on_b   # r.interval(robot), without the call
+        if groups and iv.lo - d < groups[-1][1] + _EPS:
+            g = groups[-1]
+            g[0], g[1] = min(g[0], iv.lo), max(g[1], iv.hi)
+            g[2].append(r.id)
         else:
-            sections.append((iv, [r.id]))
+            groups.append([iv.lo, iv.hi, [r.id], iv])
     out = []
-    for span, ids in sections:
+    for lo, hi, ids, first in groups:
+        span = first if len(ids) == 1 else Interval(lo, hi)
         hold = max(0.0, span.lo - d) if span.lo > _EPS else 0.0
         if out and hold < out[-1].span.hi:
             hold = out[-1].span.hi
@@ -494,12 +443,12 @@ def _endpoint_problems(coord: Coordination, robots: list, by_id: Mapping
     # Goals inside regions: the robot parks there for good, so the other must pass first.
     forced: list[HardPrecedence] = []
     parked: dict[int, list[RobotId]] = {}
+    ends = {r: p.length - _EPS for r, p in coord.paths.items()}
     for reg in coord.regions:
         for who in (reg.a, reg.b):
             if who in coord.obstacles:
                 continue
-            path = coord.paths[who]
-            if reg.interval(who).hi >= path.length - _EPS:
+            if (reg.on_a if who == reg.a else reg.on_b).hi >= ends[who]:
                 parked.setdefault(reg.id, []).append(who)
     for rid, whos in parked.items():
         reg = by_id[rid]
@@ -567,13 +516,15 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
                 blocking_of.setdefault(who, []).append(p)
     coord.checkpoints = []
     coord.plans = {}
+    on_obstacles = {g.id for g in coord.regions if g.obstacle}
+    none: frozenset = frozenset()
     for r in robots:
         actions: list[Action] = []
+        ordered = hard_after.get(r, none)
         for sec in coord.sections[r]:
-            regs = [by_id[k] for k in sec.regions]
-            if any(g.obstacle for g in regs):
+            if on_obstacles and not on_obstacles.isdisjoint(sec.regions):
                 kind = CheckpointKind.OBSTACLE
-            elif set(sec.regions) & hard_after.get(r, set()):
+            elif ordered and not ordered.isdisjoint(sec.regions):
                 kind = CheckpointKind.HARD
             else:
                 kind = CheckpointKind.SOFT
@@ -581,7 +532,7 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
                 coord.checkpoints.append(Checkpoint(r, sec.hold_s, sec.id, sec.regions, kind))
                 actions.append(Action(ActionKind.DRIVE_TO, sec.hold_s, sec.id))
                 actions.append(Action(ActionKind.HOLD, sec.hold_s, sec.id, kind.value))
-            for g in regs:
+            for g in ([by_id[k] for k in sec.regions] if coord.convoys else ()):
                 cv = coord.convoy(g.a, g.b)
                 if cv is not None and cv.follower == r and g.kind is RegionKind.SAME_DIRECTION:
                     actions.append(Action(ActionKind.FOLLOW_LEADER, g.interval(r).lo, sec.id,

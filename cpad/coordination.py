@@ -72,6 +72,10 @@ class RegionIndex(NamedTuple):
     sections: dict     # section id -> CriticalSection
 
 
+def _first(pair: tuple):
+    return pair[0]
+
+
 @dataclass(eq=False)
 class Coordination:
     """The CPAD: regions, critical sections, checkpoints, priorities and mission plans.
@@ -107,6 +111,7 @@ class Coordination:
     _user_priorities: Any = None
     segment_index: Any = None            # the builder's spatial index over the segments
     _cache: Any = None
+    _convoy_lookup: Any = None           # (the convoys list it was made from, its length, dict)
 
     # -- queries ---------------------------------------------------------------------------
     @property
@@ -140,18 +145,21 @@ class Coordination:
         """Drop the cached :meth:`region_index` after regions or sections changed (the builder
         calls it; the next lookup rebuilds it)."""
         self._cache = None
+        self._convoy_lookup = None
 
     def region_index(self) -> RegionIndex:
         """Regions by id, regions by robot in path order and sections by id; cached until the
         coordination changes (treat the dicts as read-only)."""
         if self._cache is None:
             by_id = {r.id: r for r in self.regions}
-            by_robot: dict[RobotId, list[ConflictRegion]] = {}
+            keyed: dict[RobotId, list[tuple[float, ConflictRegion]]] = {}
             for r in self.regions:
-                by_robot.setdefault(r.a, []).append(r)
-                by_robot.setdefault(r.b, []).append(r)
-            for who, regs in by_robot.items():
-                regs.sort(key=lambda r, w=who: r.interval(w).lo)
+                keyed.setdefault(r.a, []).append((r.on_a.lo, r))
+                keyed.setdefault(r.b, []).append((r.on_b.lo, r))
+            by_robot: dict[RobotId, list[ConflictRegion]] = {}
+            for who, regs in keyed.items():
+                regs.sort(key=_first)   # stable: regions starting together keep their order
+                by_robot[who] = [r for _, r in regs]
             secs = {s.id: s for v in self.sections.values() for s in v}
             self._cache = RegionIndex(by_id, by_robot, secs)
         return self._cache
@@ -182,10 +190,19 @@ class Coordination:
         return got[1]
 
     def convoy(self, a: RobotId, b: RobotId) -> Convoy | None:
-        for c in self.convoys:
-            if {c.leader, c.follower} == {a, b}:
-                return c
-        return None
+        """The convoy of robots ``a`` and ``b`` (either order), or None: a dict lookup, made
+        again whenever ``convoys`` is rebound or grows or shrinks (after editing an item in
+        place, call :meth:`forget_lookups`)."""
+        if not self.convoys:
+            return None
+        look = self._convoy_lookup
+        if look is None or look[0] is not self.convoys or look[1] != len(self.convoys):
+            pairs: dict = {}
+            for c in self.convoys:      # the first convoy given for a pair, as a scan finds it
+                pairs.setdefault((c.leader, c.follower), c)
+                pairs.setdefault((c.follower, c.leader), c)
+            look = self._convoy_lookup = (self.convoys, len(self.convoys), pairs)
+        return look[2].get((a, b))
 
     def summary(self) -> str:
         kinds = {}

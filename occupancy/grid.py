@@ -50,6 +50,7 @@ import numpy as np
 
 from cpad.types import Observation
 
+from . import _kernels
 from ._raycast import exit_parameter, mark_free_cells
 from .models import DynamicModel, SensorModel, check_probability, expit, logit
 from .moving_cells import group_moving_cells
@@ -184,6 +185,10 @@ class OccupancyGrid:
         self.last_update: ScanUpdate | None = None
         # near-disc fill of free cells: a speed-up with identical results (tests compare both ways)
         self.near_fill = True
+        # the compiled kernels (numba, the ``fast`` extra) where installed, from the process's
+        # ``_kernels.START_AFTER``-th scan on (short runs never import numba): identical results
+        self.compiled = True
+        self._fast = False   # this scan uses them (set by insert_scan)
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
@@ -306,6 +311,7 @@ class OccupancyGrid:
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         spec = self.spec
+        self._fast = fast = _kernels.active(self.compiled)
         res = spec.resolution
         sensor_g = spec.to_grid_frame([(x, y)])[0] / res
         su, sv = float(sensor_g[0]), float(sensor_g[1])
@@ -349,8 +355,6 @@ class OccupancyGrid:
         lev = np.clip(ev - v_lo, 0.0, np.nextafter(wh, 0))
         end_local = lev.astype(np.int64) * ww + leu.astype(np.int64)
         hit_local = end_local[is_hit]
-        hit_mask = np.zeros(ww * wh, dtype=bool)
-        hit_mask[hit_local] = True
         free_mask = np.zeros(ww * wh, dtype=bool)
         # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
         # beams from its rim only (exactly the same cells, see _near_disc).
@@ -358,18 +362,19 @@ class OccupancyGrid:
         widest, spacing = _angle_gaps(theta)  # [rad]
         rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self.near_fill else 0.0
         if rho > 0:
-            _fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho)
+            _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, fast)
             lens = np.hypot(leu - lu0, lev - lv0)
             su0 = lu0 + (leu - lu0) * (rho / lens)
             sv0 = lv0 + (lev - lv0) * (rho / lens)
         free_2d = free_mask.reshape(wh, ww)
+        mark = _kernels.mark_free_cells if fast else mark_free_cells
         for c in range(0, leu.size, _RAY_CHUNK):
             sl = slice(c, c + _RAY_CHUNK)
-            mark_free_cells(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
+            mark(free_2d, su0[sl], sv0[sl], leu[sl], lev[sl])
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask[hit_local] = False  # occupied wins
-        hit_l = np.flatnonzero(hit_mask)
+        hit_l = np.unique(hit_local)   # the hit cells, sorted (a cell several beams end in once)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
         # "Seen through before": where the cells just beyond a beam's end are not confidently
@@ -378,13 +383,17 @@ class OccupancyGrid:
         not_through = np.zeros(0, dtype=np.int64)
         if self.dynamic.behind > 0 and is_hit.any():
             ch, sh = np.cos(theta[is_hit]), np.sin(theta[is_hit])
-            bad = np.zeros(int(is_hit.sum()), dtype=bool)
             ls, obs = self._ls, self._observed
             l_free = logit(self.dynamic.free_confidence)
-            for k in range(1, self.dynamic.behind + 1):
-                bu = np.clip((eu[is_hit] + k * ch).astype(np.int64), 0, spec.width - 1)
-                bv = np.clip((ev[is_hit] + k * sh).astype(np.int64), 0, spec.height - 1)
-                bad |= ~obs[bv, bu] | (ls[bv, bu] > l_free)
+            bad = _kernels.not_seen_through(eu[is_hit], ev[is_hit], ch, sh, ls, obs,
+                                            self.dynamic.behind, l_free) \
+                if fast else None
+            if bad is None:
+                bad = np.zeros(int(is_hit.sum()), dtype=bool)
+                for k in range(1, self.dynamic.behind + 1):
+                    bu = np.clip((eu[is_hit] + k * ch).astype(np.int64), 0, spec.width - 1)
+                    bv = np.clip((ev[is_hit] + k * sh).astype(np.int64), 0, spec.height - 1)
+                    bad |= ~obs[bv, bu] | (ls[bv, bu] > l_free)
             not_through_mask = np.zeros(ww * wh, dtype=bool)
             not_through_mask[hit_local[bad]] = True
             not_through = not_through_mask[hit_l]
@@ -398,7 +407,8 @@ class OccupancyGrid:
                     hit_g[moving_hit])
         moving_g = hit_g[moving_hit]
         observations, reported = group_moving_cells(self.spec, self.dynamic, moving_g, t, (x, y),
-                                                    hit_range[moving_hit] * spacing)
+                                                    hit_range[moving_hit] * spacing,
+                                                    fast)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
@@ -427,7 +437,11 @@ class OccupancyGrid:
         if not_through.size:
             confident_free &= ~not_through
         m = dm.static_margin
-        if m > 0:
+        fast = _kernels.neighbourhood(hit_g, self._ls, self._observed, m) \
+            if m > 0 and self._fast else None
+        if fast is not None:
+            neigh, seen = fast
+        elif m > 0:
             W, H = self.spec.width, self.spec.height
             iy, ix = hit_g // W, hit_g % W
             neigh = np.full(hit_g.size, -np.inf, dtype=np.float32)
@@ -439,6 +453,7 @@ class OccupancyGrid:
                     nb = yy + col
                     neigh = np.maximum(neigh, ls[nb])
                     seen &= obs[nb]
+        if m > 0:
             # No static obstacle next to it, and no unknown cell either: a surface at the edge of
             # the known region (first seen after grazing rays cleared its cells) is not motion.
             # Unknown cells count only where the beams are dense enough to have seen them.
@@ -459,6 +474,13 @@ class OccupancyGrid:
         f32 = np.float32
         ls = self._ls[window]
         ld = self._ld[window]
+        if self._fast:
+            consts = np.array([sm.l_miss, logit(dm.p_miss), sm.l_hit, logit(dm.p_static_hit),
+                               logit(dm.p_moving_hit), sm.l_min, sm.l_max, logit(dm.p_min),
+                               logit(dm.p_max), 0.0, dm.absorb * sm.l_hit], dtype=f32)
+            if _kernels.apply_update(self._ls, self._ld, self._observed, window, free_w,
+                                     static_l, moving_l, consts):
+                return
         # bool times a float32 scalar: one pass, the same values as a cast then a multiply.
         delta_s = np.multiply(free_w, f32(sm.l_miss), dtype=f32)
         delta_d = np.multiply(free_w, f32(logit(dm.p_miss)), dtype=f32)
@@ -547,18 +569,6 @@ def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
     a = np.sort(np.mod(theta, 2 * math.pi))
     widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
     return widest, (2 * math.pi - widest) / (theta.size - 1)
-
-
-def _fill_disc(mask: np.ndarray, u0: float, v0: float, rho: float) -> None:
-    """Set the cells of ``mask`` whose nearest point lies within ``rho`` of ``(u0, v0)``."""
-    h, w = mask.shape
-    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
-    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
-    xs = np.arange(x0, x1 + 1, dtype=float)
-    ys = np.arange(y0, y1 + 1, dtype=float)
-    dx = np.maximum(np.maximum(xs - u0, u0 - (xs + 1.0)), 0.0)
-    dy = np.maximum(np.maximum(ys - v0, v0 - (ys + 1.0)), 0.0)
-    mask[y0:y1 + 1, x0:x1 + 1] |= (dy * dy)[:, None] + (dx * dx)[None, :] < rho * rho
 
 
 def _view(a: np.ndarray) -> np.ndarray:

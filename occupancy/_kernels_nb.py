@@ -1,0 +1,260 @@
+"""The numba kernels of :mod:`occupancy._kernels` (imported only by its ``kernels()``: this
+module imports numba). Module-level functions, so that ``cache=True`` keeps their machine code
+between processes."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["mark_free", "apply"]
+
+#: [cells] as ``occupancy._raycast._SNAP`` (checked by the tests)
+_SNAP = 1e-9
+
+jit = numba.njit(cache=True, nogil=True)
+
+
+@jit
+def t_last(a0, a1):
+    fa0 = math.floor(a0)
+    n = abs(math.floor(a1) - fa0)
+    if n <= 0:
+        return -1.0
+    da = a1 - a0
+    pos = 1.0 if da > 0 else 0.0
+    step = 1.0 if da > 0 else -1.0
+    return (fa0 + pos + step * (n - 1) - a0) / da
+
+
+@jit
+def axis(flat, a0, a1, b0, b1, drop, a_stride, b_stride):
+    """The crossings of one axis (``_raycast._axis_ids``), marked in ``flat``."""
+    m = a0.size
+    b_max = 0.0
+    for r in range(m):
+        b_max = max(b_max, b0[r], b1[r])
+    b_max_cell = math.floor(b_max)
+    size = flat.size
+    for falling in (False, True):
+        snap = -_SNAP if falling else _SNAP
+        start_i = 0
+        for r in range(m):
+            fa0 = math.floor(a0[r])
+            da = a1[r] - a0[r]
+            n = int(abs(math.floor(a1[r]) - fa0))
+            pos = da > 0
+            if n > 0:
+                t0 = (fa0 + (1.0 if pos else 0.0) - a0[r]) / da
+                dt = (1.0 if pos else -1.0) / da
+            else:
+                t0 = 0.0
+                dt = 0.0
+            db = dt * (b1[r] - b0[r])
+            if (db < 0) != falling:
+                continue
+            ng = n - (1 if drop[r] else 0)
+            if ng <= 0:
+                continue
+            b_at0 = b0[r] + t0 * (b1[r] - b0[r])
+            base = b_at0 + snap - float(start_i) * db
+            stg = 1 if pos else -1
+            ia0 = int(fa0) + stg
+            for k in range(ng):
+                b = base + float(start_i + k) * db
+                if falling:
+                    ib = int(max(math.ceil(b), 1.0)) - 1
+                else:
+                    ib = int(min(b, b_max_cell))
+                cid = (ia0 + stg * k) * a_stride + ib * b_stride
+                if 0 <= cid < size:
+                    flat[cid] = True
+            start_i += ng
+
+
+@jit
+def mark_free(flat, width, u0, v0, u1, v1):
+    m = u1.size
+    drop_x = np.zeros(m, np.bool_)
+    drop_y = np.zeros(m, np.bool_)
+    for r in range(m):
+        tlx = t_last(u0[r], u1[r])
+        tly = t_last(v0[r], v1[r])
+        drop_x[r] = tlx >= 0 and tlx >= tly
+        drop_y[r] = tly >= 0 and tly >= tlx
+        if tlx >= 0 or tly >= 0:
+            cid = int(v0[r]) * width + int(u0[r])
+            if 0 <= cid < flat.size:
+                flat[cid] = True
+    one = np.int64(1)
+    axis(flat, u0, u1, v0, v1, drop_x, one, np.int64(width))
+    axis(flat, v0, v1, u0, u1, drop_y, np.int64(width), one)
+
+
+@jit
+def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
+    """Both layers of the window of ``free_w``'s shape at row ``v0``, column ``u0`` of the
+    flat (row-major, ``width`` wide) grids ``ls``, ``ld``, ``obs``; ``static_l``/``moving_l``
+    the window's flat ids of static and motion hits (never free cells); ``c`` the float32
+    constants (see :func:`occupancy._kernels.apply_update`). Three passes: the hits' old
+    values kept, every window cell plus its miss (0 where not free, so hits only clamped),
+    then the hits from their old values; the same values as one pass of numpy."""
+    h, w = free_w.shape
+    ns, nm = static_l.size, moving_l.size
+    qs = np.empty(ns, np.int64)
+    qm = np.empty(nm, np.int64)
+    for k in range(ns):
+        qs[k] = (v0 + static_l[k] // w) * width + u0 + static_l[k] % w
+    for k in range(nm):
+        qm[k] = (v0 + moving_l[k] // w) * width + u0 + moving_l[k] % w
+    old_s = np.empty(ns + nm, np.float32)
+    old_d = np.empty(ns + nm, np.float32)
+    for k in range(ns):
+        old_s[k], old_d[k] = ls[qs[k]], ld[qs[k]]
+    seen_m = np.empty(nm, np.bool_)
+    for k in range(nm):
+        old_s[ns + k], old_d[ns + k] = ls[qm[k]], ld[qm[k]]
+        seen_m[k] = obs[qm[k]]
+    zero = np.float32(0.0)
+    # the constants as scalars: read from `c` in the loop they would be reloaded (c might alias
+    # the grids, as far as the compiler knows) and the loop would not vectorise
+    miss_s, miss_d = c[0], c[1]
+    lo_s, hi_s, lo_d, hi_d = c[5], c[6], c[7], c[8]
+    for i in range(h):
+        row = (v0 + i) * width + u0
+        for j in range(w):
+            f = free_w[i, j]
+            x = ls[row + j] + (miss_s if f else zero)
+            x = lo_s if x < lo_s else x
+            ls[row + j] = hi_s if x > hi_s else x
+            y = ld[row + j] + (miss_d if f else zero)
+            y = lo_d if y < lo_d else y
+            ld[row + j] = hi_d if y > hi_d else y
+            obs[row + j] = obs[row + j] | f
+    for k in range(ns + nm):
+        q = qs[k] if k < ns else qm[k - ns]
+        if k < ns:
+            ds, dd = c[2], c[3]
+        else:
+            ds, dd = (c[10] if seen_m[k - ns] else zero), c[4]
+        x = old_s[k] + ds
+        x = c[5] if x < c[5] else x
+        ls[q] = c[6] if x > c[6] else x
+        y = old_d[k] + dd
+        y = c[7] if y < c[7] else y
+        ld[q] = c[8] if y > c[8] else y
+        if k < ns:
+            obs[q] = True
+
+
+@jit
+def neighbourhood(hit_g, ls, obs, width, height, m):
+    """For each hit cell: the largest static log-odds and whether every cell is observed in
+    its (2m + 1)^2 neighbourhood, clamped at the grid's edge (``OccupancyGrid._classify_hits``)."""
+    n = hit_g.size
+    neigh = np.full(n, -np.inf, np.float32)
+    seen = np.ones(n, np.bool_)
+    for k in range(n):
+        iy, ix = hit_g[k] // width, hit_g[k] % width
+        best = neigh[k]
+        ok = True
+        for dy in range(-m, m + 1):
+            yy = min(max(iy + dy, 0), height - 1) * width
+            for dx in range(-m, m + 1):
+                nb = yy + min(max(ix + dx, 0), width - 1)
+                if ls[nb] > best:
+                    best = ls[nb]
+                ok = ok and obs[nb]
+        neigh[k] = best
+        seen[k] = ok
+    return neigh, seen
+
+
+@jit
+def close_pairs(x, y, r):
+    """All pairs (i < j) of points with ``|p_i - p_j| <= r``, by testing every pair (for the
+    few hundred moving cells of a scan; cKDTree.query_pairs' set, in another order)."""
+    n = x.size
+    r2 = r * r
+    count = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[i] - x[j], y[i] - y[j]
+            if dx * dx + dy * dy <= r2:
+                count += 1
+    out = np.empty((count, 2), np.int64)
+    c = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[i] - x[j], y[i] - y[j]
+            if dx * dx + dy * dy <= r2:
+                out[c, 0] = i
+                out[c, 1] = j
+                c += 1
+    return out
+
+
+@jit
+def components(n, pairs):
+    """Connected-component labels numbered by each component's smallest node (union-find)."""
+    root = np.arange(n)
+    for k in range(pairs.shape[0]):
+        a, b = pairs[k, 0], pairs[k, 1]
+        while root[a] != a:
+            a = root[a]
+        while root[b] != b:
+            b = root[b]
+        if a < b:
+            root[b] = a
+        elif b < a:
+            root[a] = b
+    lab = np.empty(n, np.int64)
+    nxt = 0
+    for i in range(n):        # a root is its component's smallest node: met first
+        r = i
+        while root[r] != r:
+            r = root[r]
+        if r == i:
+            lab[i] = nxt
+            nxt += 1
+        else:
+            lab[i] = lab[r]
+    return lab
+
+
+@jit
+def not_seen_through(eu, ev, ch, sh, ls, obs, width, height, behind, l_free):
+    """Per hit beam: whether a cell 1 .. ``behind`` cells beyond its end (along the beam,
+    clamped at the grid's edge) is unobserved or not confidently free (``ls > l_free``, a
+    float32 as numpy compares it)."""
+    n = eu.size
+    bad = np.zeros(n, np.bool_)
+    for r in range(n):
+        for k in range(1, behind + 1):
+            bu = min(max(int(eu[r] + k * ch[r]), 0), width - 1)
+            bv = min(max(int(ev[r] + k * sh[r]), 0), height - 1)
+            q = bv * width + bu
+            if not obs[q] or ls[q] > l_free:
+                bad[r] = True
+    return bad
+
+
+@jit
+def fill_disc(mask, u0, v0, rho):
+    """``occupancy._kernels.fill_disc``: set the cells of the 2-D ``mask`` whose nearest point
+    lies within ``rho`` of ``(u0, v0)`` (the same float expressions, cell by cell)."""
+    h, w = mask.shape
+    x0, x1 = max(int(math.floor(u0 - rho)), 0), min(int(math.floor(u0 + rho)), w - 1)
+    y0, y1 = max(int(math.floor(v0 - rho)), 0), min(int(math.floor(v0 + rho)), h - 1)
+    r2 = rho * rho
+    for y in range(y0, y1 + 1):
+        ys = float(y)
+        dy = max(max(ys - v0, v0 - (ys + 1.0)), 0.0)
+        dy2 = dy * dy
+        for x in range(x0, x1 + 1):
+            xs = float(x)
+            dx = max(max(xs - u0, u0 - (xs + 1.0)), 0.0)
+            if dy2 + dx * dx < r2:
+                mask[y, x] = True
