@@ -192,7 +192,8 @@ def grid_instance(name: str, free: np.ndarray, starts, goals, args, pymapf) -> d
     return row
 
 
-def continuous_instance(n: int, seed: int, args) -> dict:
+def continuous_robots(n: int, seed: int) -> tuple[FreeSpace, dict, float, float]:
+    """A random continuous instance: the free square, robot -> polyline, radius and margin."""
     rng = np.random.default_rng(seed)
     side = float(rng.uniform(15, 40))
     fs = FreeSpace((0, 0, side, side), resolution=0.25)
@@ -206,7 +207,12 @@ def continuous_instance(n: int, seed: int, args) -> dict:
         if all(np.hypot(*(pts[0] - e)) > 2 * r + margin + 0.1 and
                np.hypot(*(pts[-1] - e)) > 2 * r + margin + 0.1 for e in ends):
             lines.append(pts)
-    robots = {f"r{i}": ln for i, ln in enumerate(lines)}
+    return fs, {f"r{i}": ln for i, ln in enumerate(lines)}, r, margin
+
+
+def continuous_instance(n: int, seed: int, args) -> dict:
+    fs, robots, r, margin = continuous_robots(n, seed)
+    side = fs.bounds[2]
     t0 = time.process_time()
     fp = plan_fleet(fs, {q: p[0] for q, p in robots.items()}, {q: p[-1] for q, p in robots.items()},
                     r, margin=margin, paths=robots, time_limit=args.time_limit, seed=seed)
