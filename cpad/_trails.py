@@ -14,7 +14,8 @@ follower may be anywhere below
 the first place whose footprint touches the leader's road ahead. The leader never goes back, so
 the follower is never where the leader will be, whatever either does next (safety by
 construction, for any timing). ``bound`` does not decrease as ``b`` grows and is stored as a
-step table (:func:`trail_table`), conservative between samples.
+step table (:func:`trail_table`) computed exactly from the segments (:mod:`cpad._trail_exact`),
+below ``bound`` everywhere.
 
 **Liveness.** When every constraint between robots has this form, ``x_f <= bound(x_l)`` with
 ``bound`` non-decreasing, the states the constraints allow form a lattice (closed under taking
@@ -35,158 +36,54 @@ import numpy as np
 from .geometry import Path
 from .types import RobotId, Trail
 
-STEP = 0.02        # [m] follower samples along its interval
-PIECE = 25         # samples tested against one set of nearby leader segments
+PAD = 0.02         # [m] the follower's interval is taken this much wider at each end
+RESOLUTION = 0.05  # [m] the leader sub-ranges a table's rows step by (the permissive side)
 _EPS = 1e-9
 
 
 def trail_table(follower: Path, f_iv: tuple[float, float], leader: Path,
-                l_iv: tuple[float, float], radius: float, *, cap=None, step: float = STEP
-                ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+                l_iv: tuple[float, float], radius: float, *, cap=None,
+                resolution: float = RESOLUTION) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """The step table of a follower's bound behind a leader in one region: ``(leader_s,
     bound)`` with ``leader_s`` increasing; while the leader's progress is at most
     ``leader_s[k]`` (and above ``leader_s[k-1]``), the follower stays at most ``bound[k]``;
     past the last row it is free. ``f_iv`` and ``l_iv`` are the region's intervals [m] on each
-    path, ``radius`` the distance [m] the footprints keep (radii plus margin).
+    path (the follower's taken ``PAD`` wider), ``radius`` the distance [m] the footprints keep
+    (radii plus margin).
 
-    The follower is sampled every ``step``; each sample is tested at ``radius`` plus the
-    samples' spacing so that the places between samples are covered, and a bound stops a
-    spacing short of its sample. At its start the follower is already there, so nothing
-    there is its to avoid (the pair's other table holds the leader back).
+    Exact, segment by segment (:mod:`cpad._trail_exact`): every pair of places of the two
+    stretches closer than ``radius`` is kept out, whatever lies between two rows; the rows
+    step with the leader by at most ``resolution`` [m] (within a step the follower waits for
+    the leader to clear all of it). A follower whose stretch starts in conflict at its own
+    start gets bound 0: it stays where it is (the pair's other table holds the leader back).
 
-    ``cap`` (follower arc lengths -> leader arc lengths, vectorised) keeps only the conflicts
-    the leader passes first: at most ``cap(s)`` while the follower is at ``s`` (for a timed
-    plan, where the leader is when the follower leaves ``s``); the others are the leader's to
-    keep, on the table of the pair the other way round. Any two monotone schedules give two
-    tables that together exclude every conflict: a pair of places not on the follower's table
-    (the leader got there after the follower left its place) is on the leader's."""
+    ``cap`` (follower arc lengths -> leader arc lengths, vectorised, non-decreasing) keeps
+    only the conflicts the leader passes first: at most ``cap(s)`` while the follower is at
+    ``s`` (for a timed plan, where the leader is when the follower leaves ``s``); the others
+    are the leader's to keep, on the table of the pair the other way round. Any two monotone
+    schedules give two tables that together exclude every conflict: a pair of places not on
+    the follower's table (the leader got there after the follower left its place) is on the
+    leader's. Here each piece of the follower's path takes the cap's largest value on it
+    (its value at the piece's end): more conflicts kept, as safe; :func:`trail_tables`
+    follows a cap that names its knots exactly."""
     one = None if cap is None else (lambda owner, s: cap(s))
-    return trail_tables([(follower, f_iv, leader, l_iv, radius)], one, step=step)[0]
+    return trail_tables([(follower, f_iv, leader, l_iv, radius)], one,
+                        resolution=resolution)[0]
 
 
 def trail_tables(jobs: Sequence[tuple[Path, tuple[float, float], Path, tuple[float, float],
-                                      float]], cap=None, *, step: float = STEP,
-                 chunk: int = 40_000) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
-    """:func:`trail_table` for many ``(follower, f_iv, leader, l_iv, radius)`` at once, in
-    vectorised chunks (a fleet of a hundred robots has some ten thousand). ``cap``, if given,
-    is ``cap(job, s)`` -> the leader's cap [m] for each sample ``s`` of job index ``job``
-    (arrays)."""
-    J = len(jobs)
-    if J == 0:
-        return []
-    lo = np.array([max(0.0, j[1][0] - step) for j in jobs])
-    hi = np.array([min(j[0].length, j[1][1] + step) for j in jobs])
-    n = np.maximum(2, np.ceil((hi - lo) / step).astype(int) + 1)
-    off = np.concatenate([[0], np.cumsum(n)])
-    owner = np.repeat(np.arange(J), n)
-    local = np.arange(off[-1]) - off[owner]
-    h = (hi - lo) / (n - 1)
-    s = lo[owner] + local * h[owner]
-    # the followers' points, one call per path
-    pts = np.empty((len(s), 2))
-    for ks in _by_path(jobs, 0):
-        idx = np.concatenate([np.arange(off[k], off[k + 1]) for k in ks])
-        pts[idx] = np.asarray(jobs[ks[0]][0].point_at(s[idx]), dtype=float)
-    # the leaders' pieces as padded segments, one vectorised pass per leader path
-    l_lo = np.array([j[3][0] for j in jobs])
-    l_hi = np.array([j[3][1] for j in jobs])
-    lead = _by_path(jobs, 2)
-    k0 = np.empty(J, dtype=int)
-    k1 = np.empty(J, dtype=int)
-    for ks in lead:
-        ks = np.asarray(ks)
-        cum = jobs[ks[0]][2].s
-        k0[ks] = np.clip(np.searchsorted(cum, l_lo[ks], "right") - 1, 0, len(cum) - 2)
-        k1[ks] = np.maximum(k0[ks] + 1, np.minimum(np.searchsorted(cum, l_hi[ks], "left"),
-                                                   len(cum) - 1))
-    M = int((k1 - k0).max())
-    A = np.zeros((J, M, 2))
-    D = np.zeros((J, M, 2))
-    S0 = np.zeros((J, M))
-    LN = np.full((J, M), -1.0)          # padding: never a conflict
-    for ks in lead:
-        ks = np.asarray(ks)
-        path = jobs[ks[0]][2]
-        cum, P = path.s, path.points
-        seg_i = k0[ks, None] + np.arange(M)[None, :]
-        valid = seg_i < k1[ks, None]
-        seg_i = np.minimum(seg_i, len(cum) - 2)
-        a0 = np.maximum(cum[seg_i], l_lo[ks, None])
-        a1 = np.minimum(cum[seg_i + 1], l_hi[ks, None])
-        seg = P[seg_i + 1] - P[seg_i]
-        ln = np.hypot(seg[..., 0], seg[..., 1])
-        d = seg / np.maximum(ln, _EPS)[..., None]
-        A[ks] = P[seg_i] + d * (a0 - cum[seg_i])[..., None]
-        D[ks] = d
-        S0[ks] = a0
-        LN[ks] = np.where(valid, a1 - a0, -1.0)
-    rad = np.array([j[4] for j in jobs]) + h   # tested wider by a sample's spacing
-    caps = None if cap is None else np.asarray(cap(owner, s), dtype=float)
-    last = np.empty(len(s))
-    # Pieces of PIECE samples of one job each test only the leader segments whose boxes come
-    # within reach of the piece's box: a long region shares a corridor, and a sample there is
-    # near two or three of the leader's segments, not all of them.
-    piece = owner * (int(n.max()) // PIECE + 1) + local // PIECE
-    cut = np.nonzero(np.diff(piece))[0] + 1       # samples are in job order, then local
-    first = np.concatenate([[0], cut])
-    p_job = owner[first]
-    pmin = np.minimum.reduceat(pts, first, axis=0) - rad[p_job, None]
-    pmax = np.maximum.reduceat(pts, first, axis=0) + rad[p_job, None]
-    end_pt = A + D * np.maximum(LN, 0.0)[..., None]
-    smin, smax = np.minimum(A, end_pt), np.maximum(A, end_pt)       # (J, M, 2)
-    near = ((LN[p_job] >= 0.0)
-            & (smin[p_job, :, 0] <= pmax[:, None, 0]) & (smax[p_job, :, 0] >= pmin[:, None, 0])
-            & (smin[p_job, :, 1] <= pmax[:, None, 1]) & (smax[p_job, :, 1] >= pmin[:, None, 1]))
-    p_w = near.sum(axis=1)
-    p_seg = np.argsort(~near, axis=1, kind="stable")   # the near ones first, in path order
-    p_of = np.repeat(np.arange(len(first)), np.diff(np.concatenate([first, [len(s)]])))
-    # samples in order of their piece's width: a chunk pads to its own widest piece
-    by_w = np.argsort(p_w[p_of], kind="stable")
-    for c0 in range(0, len(s), chunk):
-        sl = by_w[c0:c0 + chunk]
-        o = owner[sl]
-        pc = p_of[sl]
-        w = int(p_w[pc].max())
-        if w == 0:
-            last[sl] = -np.inf
-            continue
-        seg = p_seg[pc, :w]
-        rel = pts[sl, None, :] - A[o[:, None], seg]
-        dd = D[o[:, None], seg]
-        proj = rel[..., 0] * dd[..., 0] + rel[..., 1] * dd[..., 1]
-        ln = np.where(np.arange(w)[None, :] < p_w[pc, None], LN[o[:, None], seg], -1.0)
-        s0 = S0[o[:, None], seg]
-        h2 = (rad[o] ** 2)[:, None] - (rel[..., 0] ** 2 + rel[..., 1] ** 2 - proj * proj)
-        hh = np.sqrt(np.maximum(h2, 0.0))
-        ok = (h2 > 0.0) & (ln >= 0.0) & (proj + hh > 0.0) & (proj - hh < ln)
-        end = s0 + np.minimum(proj + hh, ln)
-        if caps is not None:
-            cp = caps[sl][:, None]
-            ok &= s0 + np.maximum(proj - hh, 0.0) <= cp
-            end = np.minimum(end, cp)
-        last[sl] = np.where(ok, end, -np.inf).max(axis=1)
-    # at its start the follower is already there: what touches it is the leader's to avoid
-    last[(local == 0) & (s <= _EPS)] = -np.inf
-    # the reach so far, per job: a prefix maximum with each job lifted above the ones before
-    big = 2.0 * (max(max(j[0].length, j[2].length) for j in jobs) + 2.0)
-    lifted = np.where(np.isfinite(last), last, -1.0) + owner * big
-    top = np.maximum.accumulate(lifted) - owner * big
-    prev = np.concatenate([[-1.0], top[:-1]])
-    rise = (top >= 0.0) & ((local == 0) | (top > prev + _EPS))
-    idx = np.nonzero(rise)[0]
-    reach = top[idx]
-    bound = np.where(s[idx] > _EPS, np.maximum(s[idx] - h[owner[idx]], 0.0), 0.0)
-    cut = np.searchsorted(owner[idx], np.arange(J + 1))
-    return [(tuple(reach[cut[k]:cut[k + 1]].tolist()), tuple(bound[cut[k]:cut[k + 1]].tolist()))
-            for k in range(J)]
+                                      float]], cap=None, *, resolution: float = RESOLUTION
+                 ) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+    """:func:`trail_table` for many ``(follower, f_iv, leader, l_iv, radius)`` at once,
+    vectorised over every pair of segments (a fleet of a hundred robots has some ten thousand
+    jobs). ``cap``, if given, is ``cap(job, s)`` -> the leader's cap [m] at follower places
+    ``s`` of job indices ``job`` (arrays), non-decreasing in ``s``; with a method
+    ``cap.knots(lo, hi)`` -> ``(job, s)`` arrays naming, within each job's ``(lo, hi)``, every
+    place where the cap bends or jumps (linear in between, right-continuous), it is followed
+    exactly, else each piece of the follower's path takes the cap's value at its end."""
+    from . import _trail_exact
 
-
-def _by_path(jobs: Sequence[tuple], i: int) -> list[list[int]]:
-    """The indices of the jobs grouped by the path at position ``i`` of each job."""
-    groups: dict[int, list[int]] = {}
-    for k, j in enumerate(jobs):
-        groups.setdefault(id(j[i]), []).append(k)
-    return list(groups.values())
+    return _trail_exact.tables(jobs, cap, PAD, resolution)
 
 
 def trail_limit(trail: Trail, s_leader: float) -> float:

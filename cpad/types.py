@@ -170,10 +170,11 @@ class Trail:
             raise InputError(f"trail of {self.robot!r} behind {self.leader!r}: leader_s and "
                              f"bound must be non-empty and of one length, got {len(ls)} and "
                              f"{len(b)}")
-        a_ls, a_b = np.asarray(ls, dtype=float), np.asarray(b, dtype=float)
-        if not (np.isfinite(a_ls).all() and np.isfinite(a_b).all()):
+        # plain Python: a fleet has thousands of short trails, and numpy's per-call cost
+        # would be most of their making
+        if not (all(map(math.isfinite, ls)) and all(map(math.isfinite, b))):
             raise InputError(f"trail of {self.robot!r} behind {self.leader!r}: non-finite row")
-        if (np.diff(a_ls) <= 0).any() or (np.diff(a_b) < 0).any():
+        if any(y <= x for x, y in zip(ls, ls[1:])) or any(y < x for x, y in zip(b, b[1:])):
             raise InputError(f"trail of {self.robot!r} behind {self.leader!r}: leader_s must "
                              f"increase and bound must not decrease")
         if self.robot == self.leader:

@@ -15,8 +15,6 @@ from .timed import Disagreement
 
 __all__ = ["dependency_schedule", "trail_plan"]
 
-COARSE = 0.04  # [m] the samples tried first where the plan leaves room for them
-
 
 def dependency_schedule(raw: Mapping[RobotId, np.ndarray], places: Mapping[RobotId, list],
                          dt: float) -> dict[RobotId, tuple[np.ndarray, np.ndarray]] | None:
@@ -76,45 +74,70 @@ def dependency_schedule(raw: Mapping[RobotId, np.ndarray], places: Mapping[Robot
     return {r: (np.asarray(bp[r][0]), np.asarray(bp[r][1])) for r in robots}, rotations
 
 
-def leave_times(sched: Mapping, robot: RobotId, s: np.ndarray) -> np.ndarray:
-    """When ``robot`` leaves each place ``s`` [m] in the schedule: between breakpoints it
-    moves (it leaves a place as it reaches it); at a breakpoint it may wait, and leaves at the
-    wait's end."""
-    s_m, t_m = sched[robot]
-    s_first, k_first = np.unique(s_m, return_index=True)
-    t_first = t_m[k_first]
-    _, k_last = np.unique(s_m[::-1], return_index=True)
-    t_last = t_m[::-1][k_last]
-    k = np.clip(np.searchsorted(s_first, s + 1e-9, side="right") - 1, 0, len(s_first) - 1)
-    nxt = np.minimum(k + 1, len(s_first) - 1)
-    ds = np.maximum(s_first[nxt] - s_first[k], 1e-12)
-    frac = np.clip((s - s_first[k]) / ds, 0.0, 1.0)
-    return np.where(nxt == k, t_last[k], t_last[k] + frac * (t_first[nxt] - t_last[k]))
-
-
 def where_when_left(sched: Mapping, me: np.ndarray, other: np.ndarray, robots: list):
     """The caps of :func:`cpad._trails.trail_tables` for jobs whose follower and leader are
     ``robots[me[j]]`` and ``robots[other[j]]``: where the leader is when the follower leaves
-    each sample, computed robot by robot."""
+    each place. Between its breakpoints a robot moves (it leaves a place as it reaches it); at
+    a breakpoint it may wait, and leaves at the wait's end (the cap jumps there). Its
+    ``knots``: where the cap bends or jumps, the follower's breakpoints and its places when
+    the leader's bend (in between both move linearly: the cap is linear)."""
+    # every robot's schedule in one lifted array: robot i's places + i * big, times + i * big_t
+    big = 2.0 * (max(float(sched[r][0][-1]) for r in robots) + 2.0)
+    big_t = 2.0 * (max(float(sched[r][1][-1]) for r in robots) + 2.0)
+    S = np.concatenate([sched[r][0] + i * big for i, r in enumerate(robots)])
+    Tm = np.concatenate([sched[r][1] + i * big_t for i, r in enumerate(robots)])
+    first = np.cumsum([0] + [len(sched[r][0]) for r in robots])
+    # each robot's distinct places, when it first reaches and when it last leaves each
+    su, tf, tl = [], [], []
+    for i, r in enumerate(robots):
+        s_m, t_m = sched[r]
+        s_u, k_first = np.unique(s_m, return_index=True)
+        _, k_last = np.unique(s_m[::-1], return_index=True)
+        su.append(s_u + i * big)
+        tf.append(t_m[k_first])
+        tl.append(t_m[::-1][k_last])
+    SU, TF, TL = np.concatenate(su), np.concatenate(tf), np.concatenate(tl)
+    first_u = np.cumsum([0] + [len(x) for x in su])
+
     def cap(owner: np.ndarray, s: np.ndarray) -> np.ndarray:
-        # runs of samples with one follower, then one leader (jobs come sorted by the pair)
-        t = np.empty(len(s))
-        out = np.empty(len(s))
-        for who, a, b in _runs(me[owner]):
-            t[a:b] = leave_times(sched, robots[who], s[a:b])
-        pair = me[owner] * len(robots) + other[owner]
-        for key, a, b in _runs(pair):
-            s_o, t_o = sched[robots[key % len(robots)]]
-            out[a:b] = np.interp(t[a:b], t_o, s_o)   # its waits are flat
-        return out
+        f, o = me[owner], other[owner]
+        lo_u, hi_u = first_u[f], first_u[f + 1] - 1
+        k = np.clip(np.searchsorted(SU, s + f * big + 1e-9, side="right") - 1, lo_u, hi_u)
+        nxt = np.minimum(k + 1, hi_u)
+        ds = np.maximum(SU[nxt] - SU[k], 1e-12)
+        frac = np.clip((s + f * big - SU[k]) / ds, 0.0, 1.0)
+        t = np.where(nxt == k, TL[k], TL[k] + frac * (TF[nxt] - TL[k]))   # it leaves s
+        t = np.clip(t, Tm[first[o]] - o * big_t, Tm[first[o + 1] - 1] - o * big_t)
+        return np.interp(t + o * big_t, Tm, S) - o * big     # the leader then (waits flat)
+
+    def knots(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(job, place) of every follower place in (lo, hi) where the cap may bend or jump:
+        the follower's breakpoints, and its places at the leader's breakpoint times (a
+        superset: the times the follower is anywhere near its interval)."""
+        def ragged(keys, a, b):
+            i0 = np.searchsorted(keys, a, "right")
+            i1 = np.searchsorted(keys, b, "left")
+            k = np.maximum(i1 - i0, 0)
+            job = np.repeat(np.arange(len(a)), k)
+            return job, i0[job] + np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
+
+        jf, idx = ragged(S, lo + me * big, hi + me * big)
+        out_j, out_x = [jf], [S[idx] - me[jf] * big]
+        # the follower's times around its interval: from the breakpoint before lo to the one
+        # after hi
+        i_lo = np.clip(np.searchsorted(S, lo + me * big, "left") - 1, first[me], first[me + 1] - 1)
+        i_hi = np.clip(np.searchsorted(S, hi + me * big, "right"), first[me], first[me + 1] - 1)
+        t_a, t_b = Tm[i_lo] - me * big_t, Tm[i_hi] - me * big_t
+        jl, idx = ragged(Tm, t_a + other * big_t - 1e-9, t_b + other * big_t + 1e-9)
+        t = Tm[idx] - other[jl] * big_t        # the leader's breakpoint times
+        f = me[jl]
+        t = np.clip(t, Tm[first[f]] - f * big_t, Tm[first[f + 1] - 1] - f * big_t)
+        out_j.append(jl)
+        out_x.append(np.interp(t + f * big_t, Tm, S) - f * big)
+        return np.concatenate(out_j), np.concatenate(out_x)
+
+    cap.knots = knots
     return cap
-
-
-def _runs(keys: np.ndarray):
-    """(key, start, end) of each run of equal keys."""
-    cut = np.concatenate([[0], np.nonzero(np.diff(keys))[0] + 1, [len(keys)]])
-    for a, b in zip(cut[:-1].tolist(), cut[1:].tolist()):
-        yield int(keys[a]), a, b
 
 
 def trail_plan(plain: Any, sched: Mapping, dis: list[Disagreement]) -> Any:
@@ -143,20 +166,10 @@ def trail_plan(plain: Any, sched: Mapping, dis: list[Disagreement]) -> Any:
     w = np.array(who, dtype=int).reshape(-1, 3)
     caps = where_when_left(sched, w[:, 0], w[:, 1], robots)
     lengths = {r: p.length for r, p in plain.paths.items()}
-    # Coarser samples cost less and are as safe; they keep the plan live only where the
-    # schedule's robots stay farther apart than the footprints by two samples. Where the
-    # plan's moves (a grid's cells) leave that room, try them first; the fixed point decides.
-    moved = [d[d > 1e-9] for d in (np.diff(s_k) for s_k, _ in sched.values())]
-    moves = min((float(d.min()) for d in moved if d.size), default=0.0)
-    widest = max((j[4] for j in jobs), default=0.0)
-    steps = [s for s in (COARSE,) if widest + 3 * s < moves] + [T.STEP]
-    for step in steps:
-        tables = T.trail_tables(jobs, caps, step=step)
-        trails = [Trail(robots[m], robots[o], rid, *rows)
-                  for (m, o, rid), rows in zip(who, tables) if rows[0]]
-        bad, stuck = T.deadlocks(lengths, trails)
-        if not bad and not stuck:
-            break
+    tables = T.trail_tables(jobs, caps)
+    trails = [Trail(robots[m], robots[o], rid, *rows)
+              for (m, o, rid), rows in zip(who, tables) if rows[0]]
+    bad, stuck = T.deadlocks(lengths, trails)
     if bad or stuck:
         for tr in bad:
             dis.append(Disagreement("stuck", tr.region, (tr.robot, tr.leader), (),
