@@ -127,7 +127,7 @@ def test_unreachable_goal_and_footprint_too_big():
 
 
 def test_ordered_prices_block_earlier_goals_and_later_starts():
-    from cpad.planning.fleet import _endpoint_cells, departure_order, ordered_prices
+    from cpad.planning.fleet import endpoint_cells, departure_order, ordered_prices
 
     cm = CellMap(np.ones((5, 9), dtype=bool))
     sp = Cells4(cm)
@@ -135,7 +135,7 @@ def test_ordered_prices_block_earlier_goals_and_later_starts():
     paths = {"a": [(0.5, 2.5), (8.5, 2.5)], "b": [(4.5, 2.5), (4.5, 0.5)],
              "c": [(0.5, 4.5), (8.5, 4.5)]}
     coord = cpad.build(paths, 0.45, **GRID)
-    ends = _endpoint_cells(sp, coord)
+    ends = endpoint_cells(sp, coord)
     order = departure_order(coord, ends, sp)
     assert order.index("b") < order.index("a")
     pr = ordered_prices(sp, ends, ["b", "a", "c"], 1000.0, 10.0)

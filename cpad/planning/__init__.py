@@ -32,12 +32,13 @@ from .protocol import MapLike, PlanResult, PlanStatus, Planner, Raster, map_fram
 __all__ = ["Planner", "PlanResult", "PlanStatus", "MapLike", "Raster", "map_frame", "CostModel",
            "Penalty", "penalties_along", "GridDijkstra", "GridAStar", "OmplPlanner", "plan_around",
            "improve", "Change", "ImproveReport", "expected_times", "plan_fleet", "FleetPlan",
-           "FleetStatus", "CellMap", "FreeSpace", "from_timed_paths", "TimedPlan",
+           "FleetStatus", "FleetSettings", "CellMap", "FreeSpace", "from_timed_paths", "TimedPlan",
            "solve_on_grid", "solve_mapf", "check_mapf", "MapfSolution"]
 
 _LAZY = {"OmplPlanner": "ompl_backend", "plan_around": "replan", "improve": "replan",
          "Change": "replan", "ImproveReport": "replan", "expected_times": "replan",
-         "plan_fleet": "fleet", "FleetPlan": "fleet", "FleetStatus": "fleet", "CellMap": "maps",
+         "plan_fleet": "fleet", "FleetPlan": "fleet", "FleetStatus": "fleet",
+         "FleetSettings": "fleet", "CellMap": "maps",
          "FreeSpace": "maps", "from_timed_paths": "timed", "TimedPlan": "timed",
          "solve_on_grid": "timed", "MapfSolution": "lacam"}
 _RENAMED = {"solve_mapf": ("lacam", "solve"), "check_mapf": ("mapf_check", "check")}

@@ -35,13 +35,16 @@ cell centres (the MAPF moves), on any other map the 8-connected
 :class:`~cpad.planning.GridDijkstra` over the map's raster for each footprint, shortened.
 Deterministic for a seed; the time limit is CPU time, checked between path queries and builds.
 
-Longer than 600 lines, as one module: the four steps share one price field, one candidate
-record and one time budget, and reading them in order is reading the pipeline.
+The steps are units in :mod:`cpad.planning._fleet_steps`, each with one budget and one result;
+their settings are one dataclass, :class:`~cpad.planning.FleetSettings`, and the rule by which
+they share the time limit one object (:class:`cpad.planning._fleet_settings.Budget`). This
+module keeps the price fields, the repair's choice of movers and the input checks the steps
+use, and :func:`plan_fleet`, which reads its arguments and runs the steps.
 """
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import math
 import time
 from collections import Counter
@@ -54,13 +57,14 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import Footprint, Path
 from ..types import Problem, RobotId
+from ._fleet_settings import SIMULATE_UP_TO, Budget, FleetSettings
 from .cells import PARKED_STUB, Cells4, Raster8, Space
 from .maps import as_cell_map
 from .protocol import check_point
 
-__all__ = ["plan_fleet", "FleetPlan", "FleetStatus", "movers_first", "repair_movers",
-           "departure_order", "ordered_prices", "PARKED_STUB"]
-
+__all__ = ["plan_fleet", "FleetPlan", "FleetStatus", "FleetSettings", "movers_first",
+           "repair_movers", "departure_order", "ordered_prices", "PARKED_STUB",
+           "SIMULATE_UP_TO"]
 
 
 class FleetStatus(str, Enum):
@@ -111,11 +115,13 @@ class FleetPlan:
 
 
 # --- the repair steps ----------------------------------------------------------------------
-def _n_blocking(coord) -> int:
+def n_blocking(coord) -> int:
+    """The number of blocking problems of a build."""
     return sum(p.blocking for p in coord.problems)
 
 
-def _movable(coord, r) -> bool:
+def movable(coord, r) -> bool:
+    """Robot ``r`` moves at all (not parked on a stub): a replan can change its path."""
     return coord.paths[r].length > 2 * PARKED_STUB
 
 
@@ -139,7 +145,7 @@ def endpoint_prices(space: Space, coord, goal_weight: float, start_weight: float
     return out
 
 
-def _endpoint_cells(space: Space, coord) -> dict[RobotId, tuple[np.ndarray, np.ndarray]]:
+def endpoint_cells(space: Space, coord) -> dict[RobotId, tuple[np.ndarray, np.ndarray]]:
     """robot -> (cells near its start, cells near its goal) where a robot of the largest
     footprint would meet it."""
     rmax = max(f.radius for f in coord.footprints.values())
@@ -190,7 +196,7 @@ def ordered_prices(space: Space, ends: Mapping[RobotId, tuple[np.ndarray, np.nda
     return out
 
 
-def _route_all(coord, space: Space, space_of: Callable[[RobotId], Space], robots,
+def route_all(coord, space: Space, space_of: Callable[[RobotId], Space], robots,
                endp: np.ndarray | Mapping[RobotId, np.ndarray], use_weight: float,
                history: Mapping[RobotId, np.ndarray], passes: int, deadline: float) -> dict:
     """Each robot of ``robots`` in turn gets its cheapest path (on ``space_of(robot)``) under
@@ -366,24 +372,10 @@ def _check_endpoints(spaces: dict, space_of, robots, S, G, F, margin: float) -> 
                     f"no paths can coordinate them")
 
 
-SIMULATE_UP_TO = 30   # robots: compare_timed runs both plans up to this many, else estimates
-
-
 def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
                footprints: Footprint | float | Mapping[RobotId, Footprint | float], *,
-               seed: int = 0, time_limit: float = 10.0, paths: Mapping[RobotId, Any] | None = None,
-               margin: float | None = None, stopping_distance: float | Mapping | None = None,
-               speeds: float | Mapping[RobotId, float] | None = None,
-               goal_weight: float = 1000.0, start_weights: Sequence[float] = (10.0, 100.0, 1000.0),
-               use_weights: Sequence[float] = (0.0, 1.0, 3.0), use_passes: int = 2,
-               history_weight: float = 20.0, candidate_share: float = 0.4,
-               repair_share: float = 0.6,
-               refine: int = 2, orders: int = 4, stall_rounds: int = 4,
-               improve_penalty: float = 20.0,
-               fallback: bool = True, fallback_share: float = 0.5,
-               follow: bool = False, compare_timed: bool | None = None,
-               timed_first: bool | None = None,
-               compare_share: float = 0.25) -> FleetPlan:
+               paths: Mapping[RobotId, Any] | None = None,
+               settings: FleetSettings | None = None, **changes: Any) -> FleetPlan:
     """Plan, coordinate and repair a fleet from starts and goals (module docstring).
 
     Parameters
@@ -395,47 +387,12 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
     starts, goals : (x, y) [m] per robot, as mappings robot -> point or sequences (robots
         ``r0, r1, ...``)
     footprints : one footprint (or radius [m]) for all, or a mapping robot -> footprint
-    seed : seeds the MAPF fallback and ``improve``'s planner calls
-    time_limit : CPU seconds for the whole call, checked between path queries and builds; a
-        step that needs a build starts only when one more build (timed on the first) fits
     paths : first paths of some robots (waypoints [m] from their start to their goal), kept
         unless repair changes them; the others get their shortest path
-    margin, stopping_distance, speeds : as :func:`cpad.build` (defaults: the builder's)
-    goal_weight, start_weights, use_weights, use_passes : step 1's prices [m]
-    candidate_share : share of ``time_limit`` step 1 may spend on weight pairs (one at least;
-        up to ``repair_share`` while no pair gave a feasible build); the fewest blocking
-        problems, then the lowest expected fleet time, wins
-    refine : after the first weight pair that gives a feasible build, step 1 tries at most
-        this many more (for a lower expected fleet time)
-    orders : when no start weight alone (use weight 0) gives a feasible build, step 1 tries up
-        to this many departure orders before the congestion prices (:func:`departure_order`, then permutations drawn from ``seed``):
-        each robot priced ``goal_weight`` near the goals of the robots before it and the
-        starts of those after it (:func:`ordered_prices`)
-    history_weight : step 2's price increment per round [m]; 0 skips step 2
-    repair_share : share of ``time_limit`` after which step 2 gives way to step 3
-    stall_rounds : step 2 stops after this many rounds without fewer blocking problems
-    improve_penalty : ``improve``'s extra cost inside a contested region [m/m]
-    fallback : on grid maps, the MAPF solver when repair leaves blocking problems
-    follow : build with following in same-direction regions (:func:`cpad.build`'s
-        ``follow``; proven in the runtime's tests): the same blocking problems, less waiting
-        where robots share a road in one direction
-    fallback_share : with the fallback on a grid map, step 3 stops at this share of
-        ``time_limit`` so that the solver and its build get the rest
-    compare_timed : on grid maps with the fallback on, when steps 1-3 give a feasible
-        coordination, also run the MAPF solver (as step 4 does) and keep the feasible one with
-        the lower summed time, both figures in the ``compare_timed`` step: each run once
-        without pauses by :class:`cpad.executor.Executor` up to ``SIMULATE_UP_TO`` robots,
-        else :func:`~cpad.planning.expected_times` (which counts no trail's waits); tried only
-        while ``compare_share`` of ``time_limit`` (and the time left) covers three builds and
-        step 1's CPU time. ``None`` (default): on for grid maps; no effect on other maps
-    timed_first : on grid maps with the fallback on, when the shortest paths are not
-        feasible, try the MAPF solver's plan (executed on trails: :func:`from_timed_paths`)
-        before steps 1-3, within ``fallback_share`` of ``time_limit``, and keep it when it is
-        feasible (the "timed_first" step). On crowded grids repair rarely matches the solver's
-        sum of costs and spends the budget finding out. ``None`` (default): on for grid maps
-    compare_share : share of ``time_limit`` the comparison's solver and builds may take (the
-        fixed paths are already feasible: where the solver's order and the regions disagree,
-        its builds would otherwise spend the whole budget on a plan that is then dropped)
+    settings : a :class:`~cpad.planning.FleetSettings` (default: its defaults)
+    **changes : any of its fields by name (``seed``, ``time_limit``, ``margin``,
+        ``stopping_distance``, ``speeds``, ``follow``, the steps' weights and shares, ...),
+        applied over ``settings``
 
     Returns
     -------
@@ -446,11 +403,12 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
     Raises
     ------
     InputError
-        A start or goal blocked, off the map or unreachable, two robots whose starts (or goals)
-        overlap, a footprint the free space cannot hold.
+        An unknown setting or a bad value, a start or goal blocked, off the map or
+        unreachable, two robots whose starts (or goals) overlap, a footprint the free space
+        cannot hold.
 
     >>> import numpy as np
-    >>> corridor = np.ones((3, 7), dtype=bool); corridor[0, 1:6] = corridor[2, 1:6] = False
+    >>> corridor = np.ones((3, 7), dtype=bool); corridor[0] = corridor[2] = False
     >>> fp = plan_fleet(corridor, [(0.5, 1.5), (6.5, 1.5)], [(6.5, 1.5), (0.5, 1.5)], 0.45,
     ...                 margin=0.05, stopping_distance=0.25)
     >>> bool(fp), fp.coordination.feasible
@@ -458,42 +416,25 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
     >>> sorted(fp.problems[0].robots)  # a swap in a corridor: no plan can do it
     ['r0', 'r1']
     """
-    from ..builder import DEFAULT_MARGIN, DEFAULT_STOPPING_DISTANCE, build
-    from .replan import expected_times, improve
+    t0 = Budget.now()   # the time limit counts from here
+    s = FleetSettings.of(settings, changes)
+    fleet = _prepare(map, starts, goals, footprints, paths, s, Budget(s.time_limit, t0))
+    from . import _fleet_steps
 
-    t0 = time.process_time()
-    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) \
-            or not math.isfinite(time_limit) or time_limit <= 0:
-        raise InputError(f"plan_fleet: time_limit must be a positive number of seconds, "
-                         f"got {time_limit!r}")
-    deadline = t0 + float(time_limit)
-    margin = DEFAULT_MARGIN if margin is None else margin
-    if isinstance(margin, bool) or not isinstance(margin, (int, float)) \
-            or not math.isfinite(margin) or margin < 0:
-        raise InputError(f"plan_fleet: margin must be a non-negative number [m], got {margin!r}")
-    stopping = DEFAULT_STOPPING_DISTANCE if stopping_distance is None else stopping_distance
-    if not isinstance(follow, bool):
-        raise InputError(f"plan_fleet: follow must be True or False, got {follow!r}")
-    if compare_timed is not None and not isinstance(compare_timed, bool):
-        raise InputError(f"plan_fleet: compare_timed must be True, False or None, got "
-                         f"{compare_timed!r}")
-    for name, v in (("refine", refine), ("orders", orders)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise InputError(f"plan_fleet: {name} must be a non-negative integer, got {v!r}")
-    if isinstance(fallback_share, bool) or not isinstance(fallback_share, (int, float)) \
-            or not 0 < fallback_share <= 1:
-        raise InputError(f"plan_fleet: fallback_share must be in (0, 1], got {fallback_share!r}")
-    if timed_first is not None and not isinstance(timed_first, bool):
-        raise InputError(f"plan_fleet: timed_first must be True, False or None, got "
-                         f"{timed_first!r}")
-    if isinstance(compare_share, bool) or not isinstance(compare_share, (int, float)) \
-            or not 0 < compare_share <= 1:
-        raise InputError(f"plan_fleet: compare_share must be in (0, 1], got {compare_share!r}")
+    return _fleet_steps.run(fleet)
+
+
+def _prepare(map, starts, goals, footprints, paths, s: FleetSettings, budget: Budget):
+    """The robots, their spaces and first paths checked and made: the steps' shared state."""
+    from ..builder import DEFAULT_MARGIN, DEFAULT_STOPPING_DISTANCE, build
+    from ._fleet_steps import Fleet
+
+    margin = DEFAULT_MARGIN if s.margin is None else s.margin
+    stopping = DEFAULT_STOPPING_DISTANCE if s.stopping_distance is None else s.stopping_distance
+    s = dataclasses.replace(s, margin=margin, stopping_distance=stopping)
     robots, S, G = _ids_and_points(starts, goals)
     F = _footprints(footprints, robots)
-
     cm = as_cell_map(map)
-    compare = fallback and cm is not None and compare_timed is not False
     spaces: dict[float, Space] = {}
     if cm is not None:
         too_big = [r for r in robots if F[r].radius > cm.cell / 2]
@@ -515,10 +456,6 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
             return spaces[rad]
     _check_endpoints(spaces, space_of, robots, S, G, F, float(margin))
 
-    def do_build(p):
-        return build(p, F, margin=margin, stopping_distance=stopping, speeds=speeds,
-                     follow=follow)
-
     first: dict[RobotId, np.ndarray] = {}
     for r in robots:
         if np.allclose(S[r], G[r], atol=1e-9):
@@ -534,234 +471,11 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
                 raise InputError(f"plan_fleet: no path for robot {r!r} from ({S[r][0]:g}, "
                                  f"{S[r][1]:g}) to ({G[r][0]:g}, {G[r][1]:g})")
             first[r] = p.points
-    tb = time.process_time()
-    coord = do_build(first)
-    # a build cannot be interrupted: a step that needs builds runs only while that many fit
-    t_build = time.process_time() - tb
-    affords = lambda n, until=deadline: time.process_time() + n * t_build <= until  # noqa: E731
-    steps: list[dict[str, Any]] = []
-
-    def record(d: dict) -> None:
-        """A step's entry, with the CPU time [s] since the previous one ended."""
-        now = time.process_time()
-        steps.append({**d, "cpu_s": round(now - (steps[-1]["_end"] if steps else t0), 4),
-                      "_end": now})
-
-    record({"step": "shortest", "blocking": _n_blocking(coord)})
-    method = "shortest"
-    out_of_time = lambda: time.process_time() > deadline  # noqa: E731
-
-    def finish(c, how, timed_out=False):
-        changed = {}
-        for r in robots:
-            pr = c.paths.get(r)
-            if pr is not None and not (pr.points.shape == first[r].shape
-                                       and np.allclose(pr.points, first[r])):
-                changed[r] = how
-        st = FleetStatus.FEASIBLE if c.feasible else (
-            FleetStatus.TIMEOUT if timed_out else FleetStatus.INFEASIBLE)
-        return FleetPlan(st, c, how, changed, [p for p in c.problems if p.blocking],
-                         [{k: v for k, v in d.items() if k != "_end"} for d in steps],
-                         time.process_time() - t0)
-
-    def timed_plan(until=deadline):
-        from .timed import TimedPlan, solve_on_grid
-
-        try:
-            return solve_on_grid(cm, S, G, F, seed=seed, time_limit=until - time.process_time(),
-                                 margin=margin, stopping_distance=stopping, speeds=speeds)
-        except InputError as e:  # a solve too large for cpad.limits: repair goes on without it
-            return TimedPlan(None, [], [], [], {}, math.nan, math.nan, "lacam", 0.0,
-                             {"solver_solved": False, "solver_reason": str(e)})
-
-    def fleet_time(c) -> float:
-        """The fleet's summed time [s]: run without pauses where that is cheap (a few dozen
-        robots; the regions' waits then count as they happen), else the expected times."""
-        if len(c.paths) > SIMULATE_UP_TO:
-            return sum(expected_times(c).values())
-        from ..executor import Executor
-
-        res = Executor(c, dt=0.1).run()
-        if not res.all_arrived:
-            return math.inf
-        return float(sum(res.arrival_time.values()))
-
-    def finished(c, how):
-        """``c`` is feasible: with ``compare``, the solver's plan too, the faster one kept."""
-        # a build cannot be interrupted: the solver's plan (two builds of longer paths) must
-        # fit in the time left, and so must as much as step 1 took
-        step1 = next((d["cpu_s"] for d in steps if d["step"] == "endpoint_aware"), 0.0)
-        until = min(deadline, time.process_time() + compare_share * float(time_limit))
-        if not compare or not affords(3, until) or time.process_time() + step1 > until:
-            return finish(c, how)
-        fixed_s = fleet_time(c)
-        fb = timed_plan(until)
-        ok = fb.coordination is not None and fb.coordination.feasible
-        timed_s = fleet_time(fb.coordination) if ok else None
-        won = "timed_paths" if ok and timed_s < fixed_s else how
-        record({"step": "compare_timed", "chosen": won, "fixed": how,
-                "fixed_expected_s": round(fixed_s, 4),
-                "timed_expected_s": None if timed_s is None else round(timed_s, 4),
-                "timed_feasible": ok, "solver_solved": bool(fb.extra.get("solver_solved"))})
-        return finish(fb.coordination, won) if won == "timed_paths" else finish(c, how)
-
-    if coord.feasible:
-        return finished(coord, method)
-    tried = None
-    if fallback and cm is not None and timed_first is not False and affords(3):
-        tried = timed_plan(min(deadline, t0 + fallback_share * float(time_limit)))
-        record({"step": "timed_first", **tried.summary()})
-        if tried.coordination is not None and tried.coordination.feasible:
-            return finish(tried.coordination, "timed_paths")
     # one space prices every robot's cells (the grid, or the raster of the largest footprint)
     price_space = grid if cm is not None else space_of(max(robots, key=lambda r: F[r].radius))
-    movable = [r for r in robots if _movable(coord, r)]
 
-    # 1. endpoint-aware paths
-    start_w = use_w = 0.0
-    order: list[RobotId] | None = None
-    if start_weights:
-        n0 = _n_blocking(coord)
-        cands, seen = [], set()
-        stop = t0 + candidate_share * float(time_limit)
-        # until one pair gives a feasible build, step 1 may go on up to repair_share (its
-        # weights fix more than steps 2 and 3 do); after that only within candidate_share
-        # (on grids with the fallback, not past fallback_share)
-        share = max(candidate_share, repair_share)
-        if fallback and cm is not None:
-            share = min(share, max(candidate_share, fallback_share))
-        stop_unsolved = t0 + share * float(time_limit)
+    def do_build(p):
+        return build(p, F, margin=margin, stopping_distance=stopping, speeds=s.speeds,
+                     follow=s.follow)
 
-        last = [t_build]  # [s] the last candidate's routing and build: the next one's guess
-
-        def candidate(info, endp, wu, passes):
-            tc = time.process_time()
-            p = _route_all(coord, price_space, space_of, movable, endp, wu, {}, passes, deadline)
-            key = hash(b"".join(p[r].tobytes() for r in robots))
-            if key in seen:  # other weights gave the same paths: nothing new to build
-                return
-            seen.add(key)
-            c = do_build(p)
-            cands.append((_n_blocking(c), sum(expected_times(c).values()), len(cands), info, c))
-            last[0] = max(t_build, time.process_time() - tc)
-
-        def room() -> bool:
-            solved = [i for i, c in enumerate(cands) if c[0] == 0]
-            if solved and len(cands) - 1 - solved[0] >= refine:
-                return False
-            until = (stop if solved else stop_unsolved) if cands else deadline
-            return time.process_time() + last[0] <= until
-
-        def pairs(wus):
-            for ws, wu in itertools.product(start_weights, wus):
-                if not room():
-                    return
-                candidate({"start_weight": ws, "use_weight": wu},
-                          endpoint_prices(price_space, coord, goal_weight, ws), wu, use_passes)
-
-        def departures():
-            # one after another: each robot keeps off the goals of those before it and the
-            # starts of those after it, so the orders its crossings force follow one sequence
-            ends = _endpoint_cells(price_space, coord)
-            seq = departure_order(coord, ends, price_space)
-            rng = np.random.default_rng(seed)
-            for i in range(orders):
-                if not room() or any(c[0] == 0 for c in cands):
-                    return
-                o = seq if i == 0 else [seq[j] for j in rng.permutation(len(seq))]
-                candidate({"order": o},
-                          ordered_prices(price_space, ends, o, goal_weight, min(start_weights)),
-                          0.0, 1)
-
-        # the start weights alone first; unsolved, the departure orders; then congestion prices
-        first_wus = [w for w in use_weights if w == 0] or list(use_weights[:1])
-        pairs(first_wus)
-        if orders > 0 and not any(c[0] == 0 for c in cands):
-            departures()
-        pairs([w for w in use_weights if w not in first_wus])
-        if cands:
-            cands.sort(key=lambda x: x[:3])
-            best = cands[0]
-            if best[0] < n0:
-                coord, method = best[4], "endpoint_aware"
-                start_w = best[3].get("start_weight", min(start_weights))
-                use_w = best[3].get("use_weight", 0.0)
-                order = best[3].get("order")
-            record({"step": "endpoint_aware", "blocking_before": n0,
-                    "blocking": _n_blocking(coord), "builds": len(cands),
-                    "start_weight": start_w, "use_weight": use_w,
-                    "order": None if order is None else [str(r) for r in order]})
-    if coord.feasible:
-        return finished(coord, method)
-
-    # 2. negotiated repair
-    endp = endpoint_prices(price_space, coord, goal_weight, start_w)
-    route_endp: np.ndarray | dict = endp if order is None else ordered_prices(
-        price_space, _endpoint_cells(price_space, coord), order, goal_weight, start_w)
-    if history_weight > 0 and not out_of_time():
-        n0 = _n_blocking(coord)
-        history: dict[RobotId, np.ndarray] = {}
-        best, cur, rounds, stall = coord, coord, 0, 0
-        stop = t0 + repair_share * float(time_limit)
-        t_round = t_build  # [s] the last round (movers, routes, build): the next one's guess
-        while _n_blocking(cur) and time.process_time() + t_round <= stop \
-                and stall < stall_rounds:
-            tr = time.process_time()
-            movers = repair_movers(cur, price_space, stop)
-            movers = {r: c for r, c in movers.items() if _movable(cur, r)}
-            if not movers:
-                break
-            for r, cells in movers.items():
-                history.setdefault(r, np.zeros(price_space.n))[cells] += history_weight
-            cur = do_build(_route_all(cur, price_space, space_of, sorted(movers, key=str),
-                                      route_endp, use_w, history, 1, stop))
-            rounds += 1
-            t_round = max(t_build, time.process_time() - tr)
-            if _n_blocking(cur) < _n_blocking(best):
-                best, stall = cur, 0
-            else:
-                stall += 1
-        if _n_blocking(best) < n0:
-            coord, method = best, "repair"
-        record({"step": "repair", "blocking_before": n0, "blocking": _n_blocking(coord),
-                "rounds": rounds})
-    if coord.feasible:
-        return finished(coord, method)
-
-    # 3. improve, movers first (on grids with the fallback, only until fallback_share)
-    n0 = _n_blocking(coord)
-    kept = 0
-    density = price_space.density(endp)
-    until = t0 + fallback_share * float(time_limit) if fallback and cm is not None else deadline
-    while not coord.feasible and time.process_time() <= until:
-        changed = False
-        for r in movers_first(coord):
-            if time.process_time() > until:
-                break
-            if r not in coord.paths or not _movable(coord, r):
-                continue
-            rep = improve(coord, space_of(r).planner(F[r].radius), map, robots=[r],
-                          density=density, weight=1.0, penalty=improve_penalty, bound=1e6,
-                          max_rounds=1, time_budget=max(1e-3, until - time.process_time()),
-                          seed=seed, time_limit=max(0.0, until - time.process_time()))
-            kept += len(rep.changes)
-            changed |= bool(rep.changes)
-        if not changed:
-            break
-    if _n_blocking(coord) < n0:
-        method = "improve"
-    record({"step": "improve", "blocking_before": n0, "blocking": _n_blocking(coord),
-            "changes": kept})
-    if coord.feasible:
-        return finished(coord, method)
-
-    # 4. a MAPF solver's timed plan, on grids
-    solved_first = tried is not None and tried.extra.get("solver_solved")
-    # (two builds of longer, timed paths; not the same solver call again)
-    if fallback and cm is not None and affords(3) and not solved_first:
-        fb = timed_plan()
-        record({"step": "timed_paths", **fb.summary()})
-        if fb.coordination is not None and fb.coordination.feasible:
-            return finish(fb.coordination, "timed_paths")
-    return finish(coord, method, timed_out=out_of_time())
-
+    return Fleet(s, budget, robots, S, G, F, map, cm, space_of, price_space, do_build, first)
