@@ -1,6 +1,6 @@
 """The CPAD arbiter: grants critical sections to robots at hold points.
 
-The contract (DESIGN.md §3):
+The contract (docs/contract.md, where each rule's proof is named):
 
 * a robot only stops at hold points (outside every region); regions with no hold point between
   them form one critical section, granted all at once;
