@@ -37,13 +37,14 @@ __all__ = [
     "VehicleCapabilities", "VehicleState", "VehicleStatus", "check_vehicle", "Transport",
     "InProcessTransport", "MissingDependency", "build", "Coordination", "ObstaclePath",
     "Error", "InputError", "NotFound", "DriverError", "Outcome", "RobotOutcome", "plan_fleet",
-    "from_timed_paths",
+    "from_timed_paths", "certify",
 ]
 
 # name -> submodule holding it, imported on first use (cpad.planning's own table then loads
 # plan_fleet's and from_timed_paths' modules, with numpy and scipy, only when they are called)
 _LAZY = {"build": "builder", "Coordination": "builder", "Outcome": "outcome",
-         "RobotOutcome": "outcome", "plan_fleet": "planning", "from_timed_paths": "planning"}
+         "RobotOutcome": "outcome", "plan_fleet": "planning", "from_timed_paths": "planning",
+         "certify": "certificate"}
 
 
 def __getattr__(name: str) -> Any:

@@ -250,6 +250,7 @@ class ProblemKind(str, Enum):
     NO_HOLD_POINT = "no_hold_point"      # no room to stop before a section
     HARD_CYCLE = "hard_cycle"
     STEPS_MERGED = "steps_merged"        # plan_order: a step merged back (a wait in it closed a cycle)
+    UNCERTIFIED = "uncertified"          # the safety certificate (cpad.certificate) found a gap
 
 
 @dataclass(frozen=True, slots=True)

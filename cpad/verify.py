@@ -34,10 +34,11 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .builder import Coordination
+from .certificate import Certificate, certify
 from .errors import InputError
 from .runtime import Arbiter, RobotMode, RobotState
 
-__all__ = ["explore", "Exploration"]
+__all__ = ["explore", "Exploration", "certify", "Certificate"]
 
 FREE, APPROACH, HOLD, IN, DEEP = range(5)
 _PHASES = 5

@@ -266,7 +266,8 @@ def test_convoy_starting_in_the_wrong_order_is_a_blocking_problem():
     # both start inside the corridor region; the follower stands ahead of its leader
     lead = [(0, 0), (20, 0), (24, 4)]
     foll = [(0.8, 0.05), (20, 0.05), (24, -4)]
-    ok = cpad.build({"L": lead, "F": [(-0.5, 0.05), (20, 0.05), (24, -4)]}, fp("L", "F"),
+    # (1.1 m behind: at 0.5 m the two footprints of 0.5 m would overlap from the start)
+    ok = cpad.build({"L": lead, "F": [(-1.1, 0.05), (20, 0.05), (24, -4)]}, fp("L", "F"),
                     margin=MARGIN,
                     convoys=[Convoy("L", "F")])
     assert ok.feasible and ok.initial_convoy

@@ -1,0 +1,567 @@
+"""The safety certificate: the trusted kernel of cpad (:func:`certify`).
+
+Everything that calls a coordination feasible has passed this check: :func:`cpad.build` (and so
+``replace_path``, ``add_obstacles``, :func:`cpad.plan_fleet`), :func:`cpad.from_timed_paths`,
+:meth:`cpad.Coordination.from_dict` / ``from_json`` and the layouts the fleet distributes. It
+reads only the coordination's paths, footprints, margin and stopping distances; its regions,
+sections, hold points, convoys, trails and precedences are *claims*, each checked here against
+the geometry; it imports nothing of the builder (:mod:`cpad.builder`, ``_conflicts``,
+``_trails``, ``_orders``, ``_document``), and its geometry (:mod:`cpad._certify_geometry`) is its
+own. A reviewer who trusts the arbiter to keep the claims (a section is granted only when no
+other robot is inside its exclusive regions; a robot never passes an ungranted hold point, a
+trail's bound or a follower's gap) needs to read this module and that one, nothing else.
+
+The rules, each with its name (the ``skip`` switch names them; only the tests use it):
+
+``conflicts`` — the conflict set. For every two robots (and a robot and a moving obstacle's
+    band), every pair of path segments closer than ``r_i + r_j + margin`` (a grid broad phase,
+    then the exact segment distance) is a *piece*: the exact arc-length intervals on both paths
+    where the footprints come too close. Each piece must lie inside one claimed region of the
+    pair (both intervals). A piece outside every region is uncovered (kind ``"uncovered"``).
+    Starts and goals are no exception: a robot parked at s = 0 or s = L is on its path.
+``sections`` — an exclusive region (neither trailed nor shared) is kept by the arbiter: on each
+    robot's path its interval lies in the span of a section of that robot that lists it, and
+    the section's hold point lies at least the stopping distance before the span (or at s = 0,
+    where the robot has not moved). So a robot is inside the region only with the section
+    granted, and the arbiter grants it only while the other is outside. ``"section"``.
+``holds`` — a hold point lies in no exclusive region of its robot that the robot does not own
+    while it waits there (a region of an earlier section still owned). ``"hold"``.
+``starts`` — a robot whose start lies in an exclusive region's interval owns that region from
+    the start (``initial_owner``, or ``initial_convoy`` for a convoy lined up); two robots
+    starting in one exclusive region cannot both. ``"start"``.
+``trails`` — a piece in a trailed region is covered by a trail of the pair when, for every row
+    ``k`` of its table, the leader anywhere in ``(leader_s[k-1], leader_s[k]]`` and the robot
+    anywhere at or below ``bound[k]`` (and the leader past the last row with the robot
+    anywhere) keep the footprints ``r_i + r_j + margin`` apart: the exact distance between the
+    two sub-segments, for every row that meets the piece. The table is never trusted. ``"trail"``.
+``follow`` — a piece in a shared same-direction region (a convoy, or ``follow`` on) is covered
+    when the follower, kept at most ``proj(leader) - r_l - r_f - gap`` along its path (the
+    arbiter's rule, with the runtime's own projection), never touches the leader (``r_l + r_f``
+    apart: inside a shared region the claimed gap stands for the margin), either robot
+    leading where the claims let it: the rule is turned into a trail table sampled every 5 cm
+    of the leader's progress, with 5 cm slack on the bound, and checked as trails are.
+    ``"follow"``.
+``map`` — with a ``map``, every path's footprint clears its obstacles. ``"map"``.
+``liveness`` — the claims' waits recomputed as gates "robot r goes no further than p until
+    robot o has passed q" (hard and forced precedences at the hold point of the section that
+    waits; every row of every trail; a start owned until its owner leaves it), and their least
+    fixed point from the starts: every robot must reach its goal (kind ``"stuck"``; this is the
+    event graph's cycle check with exact positions). A goal parked inside an exclusive region
+    needs the other robot ordered before it there (``"goal"``); a plan-ordered step, whose robot
+    waits owning regions, needs every region it owns while waiting ordered (``"step"``).
+
+A coordination that fails is, for :func:`cpad.build` and :func:`cpad.plan_fleet`, reported
+infeasible with one blocking :class:`~cpad.types.Problem` (kind ``uncertified``) per uncovered
+conflict, naming the robots and the place: the user sees it where every other reason a plan
+cannot run is (``coordination.problems``), and replanning can act on it. A document or a
+fleet layout that claims to be feasible and fails is refused with an error naming the conflict.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from . import _certify_geometry as G
+from .errors import InputError
+from .types import Problem, ProblemKind, RegionKind
+
+__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError"]
+
+RULES = frozenset({"conflicts", "sections", "holds", "starts", "trails", "follow", "map",
+                   "liveness"})
+TOL = 1e-6          # [m] slack on arc lengths and distances (float noise, not geometry)
+FOLLOW_STEP = 0.05  # [m] the follow rule's sampling of the leader's progress
+
+
+class CertificateError(InputError):
+    """A coordination that claims to be feasible and that :func:`certify` cannot prove safe."""
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """One thing the certificate could not prove: ``kind`` (the rule's word, module doc),
+    the robots, their arc-length intervals [m] (None where not a stretch), the point (x, y)
+    [m] and a sentence."""
+
+    kind: str
+    robots: tuple
+    intervals: tuple
+    where: tuple[float, float] | None
+    message: str
+
+    def to_problem(self) -> Problem:
+        return Problem(ProblemKind.UNCERTIFIED, self.robots, None, self.where,
+                       f"uncertified ({self.kind}): {self.message}", blocking=True)
+
+
+@dataclass
+class Certificate:
+    """What :func:`certify` found: ``ok`` when nothing is left uncovered."""
+
+    conflicts: list[Conflict] = field(default_factory=list)
+    pieces: int = 0
+    cpu_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.conflicts
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+    def problems(self) -> list[Problem]:
+        return [c.to_problem() for c in self.conflicts]
+
+    def why(self) -> str:
+        return "; ".join(c.message for c in self.conflicts[:5]) + (
+            f" (and {len(self.conflicts) - 5} more)" if len(self.conflicts) > 5 else "")
+
+
+def certify(coordination: Any, *, map: Any = None, robots: Iterable | None = None,
+            skip: frozenset = frozenset()) -> Certificate:
+    """Prove ``coordination`` safe and live from its geometry (module docstring), or name
+    what is not. ``robots``: only conflicts involving these robots (a run-time change of their
+    paths; the liveness rule always looks at every robot). ``skip``: rule names not checked
+    (for the tests that show each rule is necessary)."""
+    t0 = time.process_time()
+    bad = set(skip) - RULES
+    if bad:
+        raise InputError(f"certify: unknown rules {sorted(bad)}")
+    k = _Kernel(coordination, frozenset(skip))
+    if "conflicts" not in skip:
+        k.check_pieces(None if robots is None else set(robots))
+    k.check_regions()
+    if map is not None and "map" not in skip:
+        k.check_map(map)
+    if "liveness" not in skip:
+        k.check_liveness()
+    return Certificate(k.out, k.n_pieces, time.process_time() - t0)
+
+
+class _Kernel:
+    def __init__(self, c: Any, skip: frozenset) -> None:
+        self.c, self.skip, self.out, self.n_pieces = c, skip, [], 0
+        self.robots = list(c.paths)
+        self.owners = self.robots + list(c.obstacles)
+        self.index = {o: i for i, o in enumerate(self.owners)}
+        self.pts = [c.paths[r].points for r in self.robots] + [op.path.points
+                                                              for op in c.obstacles.values()]
+        self.arc = [c.paths[r].s for r in self.robots] + [op.path.s for op in c.obstacles.values()]
+        self.radius = [c.footprints[r].radius for r in self.robots] + [
+            op.radius for op in c.obstacles.values()]
+        self.length = {o: float(a[-1]) for o, a in zip(self.owners, self.arc)}
+        self.regions = {g.id: g for g in c.regions}
+        self.trailed = {t.region for t in c.trails}
+        self.sections = {r: list(c.sections.get(r, [])) for r in self.robots}
+        self.sec_of: dict = {}
+        for r, secs in self.sections.items():
+            for s in secs:
+                for rid in s.regions:
+                    self.sec_of.setdefault((rid, r), s)
+        self.precs = [*c.hard, *c.forced]
+
+    def flag(self, kind: str, robots: tuple, intervals: tuple, where, message: str) -> None:
+        self.out.append(Conflict(kind, tuple(robots), tuple(intervals), where, message))
+
+    def where(self, owner, s: float) -> tuple[float, float]:
+        i = self.index[owner]
+        return G.point_at(self.pts[i], self.arc[i], s)
+
+    def shared(self, g) -> bool:
+        """A region both may be inside at once, one following the other."""
+        if g.kind is not RegionKind.SAME_DIRECTION or g.obstacle or g.id in self.trailed:
+            return False
+        return self.c.follow or any({v.leader, v.follower} == {g.a, g.b} for v in self.c.convoys)
+
+    # -- the conflict set ------------------------------------------------------------------
+    def check_pieces(self, only: set | None) -> None:
+        seg = G.segment_table(self.pts, self.radius)
+        pad = seg.radius + self.c.margin / 2 + TOL
+        lo = np.minimum(seg.p0, seg.p1) - pad[:, None]
+        hi = np.maximum(seg.p0, seg.p1) + pad[:, None]
+        i, j = G.candidate_pairs(seg.owner, lo, hi)
+        oi, oj = seg.owner[i], seg.owner[j]
+        n_rob = len(self.robots)
+        keep = (oi != oj) & ((oi < n_rob) | (oj < n_rob))
+        if only is not None:
+            mine = np.isin(np.arange(len(self.owners)), [self.index[r] for r in only])
+            keep &= mine[oi] | mine[oj]
+        i, j = i[keep], j[keep]
+        flip = seg.owner[i] > seg.owner[j]           # region.a is the lower index
+        i, j = np.where(flip, j, i), np.where(flip, i, j)
+        R = seg.radius[i] + seg.radius[j] + self.c.margin
+        d = G.segment_distance(seg.p0[i], seg.p1[i], seg.p0[j], seg.p1[j])
+        close = d < R - TOL
+        i, j, R = i[close], j[close], R[close]
+        ulo, uhi = G.near_span(seg.p0[i], seg.unit[i], seg.length[i], seg.p0[j], seg.p1[j], R)
+        vlo, vhi = G.near_span(seg.p0[j], seg.unit[j], seg.length[j], seg.p0[i], seg.p1[i], R)
+        real = ~(np.isnan(ulo) | np.isnan(vlo))
+        i, j, R = i[real], j[real], R[real]
+        box = np.stack([ulo[real] + seg.s0[i], uhi[real] + seg.s0[i],
+                        vlo[real] + seg.s0[j], vhi[real] + seg.s0[j]], axis=1)
+        self.n_pieces = len(i)
+        self.seg = seg
+        pair = seg.owner[i] * len(self.owners) + seg.owner[j]
+        covered = self._in_exclusive(pair, box)
+        todo = np.flatnonzero(~covered)
+        # the rest: pieces in trailed or shared regions, each checked against the tables
+        by_region: dict[int, list[int]] = {}
+        loose = []
+        for p in todo.tolist():
+            a, b = self.owners[seg.owner[i[p]]], self.owners[seg.owner[j[p]]]
+            hits = [g for g in self._regions_of_pair(a, b) if _contains(g, a, b, box[p])]
+            if not hits:
+                loose.append(p)
+            for g in hits:
+                by_region.setdefault(g.id, []).append(p)
+        cleared: set[int] = set()
+        for rid, ps in by_region.items():
+            g = self.regions[rid]
+            ps = np.array(ps)
+            if rid in self.trailed:
+                if "trails" in self.skip:
+                    cleared.update(ps.tolist())
+                    continue
+                tables = [(t.leader, t.robot, t.leader_s, t.bound, None) for t in self.c.trails
+                          if t.region == rid]
+            elif "follow" in self.skip:
+                cleared.update(ps.tolist())
+                continue
+            else:
+                tables = self._follow_tables(g)
+            for leader, robot, ls, bd, clear in tables:
+                ok = self._clear_of(ps, i, j, box, R if clear is None else np.full(len(R), clear),
+                                    leader, robot, np.asarray(ls, float), np.asarray(bd, float))
+                cleared.update(ps[ok].tolist())
+        left = sorted(set(todo.tolist()) - cleared)
+        self._report(left, i, j, box, set(loose))
+
+    def _regions_of_pair(self, a, b):
+        cache = self.__dict__.setdefault("_pair_regions", {})
+        if not cache:
+            for g in self.c.regions:
+                cache.setdefault(frozenset((g.a, g.b)), []).append(g)
+        return cache.get(frozenset((a, b)), [])
+
+    def _in_exclusive(self, pair: np.ndarray, box: np.ndarray) -> np.ndarray:
+        """Per piece: inside an exclusive region of its pair (vectorised over candidates)."""
+        rows = []
+        for g in self.c.regions:
+            if g.a not in self.index or g.b not in self.index or g.id in self.trailed \
+                    or self.shared(g):
+                continue
+            ia, ib = self.index[g.a], self.index[g.b]
+            A, B = (g.on_a, g.on_b) if ia < ib else (g.on_b, g.on_a)
+            rows.append((min(ia, ib) * len(self.owners) + max(ia, ib), A.lo, A.hi, B.lo, B.hi))
+        out = np.zeros(len(pair), dtype=bool)
+        if not rows or not len(pair):
+            return out
+        reg = np.array(rows, dtype=float)
+        reg = reg[np.argsort(reg[:, 0], kind="stable")]
+        key = reg[:, 0].astype(np.int64)
+        first, last = np.searchsorted(key, pair, "left"), np.searchsorted(key, pair, "right")
+        n = last - first
+        p = np.repeat(np.arange(len(pair)), n)
+        r = np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        b, q = box[p], reg[r]
+        inside = ((q[:, 1] <= b[:, 0] + TOL) & (b[:, 1] <= q[:, 2] + TOL)
+                  & (q[:, 3] <= b[:, 2] + TOL) & (b[:, 3] <= q[:, 4] + TOL))
+        out[p[inside]] = True
+        return out
+
+    def _clear_of(self, ps, i, j, box, R, leader, robot, ls, bound) -> np.ndarray:
+        """Per piece of ``ps``: no row of the table (leader ``leader``, bounded ``robot``) lets
+        the two footprints meet inside it (exact sub-segment distances)."""
+        if leader not in self.index or robot not in self.index:
+            return np.zeros(len(ps), dtype=bool)
+        seg = self.seg
+        a_is_leader = seg.owner[i[ps]] == self.index[leader]
+        li, fi = np.where(a_is_leader, i[ps], j[ps]), np.where(a_is_leader, j[ps], i[ps])
+        ulo = np.where(a_is_leader, box[ps, 0], box[ps, 2])
+        uhi = np.where(a_is_leader, box[ps, 1], box[ps, 3])
+        vlo = np.where(a_is_leader, box[ps, 2], box[ps, 0])
+        vhi = np.where(a_is_leader, box[ps, 3], box[ps, 1])
+        both = np.isin(seg.owner[fi], [self.index[robot]]) & np.isin(seg.owner[li],
+                                                                     [self.index[leader]])
+        # rows: (prev, cur] of the leader with the robot at most bound; one free row past
+        edges = np.concatenate([[-np.inf], ls, [np.inf]])
+        bnd = np.concatenate([np.maximum(bound, 0.0), [np.inf]])
+        k0 = np.searchsorted(ls, ulo - TOL, "left")
+        k1 = np.searchsorted(ls, uhi + TOL, "left")
+        n = k1 - k0 + 1
+        p = np.repeat(np.arange(len(ps)), n)
+        k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        u0 = np.maximum(ulo[p], edges[k] - TOL)
+        u1 = np.minimum(uhi[p], edges[k + 1] + TOL)
+        v1 = np.minimum(vhi[p], bnd[k] + TOL)
+        live = (u0 <= u1) & (vlo[p] <= v1)
+        L, F = li[p], fi[p]
+
+        def at(s_idx, s):
+            t = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
+            return seg.p0[s_idx] + seg.unit[s_idx] * t[:, None]
+
+        dist = G.segment_distance(at(L, u0), at(L, u1), at(F, vlo[p]), at(F, v1))
+        hit = live & (dist < R[ps][p] - TOL)
+        bad = np.zeros(len(ps), dtype=bool)
+        bad[p[hit]] = True
+        return both & ~bad
+
+    def _follow_tables(self, g) -> list:
+        """The follow rule of a shared region as trail tables, one per (leader, follower)
+        the claims allow (a convoy's own order; with ``follow``, either)."""
+        c, out = self.c, []
+        cv = [v for v in c.convoys if {v.leader, v.follower} == {g.a, g.b}]
+        orders = [(v.leader, v.follower, v.gap) for v in cv] or (
+            [(g.a, g.b, c.follow_gap + c.stopping_distance[g.b]),
+             (g.b, g.a, c.follow_gap + c.stopping_distance[g.a])] if c.follow else [])
+        for lead, fol, gap in orders:
+            lo, hi = g.interval(lead).lo, g.interval(lead).hi
+            lo_f, hi_f = g.interval(fol).lo, g.interval(fol).hi
+            rr = c.footprints[lead].radius + c.footprints[fol].radius
+            R = rr + c.margin
+            n = max(2, int(math.ceil((hi - lo) / FOLLOW_STEP)) + 1)
+            us = np.linspace(lo, hi, n)
+            pl, pf = c.paths[lead], c.paths[fol]
+            smin, smax = max(0.0, lo_f - R), min(pf.length, hi_f + R)
+            v = np.array([pf.project(pl.point_at(float(u)), s_min=smin, s_max=smax) for u in us])
+            run = np.maximum.accumulate(v - rr - gap) + FOLLOW_STEP
+            bound = np.maximum(run, np.concatenate([[run[0]], run[:-1]]))
+            # before the leader is inside, the follower is not let in: at its hold point
+            hold = self.sec_of.get((g.id, fol))
+            h = hold.hold_s if hold is not None else 0.0
+            ls = np.concatenate([[lo - TOL], us[1:]])
+            bd = np.concatenate([[h], bound[1:]])
+            if hi >= pl.length - TOL:  # a leader parked at its goal still counts
+                ls, bd = np.append(ls, pl.length + 1.0), np.append(bd, bd[-1])
+            out.append((lead, fol, ls, np.maximum.accumulate(bd), rr))
+        return out
+
+    def _report(self, left, i, j, box, loose) -> None:
+        seg, groups = self.seg, {}
+        for p in left:
+            a, b = self.owners[seg.owner[i[p]]], self.owners[seg.owner[j[p]]]
+            groups.setdefault((a, b), []).append(p)
+        for (a, b), ps in groups.items():
+            ps.sort(key=lambda p: box[p, 0])
+            runs, cur = [], [ps[0]]
+            for p in ps[1:]:  # pieces that overlap in both intervals go together
+                hi_u = max(box[q, 1] for q in cur)
+                lo_v, hi_v = min(box[q, 2] for q in cur), max(box[q, 3] for q in cur)
+                if box[p, 0] <= hi_u + TOL and box[p, 2] <= hi_v + TOL and box[p, 3] >= lo_v - TOL:
+                    cur.append(p)
+                else:
+                    runs.append(cur)
+                    cur = [p]
+            runs.append(cur)
+            for run in runs:
+                u = (min(box[q, 0] for q in run), max(box[q, 1] for q in run))
+                v = (min(box[q, 2] for q in run), max(box[q, 3] for q in run))
+                in_region = not any(q in loose for q in run)
+                kind = "uncovered" if not in_region else (
+                    "trail" if any(self._shares_trail(a, b, q, i, j, box) for q in run)
+                    else "follow")
+                at = self.where(a, (u[0] + u[1]) / 2)
+                what = {"uncovered": "in no region", "trail": "not kept apart by the trail "
+                        "table of their region", "follow": "not kept apart by the following "
+                        "gap of their shared region"}[kind]
+                self.flag(kind, (a, b), (u, v), at,
+                          f"{a!r} on [{u[0]:.3f}, {u[1]:.3f}] m and {b!r} on [{v[0]:.3f}, "
+                          f"{v[1]:.3f}] m come closer than their footprints and margin near "
+                          f"({at[0]:.3f}, {at[1]:.3f}): {what}")
+
+    def _shares_trail(self, a, b, p, i, j, box) -> bool:
+        return any(g.id in self.trailed and _contains(g, a, b, box[p])
+                   for g in self._regions_of_pair(a, b))
+
+    # -- the claims of each region ---------------------------------------------------------
+    def check_regions(self) -> None:
+        c, sk = self.c, self.skip
+        starts: dict[int, list] = {}
+        for g in c.regions:
+            if g.id in self.trailed:
+                continue
+            for r in (g.a, g.b):
+                if r not in c.paths:
+                    continue
+                iv, d = g.interval(r), c.stopping_distance[r]
+                sec = self.sec_of.get((g.id, r))
+                if "sections" not in sk:
+                    if sec is None:
+                        self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv.lo),
+                                  f"region {g.id} ({r!r} on [{iv.lo:.3f}, {iv.hi:.3f}] m) is in "
+                                  f"no critical section of {r!r}")
+                        continue
+                    if not (sec.span.lo <= iv.lo + TOL and iv.hi <= sec.span.hi + TOL):
+                        self.flag("section", (r,), (iv,), self.where(r, iv.lo),
+                                  f"region {g.id} on [{iv.lo:.3f}, {iv.hi:.3f}] m is not inside "
+                                  f"{r!r}'s section {sec.id} [{sec.span.lo:.3f}, "
+                                  f"{sec.span.hi:.3f}] m")
+                    if sec.hold_s > TOL and sec.hold_s > sec.span.lo - d + TOL:
+                        self.flag("section", (r,), (iv,), self.where(r, sec.hold_s),
+                                  f"{r!r}'s hold point at s={sec.hold_s:.3f} m is less than its "
+                                  f"stopping distance {d:.3f} m before section {sec.id} "
+                                  f"(from s={sec.span.lo:.3f} m)")
+                if iv.lo <= TOL and not g.obstacle:
+                    starts.setdefault(g.id, []).append(r)
+        if "starts" not in sk:
+            for rid, who in starts.items():
+                g = self.regions[rid]
+                own = [r for r in who if c.initial_owner.get(rid) == r
+                       or c.initial_convoy.get(rid) == r]
+                if len(own) < len(who) or (len(who) > 1 and not self.shared(g)):
+                    r = who[0]
+                    self.flag("start", (g.a, g.b), (g.interval(r),), self.where(r, 0.0),
+                              f"{' and '.join(map(repr, who))} start{'' if len(who) > 1 else 's'}"
+                              f" inside region {rid} without owning it from the start"
+                              if len(who) == 1 or own else
+                              f"{who[0]!r} and {who[1]!r} both start inside region {rid}")
+        if "holds" not in sk:
+            self._check_holds()
+
+    def _check_holds(self) -> None:
+        c = self.c
+        by_robot: dict = {}
+        for g in c.regions:
+            if g.id not in self.trailed:
+                by_robot.setdefault(g.a, []).append(g)
+                by_robot.setdefault(g.b, []).append(g)
+        for r, secs in self.sections.items():
+            mine = by_robot.get(r, [])
+            for k, sec in enumerate(secs):
+                h = sec.hold_s
+                for g in mine:
+                    iv = g.interval(r)
+                    if not (iv.lo + TOL < h < iv.hi - TOL):
+                        continue
+                    owner = self.sec_of.get((g.id, r))
+                    if owner is not None and owner.span.lo < h and owner.id != sec.id and \
+                            secs.index(owner) < k:
+                        continue  # still owned while it waits there (a plan-ordered step)
+                    self.flag("hold", (r, g.other(r)), (iv,), self.where(r, h),
+                              f"{r!r}'s hold point for section {sec.id} at s={h:.3f} m lies "
+                              f"inside region {g.id} [{iv.lo:.3f}, {iv.hi:.3f}] m, which it "
+                              f"does not own there")
+
+    # -- the map ---------------------------------------------------------------------------
+    def check_map(self, m: Any) -> None:
+        seg = G.segment_table([self.c.paths[r].points for r in self.robots],
+                              [self.c.footprints[r].radius for r in self.robots])
+        bad = G.map_faults(m, seg.p0, seg.p1, seg.radius)
+        seen = set()
+        for k in np.flatnonzero(bad).tolist():
+            r = self.robots[seg.owner[k]]
+            if r in seen:
+                continue
+            seen.add(r)
+            s = (float(seg.s0[k]), float(seg.s0[k] + seg.length[k]))
+            at = tuple(float(x) for x in (seg.p0[k] + seg.p1[k]) / 2)
+            self.flag("map", (r,), (s,), at,
+                      f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
+                      f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
+                      f"({at[0]:.3f}, {at[1]:.3f})")
+
+    # -- liveness --------------------------------------------------------------------------
+    def check_liveness(self) -> None:
+        c, L = self.c, self.length
+        gates: list[tuple] = []   # (robot, at most p, until other, has passed q, strictly)
+        ordered: dict[int, set] = {}   # region -> (first, second) pairs, first has left
+        any_order: set = set()          # regions some precedence orders
+        for h in self.precs:
+            g = self.regions.get(h.region)
+            sec = self.sec_of.get((h.region, h.after))
+            if g is None or sec is None or h.before not in c.paths:
+                self.flag("claim", (h.before, h.after), (), None,
+                          f"hard precedence {h.before!r} before {h.after!r} names region "
+                          f"{h.region!r}, not a region of both in a section of {h.after!r}")
+                continue
+            any_order.add(h.region)
+            s = h.s if h.s is not None else g.interval(h.before).hi
+            if s >= g.interval(h.before).hi - TOL:  # the other has left when it opens
+                ordered.setdefault(h.region, set()).add((h.before, h.after))
+            if c.initial_owner.get(h.region) != h.after:
+                gates.append((h.after, sec.hold_s, h.before, s - 1e-9, False))
+        for t in c.trails:
+            for q, b in zip(t.leader_s, t.bound):
+                gates.append((t.robot, max(b, 0.0), t.leader, q + 1e-9, True))
+        for rid, r in c.initial_owner.items():
+            g = self.regions.get(rid)
+            if g is None or r not in (g.a, g.b) or g.obstacle:
+                continue
+            o, hi = g.other(r), g.interval(r).hi
+            sec = self.sec_of.get((rid, o))
+            if sec is not None and rid not in self.trailed and not self.shared(g):
+                gates.append((o, sec.hold_s, r, hi if hi < L[r] - TOL else math.inf, False))
+        for g in c.regions:   # goals parked in exclusive regions: the other goes first there
+            if g.obstacle or g.id in self.trailed or self.shared(g):
+                continue
+            for r in (g.a, g.b):
+                o = g.other(r)
+                if g.interval(r).hi >= L[r] - TOL and (o, r) not in ordered.get(g.id, set()):
+                    self.flag("goal", (r, o), (g.interval(r),), self.where(r, L[r]),
+                              f"{r!r} parks at its goal inside region {g.id} and nothing "
+                              f"orders {o!r} through it first: {o!r} may wait for ever")
+        for r, secs in self.sections.items():   # a step waits owning regions: all ordered
+            for k, sec in enumerate(secs):
+                if not sec.step:
+                    continue
+                owned = [rid for x in secs[:k] if x.span.hi > sec.hold_s + TOL
+                         for rid in x.regions]
+                for rid in (*sec.regions, *owned):
+                    if rid in self.regions and rid not in any_order and rid not in self.trailed:
+                        self.flag("step", (r,), (), self.where(r, sec.hold_s),
+                                  f"{r!r} waits at s={sec.hold_s:.3f} m (plan-ordered step "
+                                  f"{sec.id}) owning region {rid}, which no precedence orders")
+        x = _fixed_point(L, [gt for gt in gates if gt[0] in L and gt[2] in L])
+        for r in self.robots:
+            if x[r] < L[r] - TOL:
+                self.flag("stuck", (r,), ((x[r], x[r]),), self.where(r, x[r]),
+                          f"{r!r} gets no further than s={x[r]:.3f} m of {L[r]:.3f} m whatever "
+                          f"the timing: its waits (precedences, trails, starts) form a cycle")
+
+
+def _contains(g, a, b, box) -> bool:
+    A, B = g.interval(a), g.interval(b)
+    return (A.lo <= box[0] + TOL and box[1] <= A.hi + TOL and B.lo <= box[2] + TOL
+            and box[3] <= B.hi + TOL)
+
+
+def _fixed_point(length: dict, gates: list[tuple]) -> dict:
+    """How far each robot gets whatever the timing: the least fixed point of the gates from
+    every robot at its start (a gate holds ``robot`` at ``p`` until ``other`` is past ``q``:
+    ``x[other] > q`` when strict, ``>= q`` otherwise)."""
+    mine: dict = {r: [] for r in length}
+    led: dict = {r: [] for r in length}
+    for k, g in enumerate(gates):
+        mine[g[0]].append(k)
+        led[g[2]].append(k)
+    x = {r: 0.0 for r in length}
+
+    def limit(r) -> float:
+        lim = length[r]
+        for k in mine[r]:
+            _, p, o, q, strict = gates[k]
+            passed = x[o] > q if strict else x[o] >= q
+            if not passed:
+                lim = min(lim, p)
+        return max(lim, x[r])
+
+    todo, queued = list(length), set(length)
+    while todo:
+        r = todo.pop()
+        queued.discard(r)
+        new = limit(r)
+        if new > x[r] + 1e-12:
+            x[r] = new
+            for k in led[r]:
+                w = gates[k][0]
+                if w not in queued:
+                    queued.add(w)
+                    todo.append(w)
+    return x
+
