@@ -375,7 +375,23 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
                              + ", ".join(f"{h.before!r} before {h.after!r} in region {h.region}"
                                          for h in cyc))
     coord.removed_id_floor = max(by_id, default=-1)
+    _certified(coord)
     return coord
+
+
+def _certified(coord) -> None:
+    """A document's claims are never trusted: its conflicts are found again from its paths and
+    footprints and each must be covered (:func:`cpad.certify`). A document that calls itself
+    feasible and is not proven so is refused, naming the conflict; one that says it is not
+    feasible keeps the certificate's findings as blocking problems."""
+    from .certificate import certify
+
+    cert = certify(coord)
+    if cert.ok:
+        return
+    if coord.feasible:
+        raise _bad(f"the document is not safe as it claims: {cert.why()}")
+    coord.problems.extend(cert.problems())
 
 
 def _sections(doc: _Doc, paths: Mapping, by_id: Mapping) -> dict:

@@ -38,8 +38,8 @@ The rules, each with its name (the ``skip`` switch names them; only the tests us
     when the follower, kept at most ``proj(leader) - r_l - r_f - gap`` along its path (the
     arbiter's rule, with the runtime's own projection), never touches the leader (``r_l + r_f``
     apart: inside a shared region the claimed gap stands for the margin), either robot
-    leading where the claims let it: the rule is turned into a trail table sampled every 5 cm
-    of the leader's progress, with 5 cm slack on the bound, and checked as trails are.
+    leading where the claims let it: the rule is turned into a trail table sampled every 1 cm
+    of the leader's progress, with 1 cm slack on the bound, and checked as trails are.
     ``"follow"``.
 ``map`` — with a ``map``, every path's footprint clears its obstacles. ``"map"``.
 ``liveness`` — the claims' waits recomputed as gates "robot r goes no further than p until
@@ -70,12 +70,17 @@ from . import _certify_geometry as G
 from .errors import InputError
 from .types import Problem, ProblemKind, RegionKind
 
-__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError"]
+__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError", "check_on_map"]
 
 RULES = frozenset({"conflicts", "sections", "holds", "starts", "trails", "follow", "map",
                    "liveness"})
 TOL = 1e-6          # [m] slack on arc lengths and distances (float noise, not geometry)
-FOLLOW_STEP = 0.05  # [m] the follow rule's sampling of the leader's progress
+FOLLOW_STEP = 0.01  # [m] the follow rule's sampling of the leader's progress (and slack)
+
+
+_FIELD = {"uncovered": "regions", "trail": "trails", "follow": "convoys", "section": "sections",
+          "hold": "sections", "start": "initial_owner", "map": "robots", "goal": "forced",
+          "stuck": "hard/forced/trails", "step": "sections", "claim": "hard"}
 
 
 class CertificateError(InputError):
@@ -93,6 +98,11 @@ class Conflict:
     intervals: tuple
     where: tuple[float, float] | None
     message: str
+
+    @property
+    def field(self) -> str:
+        """The part of a coordination (document) whose claim fails."""
+        return _FIELD.get(self.kind, "regions")
 
     def to_problem(self) -> Problem:
         return Problem(ProblemKind.UNCERTIFIED, self.robots, None, self.where,
@@ -118,7 +128,7 @@ class Certificate:
         return [c.to_problem() for c in self.conflicts]
 
     def why(self) -> str:
-        return "; ".join(c.message for c in self.conflicts[:5]) + (
+        return "; ".join(f"{c.field}: {c.message}" for c in self.conflicts[:5]) + (
             f" (and {len(self.conflicts) - 5} more)" if len(self.conflicts) > 5 else "")
 
 
@@ -141,6 +151,23 @@ def certify(coordination: Any, *, map: Any = None, robots: Iterable | None = Non
     if "liveness" not in skip:
         k.check_liveness()
     return Certificate(k.out, k.n_pieces, time.process_time() - t0)
+
+
+def check_on_map(map: Any, paths: dict, radii: dict, what: str = "paths") -> None:
+    """Raise :class:`CertificateError` naming the first robot whose path's footprint (radius
+    ``radii[r]``) touches an obstacle of ``map`` (the ``map`` rule alone, for paths given by a
+    user before anything is built)."""
+    seg = G.segment_table([np.asarray(paths[r], dtype=float) for r in paths],
+                          [float(radii[r]) for r in paths])
+    bad = np.flatnonzero(G.map_faults(map, seg.p0, seg.p1, seg.radius))
+    if bad.size:
+        k = int(bad[0])
+        r = list(paths)[int(seg.owner[k])]
+        at = (seg.p0[k] + seg.p1[k]) / 2
+        raise CertificateError(
+            f"{what}[{r!r}]: the footprint (radius {seg.radius[k]:g} m) on [{seg.s0[k]:.3f}, "
+            f"{seg.s0[k] + seg.length[k]:.3f}] m of the path touches an obstacle of the map near "
+            f"({at[0]:.3f}, {at[1]:.3f})")
 
 
 class _Kernel:
@@ -291,14 +318,16 @@ class _Kernel:
         # rows: (prev, cur] of the leader with the robot at most bound; one free row past
         edges = np.concatenate([[-np.inf], ls, [np.inf]])
         bnd = np.concatenate([np.maximum(bound, 0.0), [np.inf]])
-        k0 = np.searchsorted(ls, ulo - TOL, "left")
-        k1 = np.searchsorted(ls, uhi + TOL, "left")
+        # (the runtime reads a row up to 1e-9 past its leader_s; a bound is kept exactly, and
+        # footprints exactly R apart do not conflict: safe tables may be tight)
+        k0 = np.searchsorted(ls, ulo - 2e-9, "left")
+        k1 = np.searchsorted(ls, uhi + 2e-9, "left")
         n = k1 - k0 + 1
         p = np.repeat(np.arange(len(ps)), n)
         k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-        u0 = np.maximum(ulo[p], edges[k] - TOL)
-        u1 = np.minimum(uhi[p], edges[k + 1] + TOL)
-        v1 = np.minimum(vhi[p], bnd[k] + TOL)
+        u0 = np.maximum(ulo[p], edges[k] - 2e-9)
+        u1 = np.minimum(uhi[p], edges[k + 1] + 2e-9)
+        v1 = np.minimum(vhi[p], bnd[k])
         live = (u0 <= u1) & (vlo[p] <= v1)
         L, F = li[p], fi[p]
 
@@ -480,6 +509,8 @@ class _Kernel:
                           f"hard precedence {h.before!r} before {h.after!r} names region "
                           f"{h.region!r}, not a region of both in a section of {h.after!r}")
                 continue
+            if all(rid in self.trailed for rid in sec.regions):
+                continue  # the arbiter grants no trailed section: its precedences wait for none
             any_order.add(h.region)
             s = h.s if h.s is not None else g.interval(h.before).hi
             if s >= g.interval(h.before).hi - TOL:  # the other has left when it opens

@@ -534,6 +534,11 @@ def plan_fleet(map: Any, starts: Sequence | Mapping, goals: Sequence | Mapping,
                 raise InputError(f"plan_fleet: no path for robot {r!r} from ({S[r][0]:g}, "
                                  f"{S[r][1]:g}) to ({G[r][0]:g}, {G[r][1]:g})")
             first[r] = p.points
+    if paths is not None:  # a user's paths must clear the map (the certificate's map rule)
+        from ..certificate import check_on_map
+
+        check_on_map(map, {r: first[r] for r in robots if r in paths},
+                     {r: F[r].radius for r in robots}, "paths")
     tb = time.process_time()
     coord = do_build(first)
     # a build cannot be interrupted: a step that needs builds runs only while that many fit

@@ -209,7 +209,9 @@ def from_timed_paths(timed_paths: Mapping[RobotId, Sequence[Any]],
     (the runtime keeps the order, ``b`` waits a little longer than the plan says).
     """
     from ..builder import DEFAULT_MARGIN, DEFAULT_STOPPING_DISTANCE, HardCycleError, build
+    from ..certificate import certify
     from . import _timed_orders as TO, _timed_trails as TT
+    from ._timed_check import check_steps
 
     t0 = time.process_time()
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -247,6 +249,7 @@ def from_timed_paths(timed_paths: Mapping[RobotId, Sequence[Any]],
                      **kw)
 
     plain = do_build()
+    check_steps(raw, {r: plain.footprints[r].radius for r in robots}, places)
     if trail:
         keys = places if places is not None else (
             timed_paths if nodes is not None else
@@ -260,6 +263,10 @@ def from_timed_paths(timed_paths: Mapping[RobotId, Sequence[Any]],
                                       f"the plan has {rotations} rotation(s) (robots entering "
                                       f"each other's cells in one step, in a cycle): trails "
                                       f"keep them only below 0.71 cells between footprints"))
+        if done is not None and not (cert := certify(done)):  # never trusted: certified
+            stuck.append(Disagreement("uncertified", None, tuple(robots), (),
+                                      f"the trails do not keep the plan safe: {cert.why()}"))
+            done = None
         if done is not None:  # the orders' disagreements are the other route's
             return TimedPlan(done, [], [], [], sched, float(sum(arrive.values())),
                              float(max(arrive.values())), solver, time.process_time() - t0,
