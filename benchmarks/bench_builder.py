@@ -235,8 +235,11 @@ def main(argv=None) -> int:
         c = cpad.build(paths, foot, margin=MARGIN)
         t_build = median_time(lambda: cpad.build(paths, foot, margin=MARGIN), args.repeat)
         t_pairs = median_time(lambda: pair_search_only(paths), args.repeat)
+        t_cert = median_time(lambda: cpad.certify(c), args.repeat)
         row = {"build_s": round(t_build, 4), "pair_search_s": round(t_pairs, 4),
-               "regions": len(c.regions), "checkpoints": len(c.checkpoints)}
+               "regions": len(c.regions), "checkpoints": len(c.checkpoints),
+               # the safety certificate of the same coordination, measured in the same run
+               "certify_s": round(t_cert, 4), "certify_over_build": round(t_cert / t_build, 4)}
         if n <= args.naive_max:
             t_naive = median_time(lambda: naive(paths), 1 if n >= 1000 else args.repeat)
             row["naive_s"] = round(t_naive, 4)

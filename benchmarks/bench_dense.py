@@ -38,6 +38,7 @@ same k, 60 continuous instances of 2-30 robots. The last line of stdout is one J
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import statistics
@@ -144,6 +145,27 @@ def open_loop(tp, pauses: dict, radius: float, dt: float = 0.1) -> dict:
     return {"collisions": len(hits), "success": not hits}
 
 
+@contextlib.contextmanager
+def certify_clock():
+    """CPU time [s] spent in cpad.certificate.certify while the block runs (a one-item list)."""
+    import cpad.certificate as CE
+
+    real, spent = CE.certify, [0.0]
+
+    def timed(*a, **kw):
+        t = time.process_time()
+        try:
+            return real(*a, **kw)
+        finally:
+            spent[0] += time.process_time() - t
+
+    CE.certify = timed
+    try:
+        yield spent
+    finally:
+        CE.certify = real
+
+
 def grid_instance(name: str, free: np.ndarray, starts, goals, args, pymapf) -> dict:
     from cpad.planning.timed import solve_on_grid
 
@@ -152,10 +174,15 @@ def grid_instance(name: str, free: np.ndarray, starts, goals, args, pymapf) -> d
     lb = lower_bound(free, starts, goals)
     row: dict[str, Any] = {"instance": name, "k": k, "lower_bound": lb}
     t0 = time.process_time()
-    fp = plan_fleet(free, starts, goals, R, margin=MARGIN, stopping_distance=STOP, speeds=1.0,
-                    time_limit=args.time_limit, seed=0, compare_timed=not args.no_compare_timed,
-                    timed_first=not args.no_timed_first)
+    with certify_clock() as cert_cpu:
+        fp = plan_fleet(free, starts, goals, R, margin=MARGIN, stopping_distance=STOP,
+                        speeds=1.0, time_limit=args.time_limit, seed=0,
+                        compare_timed=not args.no_compare_timed,
+                        timed_first=not args.no_timed_first)
     row["plan_cpu_s"] = round(time.process_time() - t0, 3)
+    # the safety certificate's share of it (every build and timed plan is certified)
+    row["certify_cpu_s"] = round(cert_cpu[0], 4)
+    row["certify_share"] = round(cert_cpu[0] / max(row["plan_cpu_s"], 1e-9), 4)
     row["feasible"], row["method"] = bool(fp), fp.method
     row["blocking_left"] = len(fp.problems)
     mapf = next((d for d in fp.steps if d["step"] in ("timed_first", "timed_paths")
@@ -243,6 +270,8 @@ def summarise(rows: list[dict]) -> dict:
             "soc_ratio_median": _median([r["cpad"].get("soc_ratio") for r in g]),
             "makespan_median": _median([r["cpad"].get("makespan") for r in g]),
             "plan_cpu_s_median": _median([r["plan_cpu_s"] for r in g]),
+            "certify_share_median": _median([r.get("certify_share") for r in g]),
+            "certify_share_max": max((r.get("certify_share", 0.0) for r in g), default=None),
             "methods": {m: sum(r["method"] == m for r in g) for m in sorted({r["method"] for r in g})},
             "compared_with_timed": sum("compare_timed" in r for r in g),
             "lacam_solved": round(sum(x["solved"] for x in lac) / len(lac), 4) if lac else None,

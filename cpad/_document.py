@@ -382,16 +382,13 @@ def coordination_from_document(cls, d: Mapping[str, Any]):
 def _certified(coord) -> None:
     """A document's claims are never trusted: its conflicts are found again from its paths and
     footprints and each must be covered (:func:`cpad.certify`). A document that calls itself
-    feasible and is not proven so is refused, naming the conflict; one that says it is not
-    feasible keeps the certificate's findings as blocking problems."""
+    feasible and is not proven so is refused, naming the field and the conflict; one that says
+    it is not feasible (blocking problems: its robots are asked to replan) is read as it is, as
+    :func:`cpad.build` leaves it."""
     from .certificate import certify
 
-    cert = certify(coord)
-    if cert.ok:
-        return
-    if coord.feasible:
+    if coord.feasible and not (cert := certify(coord)):
         raise _bad(f"the document is not safe as it claims: {cert.why()}")
-    coord.problems.extend(cert.problems())
 
 
 def _sections(doc: _Doc, paths: Mapping, by_id: Mapping) -> dict:

@@ -23,8 +23,9 @@ def blocking(c):
 STARTS_INSIDE = {"a": [(0, 0), (10, 0)], "b": [(5, -0.3), (5, 6)]}
 # ``a``'s goal lies inside the crossing region (it parks there: ``b`` must pass first)
 PARKS_INSIDE = {"a": [(0, 0), (5, 0.3)], "b": [(5, -6), (5, 6)]}
-# a convoy lined up from the start on one corridor, ``F`` 0.5 m behind ``L``
-LINED_UP = {"L": [(0, 0), (20, 0), (24, 4)], "F": [(-0.5, 0.05), (20, 0.05), (24, -4)]}
+# a convoy lined up from the start on one corridor, ``F`` 1.1 m behind ``L`` (closer, their
+# footprints of 0.5 m would overlap from the start)
+LINED_UP = {"L": [(0, 0), (20, 0), (24, 4)], "F": [(-1.1, 0.05), (20, 0.05), (24, -4)]}
 
 
 def test_precedence_against_a_robot_starting_in_the_region_is_blocking():

@@ -87,6 +87,17 @@ class _Peer:
     reported: bool = False         # since this service started
 
 
+def certified(coord: Coordination) -> None:
+    """Refuse a layout that calls itself feasible and that the certificate
+    (:func:`cpad.certify`) cannot prove safe (a layout that is not feasible says so already:
+    its robots are asked to replan). Layout changes are certified where they are made
+    (``replace_path``, ``add_obstacles``: :func:`cpad.build`'s own hook)."""
+    from ..certificate import CertificateError, certify
+
+    if coord.feasible and not (cert := certify(coord)):
+        raise CertificateError(f"arbiter: the layout is not proven safe: {cert.why()}")
+
+
 class ArbiterService:
     """The :class:`~cpad.runtime.Arbiter` behind a transport: serves controllers' requests on
     ``arbiter/req/<robot>`` and the clock on ``arbiter/ctl``.
@@ -122,6 +133,7 @@ class ArbiterService:
         if not (lease > 0 and offer_timeout > 0 and report_timeout > 0):
             raise ValueError("lease, offer_timeout and report_timeout must be positive, got "
                              f"{lease!r}, {offer_timeout!r}, {report_timeout!r}")
+        certified(coord)
         self.coord = coord
         self.keys = FleetKeys(fleet)
         self.lease = float(lease)
