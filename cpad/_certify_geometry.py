@@ -115,18 +115,25 @@ def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: in
     other = owner[start[ci]] != owner[start[cj]]
     ci, cj = ci[other], cj[other]
     cnt = size[ci] * size[cj]
-    q = np.repeat(np.arange(len(ci)), cnt)
-    k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    i = start[ci][q] + k // size[cj][q]
-    j = start[cj][q] + k % size[cj][q]
-    ov = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
-    return i[ov], j[ov]
+    total = int(cnt.sum())
+    if total > MAX_BROAD_ROWS:
+        raise InputError(f"certify: {total} candidate segment pairs is over the bound of "
+                         f"{MAX_BROAD_ROWS} (paths piled on one spot)")
+    q = np.repeat(np.arange(len(ci), dtype=np.int32), cnt)
+    k = np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(cnt) - cnt).astype(np.int32), cnt)
+    sj = size[cj].astype(np.int32)[q]
+    i = start[ci].astype(np.int32)[q] + k // sj
+    j = start[cj].astype(np.int32)[q] + k % sj
+    x0, y0, x1, y1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+    ov = (x0[i] <= x1[j]) & (x0[j] <= x1[i]) & (y0[i] <= y1[j]) & (y0[j] <= y1[i])
+    return i[ov].astype(np.int64), j[ov].astype(np.int64)
 
 
 def _point_segment(q, p0, p1):
     d = p1 - p0
-    dd = np.einsum("ij,ij->i", d, d)
-    t = np.clip(np.einsum("ij,ij->i", q - p0, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    dd = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+    w = q - p0
+    t = np.clip((w[:, 0] * d[:, 0] + w[:, 1] * d[:, 1]) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
     f = p0 + d * t[:, None]
     return np.hypot(*(q - f).T)
 
@@ -144,18 +151,22 @@ def segment_distance(a0, a1, b0, b1) -> np.ndarray:
     return np.where(cross, 0.0, d)
 
 
-def _disc(w, e, R):
-    """t with |w + t e| < R for unit (or zero) e: (lo, hi), NaN where empty."""
-    ee = np.einsum("ij,ij->i", e, e)
-    b = np.einsum("ij,ij->i", w, e)
-    c = np.einsum("ij,ij->i", w, w) - R * R
+def _dot(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+
+def _disc(w, e, ee, R):
+    """t with |w + t e| < R for unit (or zero, ``ee = |e|^2``) e: (lo, hi), NaN where empty."""
+    b = _dot(w, e)
+    c = _dot(w, w) - R * R
     disc = b * b - ee * c
     with np.errstate(invalid="ignore", divide="ignore"):
         root = np.sqrt(np.where(disc > 0, disc, np.nan))
         lo, hi = (-b - root) / ee, (-b + root) / ee
     still = ee == 0  # a point: all t or none
-    lo = np.where(still, np.where(c < 0, -np.inf, np.nan), lo)
-    hi = np.where(still, np.where(c < 0, np.inf, np.nan), hi)
+    if still.any():
+        lo = np.where(still, np.where(c < 0, -np.inf, np.nan), lo)
+        hi = np.where(still, np.where(c < 0, np.inf, np.nan), hi)
     return lo, hi
 
 
@@ -163,10 +174,12 @@ def _between(c0, c1, lo, hi):
     """t with lo < c0 + c1 t < hi: (lo, hi), NaN where empty."""
     with np.errstate(divide="ignore", invalid="ignore"):
         ta, tb = (lo - c0) / c1, (hi - c0) / c1
+    tl, th = np.minimum(ta, tb), np.maximum(ta, tb)
     flat = c1 == 0
-    inside = (c0 > lo) & (c0 < hi)
-    tl = np.where(flat, np.where(inside, -np.inf, np.nan), np.minimum(ta, tb))
-    th = np.where(flat, np.where(inside, np.inf, np.nan), np.maximum(ta, tb))
+    if flat.any():
+        inside = (c0 > lo) & (c0 < hi)
+        tl = np.where(flat, np.where(inside, -np.inf, np.nan), tl)
+        th = np.where(flat, np.where(inside, np.inf, np.nan), th)
     return tl, th
 
 
@@ -178,13 +191,14 @@ def near_span(o, e, L, b0, b1, R) -> tuple[np.ndarray, np.ndarray]:
     bu = d / np.where(bl > 0, bl, 1.0)[:, None]
     n = np.stack([-bu[:, 1], bu[:, 0]], axis=1)
     w = o - b0
-    l_lo, l_hi = _between(np.einsum("ij,ij->i", w, bu), np.einsum("ij,ij->i", e, bu), 0.0, bl)
-    n_lo, n_hi = _between(np.einsum("ij,ij->i", w, n), np.einsum("ij,ij->i", e, n), -R, R)
+    ee = _dot(e, e)
+    l_lo, l_hi = _between(_dot(w, bu), _dot(e, bu), 0.0, bl)
+    n_lo, n_hi = _between(_dot(w, n), _dot(e, n), -R, R)
     slab_lo, slab_hi = np.fmax(l_lo, n_lo), np.fmin(l_hi, n_hi)
     no_slab = ~(slab_lo < slab_hi) | np.isnan(l_lo) | np.isnan(n_lo) | (bl == 0)
     slab_lo, slab_hi = np.where(no_slab, np.nan, slab_lo), np.where(no_slab, np.nan, slab_hi)
-    d0 = _disc(w, e, R)
-    d1 = _disc(o - b1, e, R)
+    d0 = _disc(w, e, ee, R)
+    d1 = _disc(o - b1, e, ee, R)
     lo = np.fmin(np.fmin(slab_lo, d0[0]), d1[0])
     hi = np.fmax(np.fmax(slab_hi, d0[1]), d1[1])
     lo, hi = np.maximum(lo, 0.0), np.minimum(hi, L)

@@ -221,14 +221,15 @@ class _Kernel:
         i, j = i[keep], j[keep]
         flip = seg.owner[i] > seg.owner[j]           # region.a is the lower index
         i, j = np.where(flip, j, i), np.where(flip, i, j)
-        R = seg.radius[i] + seg.radius[j] + self.c.margin
-        d = G.segment_distance(seg.p0[i], seg.p1[i], seg.p0[j], seg.p1[j])
-        close = d < R - TOL
-        i, j, R = i[close], j[close], R[close]
+        # the exact stretch of each segment closer than R to the other (empty: no piece; the
+        # segments are closer than R exactly when it is not)
+        R = seg.radius[i] + seg.radius[j] + self.c.margin - TOL
         ulo, uhi = G.near_span(seg.p0[i], seg.unit[i], seg.length[i], seg.p0[j], seg.p1[j], R)
+        real = ~np.isnan(ulo)
+        i, j, R, ulo, uhi = i[real], j[real], R[real], ulo[real], uhi[real]
         vlo, vhi = G.near_span(seg.p0[j], seg.unit[j], seg.length[j], seg.p0[i], seg.p1[i], R)
-        real = ~(np.isnan(ulo) | np.isnan(vlo))
-        i, j, R = i[real], j[real], R[real]
+        real = ~np.isnan(vlo)
+        i, j, R = i[real], j[real], R[real] + TOL
         box = np.stack([ulo[real] + seg.s0[i], uhi[real] + seg.s0[i],
                         vlo[real] + seg.s0[j], vhi[real] + seg.s0[j]], axis=1)
         self.n_pieces = len(i)
@@ -412,32 +413,44 @@ class _Kernel:
     def check_regions(self) -> None:
         c, sk = self.c, self.skip
         starts: dict[int, list] = {}
+        rows, who = [], []   # per (region, robot): interval, its section's span and hold
+        sd = c.stopping_distance
         for g in c.regions:
             if g.id in self.trailed:
                 continue
-            for r in (g.a, g.b):
+            for r, iv in ((g.a, g.on_a), (g.b, g.on_b)):
                 if r not in c.paths:
                     continue
-                iv, d = g.interval(r), c.stopping_distance[r]
                 sec = self.sec_of.get((g.id, r))
-                if "sections" not in sk:
-                    if sec is None:
-                        self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv.lo),
-                                  f"region {g.id} ({r!r} on [{iv.lo:.3f}, {iv.hi:.3f}] m) is in "
-                                  f"no critical section of {r!r}")
-                        continue
-                    if not (sec.span.lo <= iv.lo + TOL and iv.hi <= sec.span.hi + TOL):
-                        self.flag("section", (r,), (iv,), self.where(r, iv.lo),
-                                  f"region {g.id} on [{iv.lo:.3f}, {iv.hi:.3f}] m is not inside "
-                                  f"{r!r}'s section {sec.id} [{sec.span.lo:.3f}, "
-                                  f"{sec.span.hi:.3f}] m")
-                    if sec.hold_s > TOL and sec.hold_s > sec.span.lo - d + TOL:
-                        self.flag("section", (r,), (iv,), self.where(r, sec.hold_s),
-                                  f"{r!r}'s hold point at s={sec.hold_s:.3f} m is less than its "
-                                  f"stopping distance {d:.3f} m before section {sec.id} "
-                                  f"(from s={sec.span.lo:.3f} m)")
+                rows.append((iv.lo, iv.hi, sd[r]) + ((np.nan,) * 3 if sec is None else
+                                                     (sec.span.lo, sec.span.hi, sec.hold_s)))
+                who.append((g, r, sec))
                 if iv.lo <= TOL and not g.obstacle:
                     starts.setdefault(g.id, []).append(r)
+        if "sections" not in sk and rows:
+            A = np.array(rows, dtype=float)
+            lo, hi, d, slo, shi, hold = A.T
+            with np.errstate(invalid="ignore"):
+                missing = np.isnan(slo)
+                outside = ~missing & ~((slo <= lo + TOL) & (hi <= shi + TOL))
+                short = ~missing & (hold > TOL) & (hold > slo - d + TOL)
+            for k in np.flatnonzero(missing | outside | short).tolist():
+                (g, r, sec), iv = who[k], (lo[k], hi[k])
+                if missing[k]:
+                    self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv[0]),
+                              f"region {g.id} ({r!r} on [{iv[0]:.3f}, {iv[1]:.3f}] m) is in "
+                              f"no critical section of {r!r}")
+                    continue
+                if outside[k]:
+                    self.flag("section", (r,), (iv,), self.where(r, iv[0]),
+                              f"region {g.id} on [{iv[0]:.3f}, {iv[1]:.3f}] m is not inside "
+                              f"{r!r}'s section {sec.id} [{sec.span.lo:.3f}, "
+                              f"{sec.span.hi:.3f}] m")
+                if short[k]:
+                    self.flag("section", (r,), (iv,), self.where(r, sec.hold_s),
+                              f"{r!r}'s hold point at s={sec.hold_s:.3f} m is less than its "
+                              f"stopping distance {d[k]:.3f} m before section {sec.id} "
+                              f"(from s={sec.span.lo:.3f} m)")
         if "starts" not in sk:
             for rid, who in starts.items():
                 g = self.regions[rid]
@@ -454,28 +467,37 @@ class _Kernel:
             self._check_holds()
 
     def _check_holds(self) -> None:
-        c = self.c
-        by_robot: dict = {}
+        """Vectorised over (hold point, region of the same robot) rows."""
+        c, rix = self.c, {r: k for k, r in enumerate(self.robots)}
+        pos = {(r, sec.id): k for r, secs in self.sections.items() for k, sec in enumerate(secs)}
+        rows = []   # robot, lo, hi, position of the section owning it, region id
         for g in c.regions:
-            if g.id not in self.trailed:
-                by_robot.setdefault(g.a, []).append(g)
-                by_robot.setdefault(g.b, []).append(g)
-        for r, secs in self.sections.items():
-            mine = by_robot.get(r, [])
-            for k, sec in enumerate(secs):
-                h = sec.hold_s
-                for g in mine:
-                    iv = g.interval(r)
-                    if not (iv.lo + TOL < h < iv.hi - TOL):
-                        continue
-                    owner = self.sec_of.get((g.id, r))
-                    if owner is not None and owner.span.lo < h and owner.id != sec.id and \
-                            secs.index(owner) < k:
-                        continue  # still owned while it waits there (a plan-ordered step)
-                    self.flag("hold", (r, g.other(r)), (iv,), self.where(r, h),
-                              f"{r!r}'s hold point for section {sec.id} at s={h:.3f} m lies "
-                              f"inside region {g.id} [{iv.lo:.3f}, {iv.hi:.3f}] m, which it "
-                              f"does not own there")
+            if g.id in self.trailed:
+                continue
+            for r, iv in ((g.a, g.on_a), (g.b, g.on_b)):
+                if r in rix:
+                    own = self.sec_of.get((g.id, r))
+                    rows.append((rix[r], iv.lo, iv.hi, np.inf if own is None else
+                                 pos.get((r, own.id), np.inf), g.id))
+        holds = [(rix[r], sec.hold_s, k, sec.id) for r, secs in self.sections.items()
+                 for k, sec in enumerate(secs)]
+        if not rows or not holds:
+            return
+        R = np.array(rows, dtype=float)
+        R = R[np.argsort(R[:, 0], kind="stable")]
+        H = np.array(holds, dtype=float)
+        first = np.searchsorted(R[:, 0], H[:, 0], "left")
+        n = np.searchsorted(R[:, 0], H[:, 0], "right") - first
+        h = np.repeat(np.arange(len(H)), n)
+        q = np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        inside = (R[q, 1] + TOL < H[h, 1]) & (H[h, 1] < R[q, 2] - TOL)
+        owned = R[q, 3] < H[h, 2]   # a region of an earlier section, still owned there
+        for x, y in zip(h[inside & ~owned].tolist(), q[inside & ~owned].tolist()):
+            r, g = self.robots[int(H[x, 0])], self.regions[int(R[y, 4])]
+            hs, lo, hi = H[x, 1], R[y, 1], R[y, 2]
+            self.flag("hold", (r, g.other(r)), ((lo, hi),), self.where(r, hs),
+                      f"{r!r}'s hold point for section {int(H[x, 3])} at s={hs:.3f} m lies "
+                      f"inside region {g.id} [{lo:.3f}, {hi:.3f}] m, which it does not own there")
 
     # -- the map ---------------------------------------------------------------------------
     def check_map(self, m: Any) -> None:
