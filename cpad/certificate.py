@@ -236,61 +236,50 @@ class _Kernel:
         self.n_pieces = len(i)
         self.seg = seg
         pair = seg.owner[i] * len(self.owners) + seg.owner[j]
-        covered = self._in_exclusive(pair, box)
+        p, _ = self._match(pair, box, self._region_rows(exclusive=True))
+        covered = np.zeros(len(i), dtype=bool)
+        covered[p] = True
         todo = np.flatnonzero(~covered)
         # the rest: pieces in trailed or shared regions, each checked against the tables
-        by_region: dict[int, list[int]] = {}
-        loose = []
-        for p in todo.tolist():
-            a, b = self.owners[seg.owner[i[p]]], self.owners[seg.owner[j[p]]]
-            hits = [g for g in self._regions_of_pair(a, b) if _contains(g, a, b, box[p])]
-            if not hits:
-                loose.append(p)
-            for g in hits:
-                by_region.setdefault(g.id, []).append(p)
-        cleared: set[int] = set()
-        for rid, ps in by_region.items():
-            g = self.regions[rid]
-            ps = np.array(ps)
-            if rid in self.trailed:
-                if "trails" in self.skip:
-                    cleared.update(ps.tolist())
-                    continue
-                tables = [(t.leader, t.robot, t.leader_s, t.bound, None) for t in self.c.trails
-                          if t.region == rid]
-            elif "follow" in self.skip:
-                cleared.update(ps.tolist())
-                continue
-            else:
-                tables = self._follow_tables(g)
-            for leader, robot, ls, bd, clear in tables:
-                ok = self._clear_of(ps, i, j, box, R if clear is None else np.full(len(R), clear),
-                                    leader, robot, np.asarray(ls, float), np.asarray(bd, float))
-                cleared.update(ps[ok].tolist())
-        left = sorted(set(todo.tolist()) - cleared)
-        self._report(left, i, j, box, set(loose))
-
-    def _regions_of_pair(self, a, b):
-        cache = self.__dict__.setdefault("_pair_regions", {})
-        if not cache:
-            for g in self.c.regions:
-                cache.setdefault(frozenset((g.a, g.b)), []).append(g)
-        return cache.get(frozenset((a, b)), [])
-
-    def _in_exclusive(self, pair: np.ndarray, box: np.ndarray) -> np.ndarray:
-        """Per piece: inside an exclusive region of its pair (vectorised over candidates)."""
-        rows = []
+        p, rid = self._match(pair[todo], box[todo], self._region_rows(exclusive=False))
+        p = todo[p]
+        loose = set(todo.tolist()) - set(p.tolist())
+        order = np.argsort(rid, kind="stable")
+        p, rid = p[order], rid[order]
+        tables = []
+        for t in self.c.trails if "trails" not in self.skip else ():
+            tables.append((t.leader, t.robot, t.leader_s, t.bound, None, t.region))
+        met = set(rid.tolist())
         for g in self.c.regions:
-            if g.a not in self.index or g.b not in self.index or g.id in self.trailed \
-                    or self.shared(g):
+            if "follow" not in self.skip and g.id in met and self.shared(g):
+                tables += [(*x, g.id) for x in self._follow_tables(g)]
+        skipped = [g.id for g in self.c.regions if (g.id in self.trailed and "trails" in
+                                                    self.skip) or (self.shared(g) and
+                                                                   "follow" in self.skip)]
+        cleared = set(p[np.isin(rid, skipped)].tolist())
+        cleared |= self._clear_of(p, rid, tables, i, j, box, R)
+        left = sorted(set(todo.tolist()) - cleared)
+        self._report(left, i, j, box, loose)
+
+    def _region_rows(self, exclusive: bool) -> np.ndarray:
+        """(pair key, lo, hi on the lower-index owner, lo, hi on the other, region id) rows of
+        the exclusive regions, or of the others (trailed, shared)."""
+        rows, n = [], len(self.owners)
+        for g in self.c.regions:
+            if g.a not in self.index or g.b not in self.index:
+                continue
+            if exclusive == (g.id in self.trailed or self.shared(g)):
                 continue
             ia, ib = self.index[g.a], self.index[g.b]
             A, B = (g.on_a, g.on_b) if ia < ib else (g.on_b, g.on_a)
-            rows.append((min(ia, ib) * len(self.owners) + max(ia, ib), A.lo, A.hi, B.lo, B.hi))
-        out = np.zeros(len(pair), dtype=bool)
-        if not rows or not len(pair):
-            return out
-        reg = np.array(rows, dtype=float)
+            rows.append((min(ia, ib) * n + max(ia, ib), A.lo, A.hi, B.lo, B.hi, g.id))
+        return np.array(rows, dtype=float).reshape(-1, 6)
+
+    @staticmethod
+    def _match(pair: np.ndarray, box: np.ndarray, reg: np.ndarray):
+        """(piece, region id) for every piece inside a region of its pair (vectorised)."""
+        if not len(reg) or not len(pair):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
         reg = reg[np.argsort(reg[:, 0], kind="stable")]
         key = reg[:, 0].astype(np.int64)
         first, last = np.searchsorted(key, pair, "left"), np.searchsorted(key, pair, "right")
@@ -300,48 +289,61 @@ class _Kernel:
         b, q = box[p], reg[r]
         inside = ((q[:, 1] <= b[:, 0] + TOL) & (b[:, 1] <= q[:, 2] + TOL)
                   & (q[:, 3] <= b[:, 2] + TOL) & (b[:, 3] <= q[:, 4] + TOL))
-        out[p[inside]] = True
-        return out
+        return p[inside], q[inside, 5].astype(np.int64)
 
-    def _clear_of(self, ps, i, j, box, R, leader, robot, ls, bound) -> np.ndarray:
-        """Per piece of ``ps``: no row of the table (leader ``leader``, bounded ``robot``) lets
-        the two footprints meet inside it (exact sub-segment distances)."""
-        if leader not in self.index or robot not in self.index:
-            return np.zeros(len(ps), dtype=bool)
-        seg = self.seg
-        a_is_leader = seg.owner[i[ps]] == self.index[leader]
-        li, fi = np.where(a_is_leader, i[ps], j[ps]), np.where(a_is_leader, j[ps], i[ps])
-        ulo = np.where(a_is_leader, box[ps, 0], box[ps, 2])
-        uhi = np.where(a_is_leader, box[ps, 1], box[ps, 3])
-        vlo = np.where(a_is_leader, box[ps, 2], box[ps, 0])
-        vhi = np.where(a_is_leader, box[ps, 3], box[ps, 1])
-        both = np.isin(seg.owner[fi], [self.index[robot]]) & np.isin(seg.owner[li],
-                                                                     [self.index[leader]])
-        # rows: (prev, cur] of the leader with the robot at most bound; one free row past
-        edges = np.concatenate([[-np.inf], ls, [np.inf]])
-        bnd = np.concatenate([np.maximum(bound, 0.0), [np.inf]])
-        # (the runtime reads a row up to 1e-9 past its leader_s; a bound is kept exactly, and
-        # footprints exactly R apart do not conflict: safe tables may be tight)
-        k0 = np.searchsorted(ls, ulo - 2e-9, "left")
-        k1 = np.searchsorted(ls, uhi + 2e-9, "left")
-        n = k1 - k0 + 1
-        p = np.repeat(np.arange(len(ps)), n)
-        k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-        u0 = np.maximum(ulo[p], edges[k] - 2e-9)
-        u1 = np.minimum(uhi[p], edges[k + 1] + 2e-9)
-        v1 = np.minimum(vhi[p], bnd[k])
-        live = (u0 <= u1) & (vlo[p] <= v1)
-        L, F = li[p], fi[p]
+    def _clear_of(self, p, rid, tables, i, j, box, R) -> set:
+        """The pieces some table keeps clear: ``p`` (sorted by region ``rid``) against every
+        table of their region (leader, bounded robot, leader_s, bound, clearance or None,
+        region). For each table row that meets a piece (the leader in ``(leader_s[k-1],
+        leader_s[k]]``, the robot at most ``bound[k]``; a last free row), the exact distance
+        of the two sub-segments must be at least the clearance."""
+        seg, rows = self.seg, []
+        for t, (leader, robot, ls, bound, clear, region) in enumerate(tables):
+            lo, hi = np.searchsorted(rid, region, "left"), np.searchsorted(rid, region, "right")
+            if lo == hi or leader not in self.index or robot not in self.index:
+                continue
+            ps = p[lo:hi]
+            lead, fol = self.index[leader], self.index[robot]
+            a_lead = seg.owner[i[ps]] == lead
+            ok = np.where(a_lead, seg.owner[j[ps]] == fol, (seg.owner[j[ps]] == lead)
+                          & (seg.owner[i[ps]] == fol))
+            ps, a_lead = ps[ok], a_lead[ok]
+            ulo = np.where(a_lead, box[ps, 0], box[ps, 2])
+            uhi = np.where(a_lead, box[ps, 1], box[ps, 3])
+            ls = np.asarray(ls, dtype=float)
+            # (the runtime reads a row up to 1e-9 past its leader_s; a bound is kept exactly,
+            # and footprints exactly R apart do not conflict: safe tables may be tight)
+            k0 = np.searchsorted(ls, ulo - 2e-9, "left")
+            n = np.searchsorted(ls, uhi + 2e-9, "left") - k0 + 1
+            q = np.repeat(np.arange(len(ps)), n)
+            k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+            edges = np.concatenate([[-np.inf], ls, [np.inf]])
+            bnd = np.concatenate([np.maximum(np.asarray(bound, dtype=float), 0.0), [np.inf]])
+            rows.append((ps[q], a_lead[q], edges[k], edges[k + 1], bnd[k],
+                         np.full(len(q), t), np.full(len(q), np.nan if clear is None else clear)))
+        if not rows:
+            return set()
+        ps, a_lead, e0, e1, bnd, t, clear = (np.concatenate(x) for x in zip(*rows))
+        li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
+        ulo, uhi = np.where(a_lead, box[ps, 0], box[ps, 2]), np.where(a_lead, box[ps, 1],
+                                                                     box[ps, 3])
+        vlo, vhi = np.where(a_lead, box[ps, 2], box[ps, 0]), np.where(a_lead, box[ps, 3],
+                                                                     box[ps, 1])
+        u0, u1 = np.maximum(ulo, e0 - 2e-9), np.minimum(uhi, e1 + 2e-9)
+        v1 = np.minimum(vhi, bnd)
+        live = (u0 <= u1) & (vlo <= v1)
 
         def at(s_idx, s):
-            t = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
-            return seg.p0[s_idx] + seg.unit[s_idx] * t[:, None]
+            x = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
+            return seg.p0[s_idx] + seg.unit[s_idx] * x[:, None]
 
-        dist = G.segment_distance(at(L, u0), at(L, u1), at(F, vlo[p]), at(F, v1))
-        hit = live & (dist < R[ps][p] - TOL)
-        bad = np.zeros(len(ps), dtype=bool)
-        bad[p[hit]] = True
-        return both & ~bad
+        dist = G.segment_distance(at(li, u0), at(li, u1), at(fi, vlo), at(fi, v1))
+        need = np.where(np.isnan(clear), R[ps], clear)
+        hit = live & (dist < need - TOL)
+        # a piece is cleared by a table none of whose rows it hits
+        pt = ps * (len(tables) + 1) + t
+        bad = set(pt[hit].tolist())
+        return {int(x) // (len(tables) + 1) for x in np.unique(pt).tolist() if x not in bad}
 
     def _follow_tables(self, g) -> list:
         """The follow rule of a shared region as trail tables, one per (leader, follower)
@@ -395,8 +397,8 @@ class _Kernel:
                 v = (min(box[q, 2] for q in run), max(box[q, 3] for q in run))
                 in_region = not any(q in loose for q in run)
                 kind = "uncovered" if not in_region else (
-                    "trail" if any(self._shares_trail(a, b, q, i, j, box) for q in run)
-                    else "follow")
+                    "trail" if any(g.id in self.trailed for g in self.c.regions
+                                   if {g.a, g.b} == {a, b}) else "follow")
                 at = self.where(a, (u[0] + u[1]) / 2)
                 what = {"uncovered": "in no region", "trail": "not kept apart by the trail "
                         "table of their region", "follow": "not kept apart by the following "
@@ -405,10 +407,6 @@ class _Kernel:
                           f"{a!r} on [{u[0]:.3f}, {u[1]:.3f}] m and {b!r} on [{v[0]:.3f}, "
                           f"{v[1]:.3f}] m come closer than their footprints and margin near "
                           f"({at[0]:.3f}, {at[1]:.3f}): {what}")
-
-    def _shares_trail(self, a, b, p, i, j, box) -> bool:
-        return any(g.id in self.trailed and _contains(g, a, b, box[p])
-                   for g in self._regions_of_pair(a, b))
 
     # -- the claims of each region ---------------------------------------------------------
     def check_regions(self) -> None:
@@ -517,8 +515,3 @@ class _Kernel:
                       f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
                       f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
                       f"({at[0]:.3f}, {at[1]:.3f})")
-
-def _contains(g, a, b, box) -> bool:
-    A, B = g.interval(a), g.interval(b)
-    return (A.lo <= box[0] + TOL and box[1] <= A.hi + TOL and B.lo <= box[2] + TOL
-            and box[3] <= B.hi + TOL)

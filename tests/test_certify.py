@@ -38,9 +38,18 @@ def test_every_way_of_making_a_coordination_is_certified():
 @pytest.mark.parametrize("plan", [{"a": [(0, 0), (1, 0), (3, 0), (4, 0)], "b": [(2, 0)]},
                                   {"a": [(0, 0), (1, 0), (2, 0), (3, 0)], "b": [(2, 0.1)]}])
 def test_a_timed_plan_that_collides_in_itself_is_refused_naming_the_step(plan):
-    with pytest.raises(TimedPlanError, match=r"step 1 -> 2: robot") as e:
-        cpad.from_timed_paths(plan, 0.3)
-    assert "a" in e.value.robots and e.value.step == 1
+    for trail in (True, False):
+        with pytest.raises(TimedPlanError, match=r"step 1 -> 2: robot") as e:
+            cpad.from_timed_paths(plan, 0.3, trail=trail)
+        assert "a" in e.value.robots and e.value.step == 1
+
+
+def test_a_jump_over_a_free_cell_is_refused_on_both_routes():
+    # (with trail=False such a plan was accepted and deadlocked)
+    plan = {"a": [(0, 0), (2, 0), (3, 0)], "b": [(1, 3), (1, 2), (1, 1), (1, 0), (1, -1)]}
+    for trail in (True, False):
+        with pytest.raises(TimedPlanError, match="step 0 -> 1: robot 'a' jumps 2 m"):
+            cpad.from_timed_paths(plan, 0.3, trail=trail)
 
 
 def test_swap_and_vertex_conflicts_and_grid_jumps_are_refused():
