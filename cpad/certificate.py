@@ -292,58 +292,75 @@ class _Kernel:
         return p[inside], q[inside, 5].astype(np.int64)
 
     def _clear_of(self, p, rid, tables, i, j, box, R) -> set:
-        """The pieces some table keeps clear: ``p`` (sorted by region ``rid``) against every
+        """The pieces some table keeps clear: ``p`` (with their regions ``rid``) against every
         table of their region (leader, bounded robot, leader_s, bound, clearance or None,
         region). For each table row that meets a piece (the leader in ``(leader_s[k-1],
         leader_s[k]]``, the robot at most ``bound[k]``; a last free row), the exact distance
-        of the two sub-segments must be at least the clearance."""
-        seg, rows = self.seg, []
-        for t, (leader, robot, ls, bound, clear, region) in enumerate(tables):
-            lo, hi = np.searchsorted(rid, region, "left"), np.searchsorted(rid, region, "right")
-            if lo == hi or leader not in self.index or robot not in self.index:
-                continue
-            ps = p[lo:hi]
-            lead, fol = self.index[leader], self.index[robot]
-            a_lead = seg.owner[i[ps]] == lead
-            ok = np.where(a_lead, seg.owner[j[ps]] == fol, (seg.owner[j[ps]] == lead)
-                          & (seg.owner[i[ps]] == fol))
-            ps, a_lead = ps[ok], a_lead[ok]
-            ulo = np.where(a_lead, box[ps, 0], box[ps, 2])
-            uhi = np.where(a_lead, box[ps, 1], box[ps, 3])
-            ls = np.asarray(ls, dtype=float)
-            # (the runtime reads a row up to 1e-9 past its leader_s; a bound is kept exactly,
-            # and footprints exactly R apart do not conflict: safe tables may be tight)
-            k0 = np.searchsorted(ls, ulo - 2e-9, "left")
-            n = np.searchsorted(ls, uhi + 2e-9, "left") - k0 + 1
-            q = np.repeat(np.arange(len(ps)), n)
-            k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-            edges = np.concatenate([[-np.inf], ls, [np.inf]])
-            bnd = np.concatenate([np.maximum(np.asarray(bound, dtype=float), 0.0), [np.inf]])
-            rows.append((ps[q], a_lead[q], edges[k], edges[k + 1], bnd[k],
-                         np.full(len(q), t), np.full(len(q), np.nan if clear is None else clear)))
-        if not rows:
+        of the two sub-segments must be at least the clearance. Vectorised over every
+        (piece, table, row) at once."""
+        seg, nt = self.seg, len(tables)
+        ok_t = [k for k, x in enumerate(tables) if x[0] in self.index and x[1] in self.index]
+        if not ok_t or not len(p):
             return set()
-        ps, a_lead, e0, e1, bnd, t, clear = (np.concatenate(x) for x in zip(*rows))
+        T = np.array(ok_t)
+        t_reg = np.array([tables[k][5] for k in ok_t])
+        srt = np.argsort(t_reg, kind="stable")
+        T, t_reg = T[srt], t_reg[srt]
+        lo, hi = np.searchsorted(t_reg, rid, "left"), np.searchsorted(t_reg, rid, "right")
+        n = hi - lo
+        ps = np.repeat(p, n)
+        t = T[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+        lead = np.array([self.index[x[0]] for x in tables] + [-1])[t]
+        fol = np.array([self.index[x[1]] for x in tables] + [-1])[t]
+        oi, oj = seg.owner[i[ps]], seg.owner[j[ps]]
+        a_lead = oi == lead
+        mine = np.where(a_lead, oj == fol, (oj == lead) & (oi == fol))
+        ps, t, a_lead = ps[mine], t[mine], a_lead[mine]
+        tried = ps * (nt + 1) + t
+        ulo = np.where(a_lead, box[ps, 0], box[ps, 2])
+        uhi = np.where(a_lead, box[ps, 1], box[ps, 3])
+        vlo = np.where(a_lead, box[ps, 2], box[ps, 0])
+        vhi = np.where(a_lead, box[ps, 3], box[ps, 1])
+        # every table's rows, flat: leader_s (with -inf before and +inf after), bound (>= 0,
+        # +inf for the free row past the last)
+        ls_of = [np.asarray(x[2], dtype=float) for x in tables]
+        m = np.array([len(x) for x in ls_of])
+        edges = np.concatenate([np.concatenate([[-np.inf], x, [np.inf]]) for x in ls_of])
+        e_off = np.concatenate([[0], np.cumsum(m + 2)])[:-1]
+        bnd = np.concatenate([np.concatenate([np.maximum(np.asarray(x[3], dtype=float), 0.0),
+                                              [np.inf]]) for x in tables])
+        b_off = np.concatenate([[0], np.cumsum(m + 1)])[:-1]
+        t_of_row = np.repeat(np.arange(nt), m)
+        ls_flat = np.concatenate(ls_of)
+        # the rows that meet the piece: the leader's (prev, cur] meets its stretch (the
+        # runtime reads a row up to 1e-9 past its leader_s) and the bound reaches the robot's
+        # stretch (bounds do not decrease; a bound is kept exactly, and footprints exactly R
+        # apart do not conflict: safe tables may be tight)
+        k01 = _grouped_searchsorted(t_of_row, ls_flat, np.concatenate([t, t]),
+                                    np.concatenate([ulo - 2e-9, uhi + 2e-9]))
+        k0 = np.maximum(k01[:len(t)],
+                        _grouped_searchsorted(np.repeat(np.arange(nt), m + 1), bnd, t, vlo))
+        k1 = k01[len(t):]
+        n = np.maximum(k1 - k0 + 1, 0)
+        q = np.repeat(np.arange(len(ps)), n)
+        k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        ps, a_lead, t = ps[q], a_lead[q], t[q]
+        e0, e1, bk = edges[e_off[t] + k], edges[e_off[t] + k + 1], bnd[b_off[t] + k]
+        clear = np.array([np.nan if x[4] is None else x[4] for x in tables])[t]
         li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
-        ulo, uhi = np.where(a_lead, box[ps, 0], box[ps, 2]), np.where(a_lead, box[ps, 1],
-                                                                     box[ps, 3])
-        vlo, vhi = np.where(a_lead, box[ps, 2], box[ps, 0]), np.where(a_lead, box[ps, 3],
-                                                                     box[ps, 1])
-        u0, u1 = np.maximum(ulo, e0 - 2e-9), np.minimum(uhi, e1 + 2e-9)
-        v1 = np.minimum(vhi, bnd)
-        live = (u0 <= u1) & (vlo <= v1)
+        u0, u1 = np.maximum(ulo[q], e0 - 2e-9), np.minimum(uhi[q], e1 + 2e-9)
+        v0, v1 = vlo[q], np.minimum(vhi[q], bk)
 
         def at(s_idx, s):
             x = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
             return seg.p0[s_idx] + seg.unit[s_idx] * x[:, None]
 
-        dist = G.segment_distance(at(li, u0), at(li, u1), at(fi, vlo), at(fi, v1))
+        dist = G.segment_distance(at(li, u0), at(li, u1), at(fi, v0), at(fi, v1))
         need = np.where(np.isnan(clear), R[ps], clear)
-        hit = live & (dist < need - TOL)
+        hit = (u0 <= u1) & (v0 <= v1) & (dist < need - TOL)
+        bad = set((ps * (nt + 1) + t)[hit].tolist())
         # a piece is cleared by a table none of whose rows it hits
-        pt = ps * (len(tables) + 1) + t
-        bad = set(pt[hit].tolist())
-        return {int(x) // (len(tables) + 1) for x in np.unique(pt).tolist() if x not in bad}
+        return {int(x) // (nt + 1) for x in np.unique(tried).tolist() if x not in bad}
 
     def _follow_tables(self, g) -> list:
         """The follow rule of a shared region as trail tables, one per (leader, follower)
@@ -515,3 +532,20 @@ class _Kernel:
                       f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
                       f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
                       f"({at[0]:.3f}, {at[1]:.3f})")
+
+
+def _grouped_searchsorted(g_rows, v_rows, g_q, v_q) -> np.ndarray:
+    """``np.searchsorted(rows of group g, v, "left")`` for every query (group ``g_q``, value
+    ``v_q``) at once; the rows are grouped by ascending ``g_rows`` and sorted within a group."""
+    keys_v = np.concatenate([v_rows, v_q])
+    _, rank = np.unique(keys_v, return_inverse=True)   # values as exact integer ranks
+    is_row = np.concatenate([np.ones(len(v_rows), bool), np.zeros(len(v_q), bool)])
+    key = (np.concatenate([g_rows, g_q]).astype(np.int64) * (len(keys_v) + 1)
+           + rank.reshape(-1)) * 2 + is_row            # a query before rows of equal value
+    order = np.argsort(key, kind="stable")
+    before = np.cumsum(is_row[order]) - is_row[order]  # rows before each position
+    out = np.empty(len(v_q), dtype=np.int64)
+    qpos = ~is_row[order]
+    start = np.searchsorted(g_rows, g_q, "left")       # rows of the groups before
+    out[order[qpos] - len(v_rows)] = before[qpos]
+    return out - start
