@@ -59,6 +59,7 @@ fleet layout that claims to be feasible and fails is refused with an error namin
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -143,14 +144,20 @@ def certify(coordination: Any, *, map: Any = None, robots: Iterable | None = Non
     bad = set(skip) - RULES
     if bad:
         raise InputError(f"certify: unknown rules {sorted(bad)}")
-    k = _Kernel(coordination, frozenset(skip))
-    if "conflicts" not in skip:
-        k.check_pieces(None if robots is None else set(robots))
-    k.check_regions()
-    if map is not None and "map" not in skip:
-        k.check_map(map)
-    if "liveness" not in skip:
-        check_liveness(k)
+    paused = gc.isenabled()
+    gc.disable()  # it allocates many small rows at once: no cycle collections among them
+    try:
+        k = _Kernel(coordination, frozenset(skip))
+        if "conflicts" not in skip:
+            k.check_pieces(None if robots is None else set(robots))
+        k.check_regions()
+        if map is not None and "map" not in skip:
+            k.check_map(map)
+        if "liveness" not in skip:
+            check_liveness(k)
+    finally:
+        if paused:
+            gc.enable()
     return Certificate(k.out, k.n_pieces, time.process_time() - t0)
 
 
@@ -186,12 +193,62 @@ class _Kernel:
         self.regions = {g.id: g for g in c.regions}
         self.trailed = {t.region for t in c.trails}
         self.sections = {r: list(c.sections.get(r, [])) for r in self.robots}
-        self.sec_of: dict = {}
-        for r, secs in self.sections.items():
-            for s in secs:
-                for rid in s.regions:
-                    self.sec_of.setdefault((rid, r), s)
+        self.sec_of: dict = {}   # (region, robot) -> its section (the first that lists it)
+        srows = []               # region, robot, span lo, hi, hold, place on the robot's list
+        for ri, r in enumerate(self.robots):
+            for k, sec in enumerate(self.sections[r]):
+                for rid in sec.regions:
+                    self.sec_of.setdefault((rid, r), sec)
+                    srows.append((rid, ri, sec.span.lo, sec.span.hi, sec.hold_s, k))
         self.precs = [*c.hard, *c.forced]
+        self._tables(np.array(srows, dtype=float).reshape(-1, 6))
+
+    def _tables(self, S: np.ndarray) -> None:
+        """Every region once, as rows (vectorised): ``pair_rows`` of its pair (pair key, lo,
+        hi on the lower-index owner, lo, hi on the other, id, exclusive?) and ``side_rows`` of
+        each robot side that is not trailed (robot, lo, hi, stopping distance, its section's
+        span lo, hi, hold, the section's place on the robot's list, id)."""
+        c, n, nr = self.c, len(self.owners), len(self.robots)
+        regs = [g for g in c.regions if g.a in self.index and g.b in self.index]
+        self.region_list = regs
+        ia = np.array([self.index[g.a] for g in regs], dtype=np.int64)
+        ib = np.array([self.index[g.b] for g in regs], dtype=np.int64)
+        iv = np.array([(g.on_a.lo, g.on_a.hi, g.on_b.lo, g.on_b.hi) for g in regs],
+                      dtype=float).reshape(-1, 4)
+        rid = np.array([g.id for g in regs], dtype=np.int64)
+        trailed = np.isin(rid, list(self.trailed))
+        shared = np.array([self.shared(g) for g in regs] if (c.follow or c.convoys) else
+                          np.zeros(len(regs), bool), dtype=bool)
+        swap = ia > ib
+        A = np.where(swap[:, None], iv[:, 2:], iv[:, :2])
+        B = np.where(swap[:, None], iv[:, :2], iv[:, 2:])
+        self.pair_rows = np.column_stack([np.minimum(ia, ib) * n + np.maximum(ia, ib), A, B,
+                                          rid, ~(trailed | shared)]).astype(float)
+        # robot sides, each joined to its section (the first of its robot that lists it)
+        side_g = np.concatenate([np.arange(len(regs)), np.arange(len(regs))])
+        side_r = np.concatenate([ia, ib])
+        side_iv = np.concatenate([iv[:, :2], iv[:, 2:]])
+        keep = (side_r < nr) & ~trailed[side_g]
+        side_g, side_r, side_iv = side_g[keep], side_r[keep], side_iv[keep]
+        key = rid[side_g] * (nr + 1) + side_r
+        sec = np.full((len(key), 4), np.nan)
+        sec[:, 3] = np.inf
+        if len(S):
+            skey = S[:, 0].astype(np.int64) * (nr + 1) + S[:, 1].astype(np.int64)
+            order = np.lexsort((S[:, 5], skey))                 # first place first
+            skey, S = skey[order], S[order]
+            at = np.searchsorted(skey, key, "left")
+            found = (at < len(skey)) & (skey[np.minimum(at, len(skey) - 1)] == key)
+            sec[found] = S[at[found]][:, 2:6]
+        sd = np.array([c.stopping_distance[r] for r in self.robots] + [0.0])[side_r]
+        self.side_rows = np.column_stack([side_r, side_iv, sd, sec, rid[side_g]])
+        self.side_of = [(regs[g], self.robots[r]) for g, r in zip(side_g.tolist(),
+                                                                   side_r.tolist())]
+        self.starts: dict = {}
+        obstacle = np.array([g.obstacle for g in regs], dtype=bool)
+        for k in np.flatnonzero((side_iv[:, 0] <= TOL) & ~obstacle[side_g]).tolist():
+            g, r = self.side_of[k]
+            self.starts.setdefault(g.id, []).append(r)
 
     def flag(self, kind: str, robots: tuple, intervals: tuple, where, message: str) -> None:
         self.out.append(Conflict(kind, tuple(robots), tuple(intervals), where, message))
@@ -201,7 +258,8 @@ class _Kernel:
         return G.point_at(self.pts[i], self.arc[i], s)
 
     def shared(self, g) -> bool:
-        """A region both may be inside at once, one following the other."""
+        """A region both may be inside at once, one following the other (a convoy's, or any
+        same-direction region with ``follow`` on)."""
         if g.kind is not RegionKind.SAME_DIRECTION or g.obstacle or g.id in self.trailed:
             return False
         return self.c.follow or any({v.leader, v.follower} == {g.a, g.b} for v in self.c.convoys)
@@ -262,18 +320,9 @@ class _Kernel:
         self._report(left, i, j, box, loose)
 
     def _region_rows(self, exclusive: bool) -> np.ndarray:
-        """(pair key, lo, hi on the lower-index owner, lo, hi on the other, region id) rows of
-        the exclusive regions, or of the others (trailed, shared)."""
-        rows, n = [], len(self.owners)
-        for g in self.c.regions:
-            if g.a not in self.index or g.b not in self.index:
-                continue
-            if exclusive == (g.id in self.trailed or self.shared(g)):
-                continue
-            ia, ib = self.index[g.a], self.index[g.b]
-            A, B = (g.on_a, g.on_b) if ia < ib else (g.on_b, g.on_a)
-            rows.append((min(ia, ib) * n + max(ia, ib), A.lo, A.hi, B.lo, B.hi, g.id))
-        return np.array(rows, dtype=float).reshape(-1, 6)
+        """The pair rows of the exclusive regions, or of the others (trailed, shared)."""
+        rows = self.pair_rows
+        return rows[(rows[:, 6] == 1) == exclusive, :6]
 
     @staticmethod
     def _match(pair: np.ndarray, box: np.ndarray, reg: np.ndarray):
@@ -428,30 +477,16 @@ class _Kernel:
     # -- the claims of each region ---------------------------------------------------------
     def check_regions(self) -> None:
         c, sk = self.c, self.skip
-        starts: dict[int, list] = {}
-        rows, who = [], []   # per (region, robot): interval, its section's span and hold
-        sd = c.stopping_distance
-        for g in c.regions:
-            if g.id in self.trailed:
-                continue
-            for r, iv in ((g.a, g.on_a), (g.b, g.on_b)):
-                if r not in c.paths:
-                    continue
-                sec = self.sec_of.get((g.id, r))
-                rows.append((iv.lo, iv.hi, sd[r]) + ((np.nan,) * 3 if sec is None else
-                                                     (sec.span.lo, sec.span.hi, sec.hold_s)))
-                who.append((g, r, sec))
-                if iv.lo <= TOL and not g.obstacle:
-                    starts.setdefault(g.id, []).append(r)
-        if "sections" not in sk and rows:
-            A = np.array(rows, dtype=float)
-            lo, hi, d, slo, shi, hold = A.T
+        starts = self.starts
+        if "sections" not in sk and len(self.side_rows):
+            _, lo, hi, d, slo, shi, hold, _, _ = self.side_rows.T
             with np.errstate(invalid="ignore"):
                 missing = np.isnan(slo)
                 outside = ~missing & ~((slo <= lo + TOL) & (hi <= shi + TOL))
                 short = ~missing & (hold > TOL) & (hold > slo - d + TOL)
             for k in np.flatnonzero(missing | outside | short).tolist():
-                (g, r, sec), iv = who[k], (lo[k], hi[k])
+                (g, r), iv = self.side_of[k], (lo[k], hi[k])
+                sec = self.sec_of.get((g.id, r))
                 if missing[k]:
                     self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv[0]),
                               f"region {g.id} ({r!r} on [{iv[0]:.3f}, {iv[1]:.3f}] m) is in "
@@ -484,22 +519,12 @@ class _Kernel:
 
     def _check_holds(self) -> None:
         """Vectorised over (hold point, region of the same robot) rows."""
-        c, rix = self.c, {r: k for k, r in enumerate(self.robots)}
-        pos = {(r, sec.id): k for r, secs in self.sections.items() for k, sec in enumerate(secs)}
-        rows = []   # robot, lo, hi, position of the section owning it, region id
-        for g in c.regions:
-            if g.id in self.trailed:
-                continue
-            for r, iv in ((g.a, g.on_a), (g.b, g.on_b)):
-                if r in rix:
-                    own = self.sec_of.get((g.id, r))
-                    rows.append((rix[r], iv.lo, iv.hi, np.inf if own is None else
-                                 pos.get((r, own.id), np.inf), g.id))
+        rix = {r: k for k, r in enumerate(self.robots)}
         holds = [(rix[r], sec.hold_s, k, sec.id) for r, secs in self.sections.items()
                  for k, sec in enumerate(secs)]
-        if not rows or not holds:
+        if not len(self.side_rows) or not holds:
             return
-        R = np.array(rows, dtype=float)
+        R = self.side_rows[:, [0, 1, 2, 7, 8]]  # robot, lo, hi, owner's place, region id
         R = R[np.argsort(R[:, 0], kind="stable")]
         H = np.array(holds, dtype=float)
         first = np.searchsorted(R[:, 0], H[:, 0], "left")
