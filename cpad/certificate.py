@@ -210,7 +210,6 @@ class _Kernel:
         span lo, hi, hold, the section's place on the robot's list, id)."""
         c, n, nr = self.c, len(self.owners), len(self.robots)
         regs = [g for g in c.regions if g.a in self.index and g.b in self.index]
-        self.region_list = regs
         ia = np.array([self.index[g.a] for g in regs], dtype=np.int64)
         ib = np.array([self.index[g.b] for g in regs], dtype=np.int64)
         iv = np.array([(g.on_a.lo, g.on_a.hi, g.on_b.lo, g.on_b.hi) for g in regs],

@@ -167,7 +167,8 @@ def test_a_layout_with_another_path_is_refused():
                        {k: Footprint(0.5) for k in PATHS}, margin=0.2)
     f.svc.coord.paths["a"] = other.paths["a"]          # a broken arbiter
     f.svc.version += 1
-    with pytest.raises(MessageError, match="another path"):
+    # (refused by the certificate first when the other path runs into an uncovered conflict)
+    with pytest.raises(MessageError, match="another path|not safe as it claims"):
         f.ctl["a"].sync()
     assert f.ctl["a"].layout is None
     with pytest.raises(RuntimeError, match="recovering"):
