@@ -425,7 +425,7 @@ def finish(coord: Coordination, affected: set, strict: bool = False) -> None:
             ProblemKind.STEPS_MERGED, (step.robot,), step.regions[0], pt,
             f"{step.robot!r} takes regions {list(step.regions)} with the regions before them, "
             f"not at s={step.hold_s:.3g}: waiting there would close a cycle of waits"))
-    _check_cycles(coord, problems, initial, forced, None if strict else affected)
+    _check_cycles(coord, problems, initial, forced)
 
 
 def _split_plan_ordered(coord: Coordination, affected: set, next_id: int) -> None:
@@ -521,8 +521,7 @@ def _endpoint_problems(coord: Coordination, robots: list, by_id: Mapping
     return problems, initial, forced
 
 
-def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: list,
-                  affected: set | None = None) -> None:
+def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: list) -> None:
     """Precedences in a cycle with path order (an error, or a blocking problem where goals
     force them), then the checkpoints and mission plans."""
     robots = list(coord.paths)
@@ -557,7 +556,7 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
     if coord.feasible:  # nothing is called feasible before the certificate has proven it
         from .certificate import certify
 
-        problems += certify(coord, robots=affected).problems()
+        problems += certify(coord).problems()  # whole: a change never hides an old gap
 
     # Checkpoints and mission plans.
     hard_after = {}

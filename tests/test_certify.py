@@ -228,3 +228,17 @@ def test_a_parked_goal_without_its_order_is_not_live():
 def test_unknown_rules_are_refused():
     with pytest.raises(cpad.InputError, match="unknown rules"):
         certify(cpad.build(CROSS, 0.5), skip=frozenset({"nope"}))
+
+
+def test_a_run_time_change_is_certified_whole():
+    c = cpad.build({**CROSS, "far": [(0, 50), (10, 50)]}, 0.5)
+    assert c.feasible
+    c.regions, c.priority = [], {}   # a gap between a and b that a later change must not hide
+    c.sections.update(a=[], b=[])
+    c.forget_lookups()
+    c.replace_path("far", [(0, 60), (10, 60)])
+    assert not c.feasible
+    assert any(p.kind is ProblemKind.UNCERTIFIED and set(p.robots) == {"a", "b"}
+               for p in c.problems)
+    c.add_obstacles({"o": cpad.ObstaclePath([(-5, 30), (15, 30)], 0.5)})
+    assert not c.feasible
