@@ -35,6 +35,7 @@ points = st.tuples(st.integers(0, 12), st.integers(0, 12)).map(lambda p: (p[0] *
                                                                           p[1] * 0.5))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.lists(st.lists(points, min_size=2, max_size=4, unique=True), min_size=2, max_size=3),
        st.sampled_from([0.2, 0.35, 0.5]), st.booleans(), st.integers(0, 99))
@@ -67,6 +68,7 @@ def timed_plans(draw):
     return plans
 
 
+@pytest.mark.slow
 @FUZZ
 @given(timed_plans(), st.sampled_from([0.3, 0.45]), st.booleans(), st.integers(0, 99))
 def test_random_timed_plans_are_refused_or_safe(plan, radius, trail, seed):
@@ -168,6 +170,7 @@ def _tamper(d: dict, data) -> dict:
     return d
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.sampled_from(range(len(BASES))), st.data(), st.integers(0, 99))
 def test_tampered_documents_are_refused_or_safe(base, data, seed):

@@ -8,8 +8,9 @@ passes its footprint (a robot passing through a parked one); or when both move i
 directions and pass through each other (a swap). Two robots moving one behind the other
 (a grid's right-angle following, a rotation) are not a collision: the runtime keeps them apart
 whatever the timing. On a grid (``places`` of integer cells) a step moves at most to a
-neighbouring cell; elsewhere no step may be longer than 1.5 times the plan's shortest step
-(its pitch): a jump.
+neighbouring cell; a plan of points that all lie on the lattice of its shortest step (its
+pitch) is a grid plan too, where no step may be longer than 1.5 pitches: a jump. (Points off
+that lattice, a continuous plan, may move any distance in a step.)
 """
 
 from __future__ import annotations
@@ -51,11 +52,13 @@ def check_steps(raw: Mapping[Any, np.ndarray], radius: Mapping[Any, float],
         _grid_jumps(robots, places)
     else:
         moved = step[step > 1e-9]
-        if moved.size:
-            pitch = float(moved.min())
-            if (step > 1.5 * pitch + 1e-9).any():
-                i, k = (int(v) for v in np.argwhere(step > 1.5 * pitch + 1e-9)[np.argmin(
-                    np.argwhere(step > 1.5 * pitch + 1e-9)[:, 1])])
+        pitch = float(moved.min()) if moved.size else 0.0
+        q = (P - P[:1, :1]) / pitch if pitch else P
+        on_grid = pitch > 0 and bool(np.all(np.abs(q - np.round(q)) < 1e-6))
+        if on_grid:  # a grid plan: a step of more than one cell (or a diagonal) is a jump
+            far = np.argwhere(step > 1.5 * pitch + 1e-9)    # (robot, step) rows
+            if len(far):
+                i, k = (int(v) for v in far[np.lexsort((far[:, 0], far[:, 1]))[0]])
                 raise _fail(k, (robots[i],), f"robot {robots[i]!r} jumps {step[i, k]:g} m, more "
                             f"than one step of the plan's pitch {pitch:g} m")
     # pairs that can meet at all (boxes of their whole plans), then every step of each pair
