@@ -85,10 +85,10 @@ def fixed_point(length: dict, tables: list[tuple]) -> dict:
         led[t[1]].append(k)
     x = {r: 0.0 for r in length}
 
+    left, right = bisect.bisect_left, bisect.bisect_right
+
     def row(t) -> int:  # the first row of table t its other robot has not passed
-        _, o, q, _, strict = t
-        return bisect.bisect_left(q, x[o] - 1e-9) if strict else bisect.bisect_right(
-            q, x[o] + 1e-9)
+        return left(t[2], x[t[1]] - 1e-9) if t[4] else right(t[2], x[t[1]] + 1e-9)
 
     lim = []
     for t in tables:

@@ -332,12 +332,14 @@ class _Kernel:
         key = reg[:, 0].astype(np.int64)
         first, last = np.searchsorted(key, pair, "left"), np.searchsorted(key, pair, "right")
         n = last - first
-        p = np.repeat(np.arange(len(pair)), n)
-        r = np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-        b, q = box[p], reg[r]
-        inside = ((q[:, 1] <= b[:, 0] + TOL) & (b[:, 1] <= q[:, 2] + TOL)
-                  & (q[:, 3] <= b[:, 2] + TOL) & (b[:, 3] <= q[:, 4] + TOL))
-        return p[inside], q[inside, 5].astype(np.int64)
+        if int(n.max()) <= 1:   # one region per pair at most (the common case): no expansion
+            p, r = np.flatnonzero(n), first[n > 0]
+        else:
+            p = np.repeat(np.arange(len(pair)), n)
+            r = np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        inside = ((reg[r, 1] <= box[p, 0] + TOL) & (box[p, 1] <= reg[r, 2] + TOL)
+                  & (reg[r, 3] <= box[p, 2] + TOL) & (box[p, 3] <= reg[r, 4] + TOL))
+        return p[inside], reg[r[inside], 5].astype(np.int64)
 
     def _clear_of(self, p, rid, tables, i, j, box, R) -> set:
         """The pieces some table keeps clear: ``p`` (with their regions ``rid``) against every
