@@ -189,3 +189,20 @@ def test_the_bases_run_safe():
         c = cpad.Coordination.from_dict(d)
         assert np.isfinite(c.margin) and c.feasible
         run_safe(c, 0)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(timed_plans())
+def test_what_the_certificate_calls_live_explore_finds_live(plan):
+    """On the orders route (no trails, which explore does not model), every interleaving of a
+    certified coordination reaches the end: the liveness rule misses no stuck state."""
+    from cpad.verify import explore
+
+    try:
+        tp = cpad.from_timed_paths(plan, 0.3, margin=0.05, stopping_distance=0.25, trail=False)
+    except cpad.InputError:
+        return
+    if tp.ok:
+        e = explore(tp.coordination, max_states=200_000)
+        assert e.ok, (e.stuck[:1], e.unsafe[:1])
