@@ -24,7 +24,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Segments", "segment_table", "box_pairs", "candidate_pairs", "segment_distance", "near_span",
+__all__ = ["Segments", "segment_table", "box_pairs", "candidate_pairs", "segment_distance",
+           "near_span",
            "point_at", "map_faults"]
 
 MAX_BROAD_ROWS = 50_000_000  # bound on the broad phase's (cell, box) and pair rows
@@ -40,7 +41,8 @@ class Segments(NamedTuple):
     radius: np.ndarray  # the owner's footprint radius
 
 
-def segment_table(polylines: list[np.ndarray], radii: list[float]) -> Segments:
+def segment_table(polylines: list[np.ndarray], radii: list[float],
+                  arcs: list[np.ndarray] | None = None) -> Segments:
     pts = [np.asarray(p, dtype=float) for p in polylines]
     counts = np.array([len(p) - 1 for p in pts], dtype=np.int64)
     owner = np.repeat(np.arange(len(pts)), counts)
@@ -52,8 +54,9 @@ def segment_table(polylines: list[np.ndarray], radii: list[float]) -> Segments:
     d = p1 - p0
     length = np.hypot(d[:, 0], d[:, 1])
     unit = d / np.where(length > 0, length, 1.0)[:, None]
-    s0 = np.concatenate([np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])[:-1]
-                         for p in pts]) if pts else np.zeros(0)
+    if arcs is None:
+        arcs = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))]) for p in pts]
+    s0 = np.concatenate([a[:-1] for a in arcs]) if pts else np.zeros(0)
     return Segments(owner, p0, p1, s0, length, unit, np.asarray(radii, dtype=float)[owner])
 
 
@@ -97,7 +100,7 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(bi, bj), np.maximum(bi, bj)
 
 
-def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: int = 4
+def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: int = 6
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs ``i < j`` of segment boxes of different owners that overlap. Runs of
     ``chunk`` consecutive segments of one owner share a box in the grid (:func:`box_pairs`), so
@@ -114,19 +117,27 @@ def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: in
     ci, cj = box_pairs(clo, chi)
     other = owner[start[ci]] != owner[start[cj]]
     ci, cj = ci[other], cj[other]
-    cnt = size[ci] * size[cj]
-    total = int(cnt.sum())
+    x0, y0, x1, y1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+    # each segment of the first chunk against the second chunk's box, then the survivors
+    # against each segment of the second chunk
+    i, c2 = _expand(start[ci], size[ci], cj)
+    ov = (x0[i] <= chi[c2, 0]) & (clo[c2, 0] <= x1[i]) & (y0[i] <= chi[c2, 1]) & \
+        (clo[c2, 1] <= y1[i])
+    j, i = _expand(start[c2[ov]], size[c2[ov]], i[ov])
+    ov = (x0[i] <= x1[j]) & (x0[j] <= x1[i]) & (y0[i] <= y1[j]) & (y0[j] <= y1[i])
+    return i[ov].astype(np.int64), j[ov].astype(np.int64)
+
+
+def _expand(first: np.ndarray, size: np.ndarray, tag: np.ndarray):
+    """Rows ``first[q] .. first[q] + size[q] - 1`` for every q, each with ``tag[q]``."""
+    total = int(size.sum())
     if total > MAX_BROAD_ROWS:
         raise InputError(f"certify: {total} candidate segment pairs is over the bound of "
                          f"{MAX_BROAD_ROWS} (paths piled on one spot)")
-    q = np.repeat(np.arange(len(ci), dtype=np.int32), cnt)
-    k = np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(cnt) - cnt).astype(np.int32), cnt)
-    sj = size[cj].astype(np.int32)[q]
-    i = start[ci].astype(np.int32)[q] + k // sj
-    j = start[cj].astype(np.int32)[q] + k % sj
-    x0, y0, x1, y1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
-    ov = (x0[i] <= x1[j]) & (x0[j] <= x1[i]) & (y0[i] <= y1[j]) & (y0[j] <= y1[i])
-    return i[ov].astype(np.int64), j[ov].astype(np.int64)
+    q = np.repeat(np.arange(len(first), dtype=np.int32), size)
+    k = np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(size) - size).astype(np.int32),
+                                                     size)
+    return first.astype(np.int32)[q] + k, tag[q]
 
 
 def _point_segment(q, p0, p1):
@@ -183,12 +194,11 @@ def _between(c0, c1, lo, hi):
     return tl, th
 
 
-def near_span(o, e, L, b0, b1, R) -> tuple[np.ndarray, np.ndarray]:
+def near_span(o, e, L, b0, bu, bl, R) -> tuple[np.ndarray, np.ndarray]:
     """The interval of ``t`` in ``[0, L]`` where ``o + t e`` (``e`` unit or zero) lies closer
-    than ``R`` to segment [b0, b1]: (lo, hi), NaN where empty (rows)."""
-    d = b1 - b0
-    bl = np.hypot(d[:, 0], d[:, 1])
-    bu = d / np.where(bl > 0, bl, 1.0)[:, None]
+    than ``R`` to the segment from ``b0`` along unit ``bu`` (or zero) of length ``bl``: (lo,
+    hi), NaN where empty (rows)."""
+    b1 = b0 + bu * bl[:, None]
     n = np.stack([-bu[:, 1], bu[:, 0]], axis=1)
     w = o - b0
     ee = _dot(e, e)

@@ -265,7 +265,7 @@ class _Kernel:
 
     # -- the conflict set ------------------------------------------------------------------
     def check_pieces(self, only: set | None) -> None:
-        seg = G.segment_table(self.pts, self.radius)
+        seg = G.segment_table(self.pts, self.radius, self.arc)
         pad = seg.radius + self.c.margin / 2 + TOL
         lo = np.minimum(seg.p0, seg.p1) - pad[:, None]
         hi = np.maximum(seg.p0, seg.p1) + pad[:, None]
@@ -282,10 +282,12 @@ class _Kernel:
         # the exact stretch of each segment closer than R to the other (empty: no piece; the
         # segments are closer than R exactly when it is not)
         R = seg.radius[i] + seg.radius[j] + self.c.margin - TOL
-        ulo, uhi = G.near_span(seg.p0[i], seg.unit[i], seg.length[i], seg.p0[j], seg.p1[j], R)
+        ulo, uhi = G.near_span(seg.p0[i], seg.unit[i], seg.length[i], seg.p0[j], seg.unit[j],
+                               seg.length[j], R)
         real = ~np.isnan(ulo)
         i, j, R, ulo, uhi = i[real], j[real], R[real], ulo[real], uhi[real]
-        vlo, vhi = G.near_span(seg.p0[j], seg.unit[j], seg.length[j], seg.p0[i], seg.p1[i], R)
+        vlo, vhi = G.near_span(seg.p0[j], seg.unit[j], seg.length[j], seg.p0[i], seg.unit[i],
+                               seg.length[i], R)
         real = ~np.isnan(vlo)
         i, j, R = i[real], j[real], R[real] + TOL
         box = np.stack([ulo[real] + seg.s0[i], uhi[real] + seg.s0[i],
@@ -297,6 +299,8 @@ class _Kernel:
         covered = np.zeros(len(i), dtype=bool)
         covered[p] = True
         todo = np.flatnonzero(~covered)
+        if not len(todo):
+            return
         # the rest: pieces in trailed or shared regions, each checked against the tables
         p, rid = self._match(pair[todo], box[todo], self._region_rows(exclusive=False))
         p = todo[p]
@@ -306,13 +310,12 @@ class _Kernel:
         tables = []
         for t in self.c.trails if "trails" not in self.skip else ():
             tables.append((t.leader, t.robot, t.leader_s, t.bound, None, t.region))
-        met = set(rid.tolist())
-        for g in self.c.regions:
-            if "follow" not in self.skip and g.id in met and self.shared(g):
+        met = [self.regions[x] for x in sorted(set(rid.tolist()))]
+        for g in met:
+            if "follow" not in self.skip and self.shared(g):
                 tables += [(*x, g.id) for x in self._follow_tables(g)]
-        skipped = [g.id for g in self.c.regions if (g.id in self.trailed and "trails" in
-                                                    self.skip) or (self.shared(g) and
-                                                                   "follow" in self.skip)]
+        skipped = [g.id for g in met if (g.id in self.trailed and "trails" in self.skip)
+                   or (self.shared(g) and "follow" in self.skip)]
         cleared = set(p[np.isin(rid, skipped)].tolist())
         cleared |= self._clear_of(p, rid, tables, i, j, box, R)
         left = sorted(set(todo.tolist()) - cleared)
