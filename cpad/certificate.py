@@ -9,13 +9,17 @@ the geometry; it imports nothing of the builder (:mod:`cpad.builder`, ``_conflic
 ``_trails``, ``_orders``, ``_document``), and its geometry (:mod:`cpad._certify_geometry`) is its
 own. A reviewer who trusts the arbiter to keep the claims (a section is granted only when no
 other robot is inside its exclusive regions; a robot never passes an ungranted hold point, a
-trail's bound or a follower's gap) needs to read this module and that one, nothing else.
+trail's bound or a follower's gap) needs to read this module, its geometry and its liveness
+rule (:mod:`cpad._certify_liveness`), nothing else. (The function is ``cpad.certify`` and
+``cpad.verify.certify``; the module is not called ``certify.py`` because a submodule of that
+name would replace the function ``cpad.certify`` on the package once imported.)
 
 The rules, each with its name (the ``skip`` switch names them; only the tests use it):
 
 ``conflicts`` — the conflict set. For every two robots (and a robot and a moving obstacle's
-    band), every pair of path segments closer than ``r_i + r_j + margin`` (a grid broad phase,
-    then the exact segment distance) is a *piece*: the exact arc-length intervals on both paths
+    band), every pair of path segments closer than ``r_i + r_j + margin`` (a grid broad phase
+    over boxes padded by the clearance, then the exact stretch of each segment near the other)
+    is a *piece*: the exact arc-length intervals on both paths
     where the footprints come too close. Each piece must lie inside one claimed region of the
     pair (both intervals). A piece outside every region is uncovered (kind ``"uncovered"``).
     Starts and goals are no exception: a robot parked at s = 0 or s = L is on its path.
@@ -41,20 +45,26 @@ The rules, each with its name (the ``skip`` switch names them; only the tests us
     leading where the claims let it: the rule is turned into a trail table sampled every 1 cm
     of the leader's progress, with 1 cm slack on the bound, and checked as trails are.
     ``"follow"``.
-``map`` — with a ``map``, every path's footprint clears its obstacles. ``"map"``.
+``map`` — with a ``map``, every path's footprint clears its obstacles (exact on cell grids and
+    polygon free space, conservative sampling on any other ``is_free`` map). ``"map"``.
 ``liveness`` — the claims' waits recomputed as gates "robot r goes no further than p until
     robot o has passed q" (hard and forced precedences at the hold point of the section that
     waits; every row of every trail; a start owned until its owner leaves it), and their least
     fixed point from the starts: every robot must reach its goal (kind ``"stuck"``; this is the
     event graph's cycle check with exact positions). A goal parked inside an exclusive region
     needs the other robot ordered before it there (``"goal"``); a plan-ordered step, whose robot
-    waits owning regions, needs every region it owns while waiting ordered (``"step"``).
+    waits owning regions, needs every region it owns while waiting ordered (``"step"``). Not
+    modelled (the arbiter's own design keeps them live): soft-priority grants, where a waiting
+    robot owns nothing.
 
 A coordination that fails is, for :func:`cpad.build` and :func:`cpad.plan_fleet`, reported
 infeasible with one blocking :class:`~cpad.types.Problem` (kind ``uncertified``) per uncovered
 conflict, naming the robots and the place: the user sees it where every other reason a plan
-cannot run is (``coordination.problems``), and replanning can act on it. A document or a
-fleet layout that claims to be feasible and fails is refused with an error naming the conflict.
+cannot run is (``coordination.problems``), and replanning can act on it; so are run-time
+changes (``replace_path``, ``add_obstacles``: the whole coordination is certified again). A
+document or a fleet layout that claims to be feasible and fails is refused with an error naming
+the field and the conflict (a caller handed a bad document wants to know, not a plan that
+silently stopped being feasible).
 """
 
 from __future__ import annotations
