@@ -126,7 +126,7 @@ class Certificate:
     """What :func:`certify` found: ``ok`` when nothing is left uncovered."""
 
     conflicts: list[Conflict] = field(default_factory=list)
-    pieces: int = 0
+    pieces: int = 0      # segment pairs found near each other (covered whole or piece by piece)
     cpu_s: float = 0.0
 
     @property
@@ -289,6 +289,15 @@ class _Kernel:
         i, j = i[keep], j[keep]
         flip = seg.owner[i] > seg.owner[j]           # region.a is the lower index
         i, j = np.where(flip, j, i), np.where(flip, i, j)
+        # a segment pair whose whole stretches lie in one exclusive region is covered whatever
+        # its piece (the piece lies in them): no need to compute it
+        exclusive = self._region_rows(exclusive=True)
+        whole = np.stack([seg.s0[i], seg.s0[i] + seg.length[i], seg.s0[j],
+                          seg.s0[j] + seg.length[j]], axis=1)
+        p, _ = self._match(seg.owner[i] * len(self.owners) + seg.owner[j], whole, exclusive)
+        rest = np.ones(len(i), dtype=bool)
+        rest[p] = False
+        i, j = i[rest], j[rest]
         # the exact stretch of each segment closer than R to the other (empty: no piece; the
         # segments are closer than R exactly when it is not)
         R = seg.radius[i] + seg.radius[j] + self.c.margin - TOL
@@ -302,10 +311,10 @@ class _Kernel:
         i, j, R = i[real], j[real], R[real] + TOL
         box = np.stack([ulo[real] + seg.s0[i], uhi[real] + seg.s0[i],
                         vlo[real] + seg.s0[j], vhi[real] + seg.s0[j]], axis=1)
-        self.n_pieces = len(i)
+        self.n_pieces = len(i) + len(p)
         self.seg = seg
         pair = seg.owner[i] * len(self.owners) + seg.owner[j]
-        p, _ = self._match(pair, box, self._region_rows(exclusive=True))
+        p, _ = self._match(pair, box, exclusive)
         covered = np.zeros(len(i), dtype=bool)
         covered[p] = True
         todo = np.flatnonzero(~covered)
