@@ -171,7 +171,7 @@ def _disc(w, e, ee, R):
     b = _dot(w, e)
     c = _dot(w, w) - R * R
     disc = b * b - ee * c
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         root = np.sqrt(np.where(disc > 0, disc, np.nan))
         lo, hi = (-b - root) / ee, (-b + root) / ee
     still = ee == 0  # a point: all t or none
@@ -183,7 +183,7 @@ def _disc(w, e, ee, R):
 
 def _between(c0, c1, lo, hi):
     """t with lo < c0 + c1 t < hi: (lo, hi), NaN where empty."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # c1 ~ 0: t = ±inf
         ta, tb = (lo - c0) / c1, (hi - c0) / c1
     tl, th = np.minimum(ta, tb), np.maximum(ta, tb)
     flat = c1 == 0
