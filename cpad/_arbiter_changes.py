@@ -42,6 +42,7 @@ class ArbiterChanges:
         s = check_range(s, f"restore: {robot!r} s", -self.progress_slack,
                         r.length + self.progress_slack)
         held = [self._section(r, sid) for sid in sections]
+        self._all_dirty = True
         r.s = min(max(s, 0.0), r.length)
         secs = self._sections[robot]
         while r.next_sec < len(secs) and r.s >= secs[r.next_sec].span.hi - _EPS \

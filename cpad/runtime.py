@@ -53,6 +53,7 @@ following, trails, obstacles, failures) are one decision per robot and read best
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 from dataclasses import dataclass, field
@@ -63,6 +64,7 @@ from .arbiter_values import (Decision, ObstacleState, Policy, RobotMode, RobotRe
 from .coordination import Coordination, UnknownRobot
 from ._trails import trail_limit
 from ._arbiter_changes import ArbiterChanges, ReplanRefused
+from ._arbiter_steps import ArbiterSteps
 from .errors import InputError
 from .limits import check_finite, check_range
 from .types import RegionKind, RobotId
@@ -90,7 +92,7 @@ class _Robot:
     failed: bool = False
 
 
-class Arbiter(ArbiterChanges):
+class Arbiter(ArbiterSteps, ArbiterChanges):
     """Grants critical sections; one object, fed robots' progress, answering with limits.
 
     Parameters
@@ -102,11 +104,15 @@ class Arbiter(ArbiterChanges):
     safe_time : [s] a higher-priority robot within its stopping distance plus this many seconds of
         a region is "approaching" it
     report_timeout : [s] a robot silent for longer is marked failed
+    incremental : decide again only the robots whose decision may have changed (see
+        :meth:`step`); False decides every robot at every update (the specification the
+        incremental decisions are tested against)
     """
 
     def __init__(self, coord: Coordination, *, policy: Policy | str = Policy.CPAD,
                  grant_horizon: float = 1.0, safe_time: float = 2.0,
-                 report_timeout: float = math.inf, obstacle_clearance: float = 1.0):
+                 report_timeout: float = math.inf, obstacle_clearance: float = 1.0,
+                 incremental: bool = True):
         for name, v in (("grant_horizon", grant_horizon), ("safe_time", safe_time),
                         ("obstacle_clearance", obstacle_clearance)):
             check_range(v, f"Arbiter: {name}", 0.0)
@@ -124,6 +130,7 @@ class Arbiter(ArbiterChanges):
         self.safe_time = safe_time
         self.report_timeout = report_timeout
         self.obstacle_clearance = obstacle_clearance
+        self.incremental = bool(incremental)
         self.events: list[RuntimeEvent] = []
         self.obstacles: dict[RobotId, ObstacleState] = {}
         self.t = 0.0
@@ -131,6 +138,13 @@ class Arbiter(ArbiterChanges):
         for k, r in enumerate(coord.paths):
             self._robots[r] = _Robot(r, k, coord.paths[r].length)
         self.owner: dict[int, set] = {}
+        # Incremental decisions (see step): the latest decision of each robot, the robots
+        # whose decision may have changed since, and who reads whose state.
+        self.decisions: dict[RobotId, Decision] = {}
+        self._dirty: set = set()
+        self._all_dirty = True
+        self._blocked: set = set()      # robots whose latest decision waits before a section
+        self._silent: list = []         # heap of (report time, robot) for report_timeout
         self._reindex()
         for rid, who in coord.initial_owner.items():
             self._take(who, rid)
@@ -144,6 +158,8 @@ class Arbiter(ArbiterChanges):
             secs = self._sections[r.id]
             if secs and secs[0].span.lo <= _EPS and secs[0].hold_s <= _EPS:
                 r.granted.add(secs[0].id)
+            self._silent.append((r.t, r.index, r.id))    # never reported: due from the start
+        heapq.heapify(self._silent)
 
     # -- structure -------------------------------------------------------------------------
     def _reindex(self) -> None:
@@ -172,17 +188,20 @@ class Arbiter(ArbiterChanges):
         self._trails: dict[RobotId, list] = {}
         for tr in c.trails:
             self._trails.setdefault(tr.robot, []).append(tr)
+        self._index_readers()
 
     # -- ownership -------------------------------------------------------------------------
     def _take(self, robot: RobotId, rid: int) -> None:
         self.owner.setdefault(rid, set()).add(robot)
         self._robots[robot].owned.add(rid)
+        self._touch(robot)
 
     def _release(self, robot: RobotId, rid: int, t: float | None = None) -> None:
         self._drop(robot, rid)
         self.events.append(RuntimeEvent(self.t if t is None else t, robot, "release", region=rid))
 
     def _drop(self, robot: RobotId, rid: int) -> None:
+        self._touch(robot)    # before: who shares the region with it is still to be seen
         if self._leader:
             for key in [k for k, v in self._leader.items()
                         if k[0] == rid and robot in (k[1], v)]:
@@ -213,6 +232,11 @@ class Arbiter(ArbiterChanges):
         return RobotState(r.id, r.s, r.speed, r.mode, r.t, r.next_sec, frozenset(r.granted),
                           frozenset(r.owned), r.waiting_since, r.failed, leaders)
 
+    def granted(self, robot: RobotId) -> frozenset:
+        """The sections granted to ``robot`` that it has not left (cheaper than
+        :meth:`state` when that is all one needs)."""
+        return frozenset(self._robot(robot, "granted").granted)
+
     def set_state(self, states: Iterable[RobotState],
                   priority: Mapping[int, RobotId] | None = None) -> None:
         """Install robots' states wholesale (ownership of regions follows ``owned``) and,
@@ -229,6 +253,7 @@ class Arbiter(ArbiterChanges):
             if k not in self._regions or w not in (self._regions[k].a, self._regions[k].b):
                 raise InputError(f"set_state: priority[{k!r}] = {w!r} is not a robot of a region")
         self.events.clear()
+        self._all_dirty = True
         if priority:
             self.priority.update(priority)
         for st in states:
@@ -238,6 +263,7 @@ class Arbiter(ArbiterChanges):
             r.s, r.speed, r.mode, r.t = float(st.s), float(st.speed), RobotMode(st.mode), st.t
             r.next_sec, r.granted = st.next_section, set(st.granted)
             r.waiting_since, r.failed = st.waiting_since, st.failed
+            heapq.heappush(self._silent, (r.t, r.index, r.id))
             for rid in st.owned:
                 self._take(r.id, rid)
         for st in states:  # who follows whom where both hold the region
@@ -322,26 +348,8 @@ class Arbiter(ArbiterChanges):
         A time that is not finite or goes backwards, a report from an unknown robot, a
         progress off the robot's path, or an obstacle state that is not finite raises
         :class:`~cpad.InputError`, and the arbiter is left as it was."""
-        t = check_finite(t, "update: t")
-        if t < self.t:
-            raise InputError(f"update: t={t!r} is before the last update's t={self.t!r} "
-                             "(time going backwards)")
-        checked = [self._check_report(rep) for rep in reports]
-        if obstacles is not None:
-            obstacles = self._check_obstacles(obstacles)
-        self.t = t
-        for rep, row in checked:
-            self._apply_report(rep, *row)
-        if obstacles is not None:
-            self.obstacles = obstacles
-        if self.report_timeout < math.inf:
-            for r in self._robots.values():
-                if (not r.failed and r.mode is not RobotMode.ARRIVED
-                        and t - r.t > self.report_timeout):
-                    self._fail(r, f"no report for {t - r.t:.2f} s")
-        order = sorted(self._robots.values(),
-                       key=lambda r: (r.waiting_since is None, r.waiting_since or 0.0, r.index))
-        return {r.id: self._decide(r) for r in order}
+        self.step(t, reports, obstacles)
+        return dict(self.decisions)
 
     #: [m] how far past either end of its path a reported progress may lie (rounding)
     progress_slack = 1e-3
@@ -402,6 +410,9 @@ class Arbiter(ArbiterChanges):
     def _apply_report(self, rep: RobotReport, r: _Robot, s: float, v: float, mode: RobotMode,
                       t: float | None) -> None:
         r.t = self.t if t is None else t
+        if self.report_timeout < math.inf:
+            heapq.heappush(self._silent, (r.t, r.index, r.id))
+        s_was, mode_was = r.s, r.mode
         if r.failed and mode is not RobotMode.FAILED:
             r.failed = False
             self.events.append(RuntimeEvent(self.t, r.id, "recovered"))
@@ -410,6 +421,10 @@ class Arbiter(ArbiterChanges):
         r.mode = mode
         if mode is RobotMode.FAILED and not r.failed:
             self._fail(r, "reported a fault")
+        if r.s != s_was or r.mode is not mode_was:
+            self._touch(r.id)
+        else:
+            self._dirty.add(r.id)
         # Release what it has left. A region that reaches its goal is kept: it parks there.
         for rid in list(r.owned):
             hi = self._iv[(rid, r.id)][1]
@@ -422,6 +437,7 @@ class Arbiter(ArbiterChanges):
             r.next_sec += 1
 
     def _fail(self, r: _Robot, why: str) -> None:
+        self._touch(r.id)
         r.failed = True
         r.mode = RobotMode.FAILED
         r.waiting_since = None

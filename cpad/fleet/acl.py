@@ -17,7 +17,8 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
 
     * user ``<robot>`` may ask the arbiter only on ``arbiter/req/<robot>``, serve only its own
       ``vehicle/<robot>/**`` and publish only its own state, observations and virtual paths;
-    * user ``arbiter_user`` serves ``arbiter/**``;
+    * user ``<robot>`` may also listen to the decisions pushed to it, ``arbiter/push/<robot>``;
+    * user ``arbiter_user`` serves ``arbiter/**`` and pushes decisions on ``arbiter/push/*``;
     * user ``clock_user`` may tick vehicles and ask ``arbiter/ctl``;
     * ``observers`` may only subscribe to state, observations and virtual paths.
 
@@ -50,9 +51,13 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
             (["declare_queryable", *q], [f"{root}/vehicle/{r}/**"]),
             (["put"], [f"{root}/state/{r}", f"{root}/observations/{r}",
                        f"{root}/virtual_paths/{r}"], ["ingress"]),
+            # the decisions pushed to it (cpad.fleet.push)
+            (["declare_subscriber", "put"], [f"{root}/arbiter/push/{r}"], ["egress"]),
+            (["declare_subscriber"], [f"{root}/arbiter/push/{r}"], ["ingress"]),
             listen, listen_in,
         ])
-    add(arbiter_user, [(["declare_queryable", *q], [f"{root}/arbiter/**"]), listen, listen_in])
+    add(arbiter_user, [(["declare_queryable", *q], [f"{root}/arbiter/**"]),
+                       (["put"], [f"{root}/arbiter/push/*"], ["ingress"]), listen, listen_in])
     add(clock_user, [(q, [f"{root}/vehicle/*/tick", f"{root}/arbiter/ctl"]), listen, listen_in])
     for o in observers:
         add(o, [listen, listen_in])

@@ -5,6 +5,7 @@ key                                    what                                     
 =====================================  ==============================================  =========
 ``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
+``arbiter/push/<robot>``               a decision another robot's report made possible  publish
 ``vehicle/<robot>/tick``               lockstep clock -> vehicle node                   request
 ``state/<robot>``                      progress and mode, for anybody listening         publish
 ``observations/<source>``              :class:`~cpad.types.Observation` batches         publish
@@ -43,6 +44,9 @@ class FleetKeys:
     @property
     def arbiter_all(self) -> str:
         return f"{self.root}/arbiter/req/*"
+
+    def push(self, robot: RobotId) -> str:
+        return f"{self.root}/arbiter/push/{robot}"
 
     @property
     def control(self) -> str:

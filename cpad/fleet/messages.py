@@ -27,7 +27,8 @@ from ..runtime import ObstacleState
 from ..types import Observation
 from ..vehicle import Pose, VehicleState, VehicleStatus
 
-__all__ = ["SCHEMA_VERSION", "MessageError", "encode", "decode", "encode_obstacles",
+__all__ = ["SCHEMA_VERSION", "MessageError", "encode", "decode", "decode_msg", "encode_msg",
+           "encode_obstacles",
            "decode_obstacles", "decode_observations", "status_to_dict", "status_from_dict", "REPLY", "MESSAGE_TYPES",
            "path_id"]
 
@@ -116,7 +117,7 @@ class Offer(msgspec.Struct):
 
 class Decision(_Msg, tag="decision"):
     robot: str
-    seq: int
+    seq: int               # the controller's request it answers (a push: the latest seen)
     epoch: str
     step: Union[int, None]
     limit: Num
@@ -128,6 +129,9 @@ class Decision(_Msg, tag="decision"):
     recovering: bool
     layout: str
     path: str = ""         # path_id of the robot's path the limit is measured on
+    n: int = 0             # the arbiter's count of decisions sent to this robot (an older one
+    #                        arriving late is not taken)
+    pushed: bool = False   # published at once (another robot's report made it possible)
 
 
 class Layout(_Msg, tag="layout"):
@@ -321,10 +325,25 @@ def decode(payload: bytes, *expected: str) -> dict[str, Any]:
     ...
     cpad.fleet.messages.MessageError: decide.step: Expected `int`, got `str`
     """
+    return msgspec.to_builtins(decode_msg(payload, *expected))
+
+
+def decode_msg(payload: bytes, *expected: str) -> Any:
+    """:func:`decode`, returning the message as its schema's Struct (``Report``,
+    ``Decision``, ...): what a receiver on the hot path reads, without a dict in between."""
     try:
         raw = bytes(payload)
     except TypeError:
         raise MessageError(f"message must be bytes, got {type(payload).__name__}") from None
+    if len(raw) <= MAX_MESSAGE_BYTES:
+        # the common case: one parse; the slow path below names what is wrong
+        try:
+            msg = _decoder.decode(raw)
+        except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
+            pass
+        else:
+            if msg.v == SCHEMA_VERSION and (not expected or msg.__struct_config__.tag in expected):
+                return msg
     if len(raw) > MAX_DOCUMENT_BYTES:
         raise MessageError(f"message of {len(raw)} bytes is over the limit of "
                            f"{MAX_DOCUMENT_BYTES} (cpad.limits.MAX_DOCUMENT_BYTES)")
@@ -346,14 +365,22 @@ def decode(payload: bytes, *expected: str) -> dict[str, Any]:
         raise MessageError(f"{kind} message of {len(raw)} bytes is over the limit of "
                            f"{_limit(kind)} (cpad.limits.MAX_MESSAGE_BYTES)")
     try:
-        msg = _decoder.decode(raw)
+        return _decoder.decode(raw)
     except msgspec.ValidationError as e:
         raise _error(kind, e) from None
     except msgspec.DecodeError as e:
         raise MessageError(f"not a JSON message: {e}") from None
     except RecursionError:
         raise MessageError(f"{kind}: nested too deep to read") from None
-    return msgspec.to_builtins(msg)
+
+
+_encoder = msgspec.json.Encoder()
+
+
+def encode_msg(msg: Any) -> bytes:
+    """A message Struct built by its sender (its fields typed by construction) as JSON;
+    :func:`encode` checks a dict of fields against the schema instead."""
+    return _encoder.encode(msg)
 
 
 _States = list[tuple[OptNum, Num]]

@@ -51,13 +51,17 @@ from ..runtime import Arbiter, Decision, ObstacleState, RobotMode, RobotReport
 from ..transport import Subscription, Transport
 from ..types import ObstaclePath, RobotId
 from .keys import FleetKeys, robot_ids
-from .messages import MessageError, decode, decode_obstacles, encode, path_id
+from .push import Pusher
+from . import messages as m
+from .messages import (MessageError, decode, decode_msg, decode_obstacles, encode, encode_msg,
+                       path_id)
 
 __all__ = ["ArbiterService", "Grant"]
 
 log = logging.getLogger(__name__)
 
 _EPS = 1e-9
+_EVENTS_KEPT = 200_000     # arbiter events kept by a free-running service (nobody reads them)
 
 
 @dataclass
@@ -77,14 +81,16 @@ class Grant:
     decided_ns: int = 0
     offered_ns: int = 0
     offered_seq: tuple = (-1, -1)
+    pushed: bool = False            # first offered in a pushed decision
 
 
 @dataclass
 class _Peer:
     last_seq: tuple = (-1, -1)       # (session, seq)
     cached: bytes | None = None
-    report: dict | None = None     # latest report not yet fed to the arbiter
+    report: Any = None             # latest report (messages.Report) not yet fed to the arbiter
     reported: bool = False         # since this service started
+    sent: int = 0                  # decisions sent to it (replies and pushes): Decision.n
 
 
 class ArbiterService:
@@ -111,6 +117,8 @@ class ArbiterService:
         before failing the silent ones (default ``report_timeout``)
     on_change : called with the coordination after each layout change (persist it there: a
         restarted arbiter must start from the latest layout)
+    push : free-running, publish at once a decision another robot's report made possible
+        (:mod:`cpad.fleet.push`)
     policy, **arbiter_kw : passed to :class:`~cpad.runtime.Arbiter`
     """
 
@@ -118,7 +126,7 @@ class ArbiterService:
                  fleet: str = "default", lease: float = 2.0, offer_timeout: float = 2.0,
                  report_timeout: float = 1.0, policy: str = "cpad", epoch: str | None = None,
                  on_change: Callable[[Coordination], None] | None = None,
-                 recover_timeout: float | None = None, **arbiter_kw: Any):
+                 recover_timeout: float | None = None, push: bool = True, **arbiter_kw: Any):
         if not (lease > 0 and offer_timeout > 0 and report_timeout > 0):
             raise ValueError("lease, offer_timeout and report_timeout must be positive, got "
                              f"{lease!r}, {offer_timeout!r}, {report_timeout!r}")
@@ -167,6 +175,8 @@ class ArbiterService:
         self.reports = 0                                   # reports handled
         self.confirm_latency: collections.deque = collections.deque(maxlen=100_000)  # [s]
         self._obstacles_seq = -1
+        #: publishes decisions another robot's report made possible (free-running)
+        self.pusher = Pusher(self, transport) if push and transport is not None else None
         if transport is not None:
             # The handlers never wait on the network: served as they arrive where the
             # transport can (ZenohTransport.serve_inline), else on its worker.
@@ -177,47 +187,73 @@ class ArbiterService:
     # -- requests from controllers -----------------------------------------------------------
     def handle(self, key: str, payload: bytes) -> bytes | None:
         """Answer one controller request; None (no reply) for a dropped message."""
-        received = time.monotonic_ns()
+        return self.handle_batch([(key, payload, time.monotonic_ns())])[0]
+
+    def handle_batch(self, items: Sequence[tuple[str, bytes, int]]) -> list[bytes | None]:
+        """Answer the requests received together, ``(key, payload, received_ns)`` each, in
+        their order: the reports among them are fed to the arbiter and decided on in one
+        step (free-running), then each is answered with its robot's decision."""
+        out: list[bytes | None] = [None] * len(items)
+        pending: list[tuple[int, RobotId, Any]] = []
+        with self._lock:
+            for i, (key, payload, received) in enumerate(items):
+                res = self._handle_one(key, payload, received)
+                if type(res) is tuple:
+                    pending.append((i, *res))
+                else:
+                    out[i] = res
+            if pending:
+                if self._clock is not None:
+                    self._step(max(self.t, self._clock()), self._obstacle_states,
+                               {r for _, r, _ in pending})
+                for i, robot, msg in pending:
+                    out[i] = self._peers[robot].cached = self._decision_reply(
+                        robot, msg.seq, msg.session)
+        return out
+
+    def _handle_one(self, key: str, payload: bytes, received: int) -> Any:
+        """One request (under the lock): its reply, or (robot, report) for a report whose
+        reply waits for the step."""
         try:
-            msg = decode(payload, "report", "ack", "poll", "sync", "replan")
+            msg = decode_msg(payload, "report", "ack", "poll", "sync", "replan")
         except MessageError as e:
             return self._drop("malformed", f"{key}: {e}", refuse=True)
-        name = msg["robot"]
+        name = msg.robot
         robot = self._ids.get(name)
         if robot is None:
             return self._drop("unknown", f"unknown robot {name!r} on {key}", refuse=True)
         if key.rsplit("/", 1)[-1] != name:
             return self._drop("spoofed", f"{name!r} wrote on {key}", refuse=True)
-        with self._lock:
-            peer = self._peers[robot]
-            # A restarted controller starts a new session (its start time): (session, seq)
-            # orders every message of a robot.
-            seq = (msg["session"], msg["seq"])
-            if seq < peer.last_seq or (seq == peer.last_seq and peer.cached is None):
-                return self._drop("out_of_order",
-                                  f"{name}: seq {seq} after {peer.last_seq} (dropped)")
-            if seq == peer.last_seq:
-                self.dropped["duplicate"] = self.dropped.get("duplicate", 0) + 1
-                log.info("%s: duplicate seq %s dropped (answered from cache)", name, seq)
-                return peer.cached
-            kind = msg["type"]
-            try:
-                if kind == "report":
-                    out = self._on_report(robot, msg, received)
-                elif kind == "ack":
-                    out = self._on_ack(robot, msg)
-                elif kind == "replan":
-                    out = self._on_replan(robot, msg)
-                elif kind == "sync":
-                    out = encode("layout", robot=name, seq=msg["seq"], epoch=self.epoch,
-                                 layout=self.layout, coord=self.coord.to_dict())
-                else:
-                    out = self._decision_reply(robot, msg["seq"], msg["session"])
-            except (ValueError, KeyError, RuntimeError) as e:
-                return self._drop("malformed" if not isinstance(e, RuntimeError) else "refused",
-                                  f"{name}: {e}", refuse=True)
-            peer.last_seq, peer.cached = seq, out
-            return out
+        peer = self._peers[robot]
+        # A restarted controller starts a new session (its start time): (session, seq)
+        # orders every message of a robot.
+        seq = (msg.session, msg.seq)
+        if seq < peer.last_seq or (seq == peer.last_seq and peer.cached is None):
+            return self._drop("out_of_order", f"{name}: seq {seq} after {peer.last_seq} (dropped)")
+        if seq == peer.last_seq:
+            self.dropped["duplicate"] = self.dropped.get("duplicate", 0) + 1
+            log.info("%s: duplicate seq %s dropped (answered from cache)", name, seq)
+            return peer.cached
+        try:
+            if type(msg) is m.Report:
+                if self._on_report(robot, msg, received):
+                    peer.last_seq, peer.cached = seq, None
+                    return (robot, msg)
+                out = self._decision_reply(robot, msg.seq, msg.session)
+            elif type(msg) is m.Ack:
+                out = self._on_ack(robot, msg)
+            elif type(msg) is m.Replan:
+                out = self._on_replan(robot, msg)
+            elif type(msg) is m.Sync:
+                out = encode("layout", robot=name, seq=msg.seq, epoch=self.epoch,
+                             layout=self.layout, coord=self.coord.to_dict())
+            else:
+                out = self._decision_reply(robot, msg.seq, msg.session)
+        except (ValueError, KeyError, RuntimeError) as e:
+            return self._drop("malformed" if not isinstance(e, RuntimeError) else "refused",
+                              f"{name}: {e}", refuse=True)
+        peer.last_seq, peer.cached = seq, out
+        return out
 
     def _drop(self, why: str, detail: str, *, refuse: bool = False) -> bytes | None:
         with self._lock:      # handlers may run on several of the transport's threads
@@ -225,90 +261,67 @@ class ArbiterService:
         log.warning("arbiter dropped a message (%s): %s", why, detail)
         return encode("refused", why=f"{why}: {detail}") if refuse else None
 
-    def _on_report(self, robot: RobotId, msg: dict, received: int = 0) -> bytes:
-        # The schema checked the types and finiteness (messages.Report); the mode's name is
-        # checked here (a ValueError naming it).
-        mode = RobotMode(msg["mode"])
-        held = msg["held"]
-        if msg["path"] and msg["path"] != self._path[robot]:
+    def _on_report(self, robot: RobotId, msg: Any, received: int = 0) -> bool:
+        """Take a report; True if its reply waits for the step (free-running), False if it
+        is answered at once (an old path's report; lockstep: decided at the clock's step)."""
+        # The schema checked the types and finiteness (messages.Report); the mode's name and
+        # the progress (on its path) are checked here (a ValueError naming them).
+        mode = RobotMode(msg.mode)
+        if msg.path and msg.path != self._path[robot]:
             # measured on a path it has left (a late report from before a replan): never read
             self.dropped["old_path"] = self.dropped.get("old_path", 0) + 1
-            log.info("%s: report on path %s, now %s: not read", robot, msg["path"],
+            log.info("%s: report on path %s, now %s: not read", robot, msg.path,
                      self._path[robot])
-            return self._decision_reply(robot, msg["seq"], msg["session"])
-        msg = dict(msg, mode=mode.value)
-        if self._clock is not None:
-            # Free-running: the robot's clock is not ours; its report is of now.
-            msg["t"] = self._clock()
+            return False
+        slack = self.arbiter.progress_slack
+        L = self.coord.paths[robot].length
+        if not -slack <= msg.s <= L + slack:
+            raise ValueError(f"report.s = {msg.s!r} is off its path [0, {L:g}]")
+        t = self._clock() if self._clock is not None else msg.t
+        # Free-running: the robot's clock is not ours; its report is of now.
+        rep = RobotReport(robot, msg.s, msg.speed, mode, t)
         peer = self._peers[robot]
-        peer.report = msg
         peer.reported = True
         self.reports += 1
         # Renew the leases of the live grants it still holds.
         mine = self._mine[robot]
-        for h in held:
-            g = mine.get(h["sid"])
-            if g is not None and g.gid == h["gid"] and g.confirmed:
+        for h in msg.held:
+            g = mine.get(h.sid)
+            if g is not None and g.gid == h.gid and g.confirmed:
                 g.lease_until = self.t + self.lease
-        if self._clock is not None and self._may_grant(robot, msg, mode):
-            # Free-running: decide now, so a grant this report makes possible goes back in
-            # this reply (the timer would add up to a period, the robot's next report more).
-            self._trigger = (str(robot), msg["session"], msg["seq"], received)
-            try:
-                self.tick(max(self.t, self._clock()), self._obstacle_states)
-            finally:
-                self._trigger = None
-        return self._decision_reply(robot, msg["seq"], msg["session"])
-
-    def _may_grant(self, robot: RobotId, msg: dict, mode: RobotMode) -> bool:
-        """Whether deciding on this report may grant something now: its robot nears the hold
-        point of a section ahead (or has no decision yet), has reached the end of a region it
-        owns (someone may enter behind it), or changed mode; also while recovering (the last
-        missing report ends the recovery)."""
-        if self.recovering:
-            return True
-        d = self._decisions.get(robot)
-        if d is None:
-            return True
-        s = msg["s"]
-        if d.section is not None and d.reason == "approaching":
-            # the arbiter grants once the hold point is within the stopping distance plus
-            # grant_horizon of travel (a metre of slack: never later than that)
-            reach = (self.coord.stopping_distance[robot] + 1.0
-                     + max(0.0, msg["speed"]) * self.arbiter.grant_horizon)
-            if d.limit - s <= reach:
-                return True
-        # A robot waiting at its hold point is let in by the others' reports (they leave a
-        # region, change mode) or by time (the timer), not by its own standing still.
-        st = self.arbiter.state(robot)
-        if mode is not st.mode:
-            return True
-        return any(s >= self.arbiter.interval(rid, robot)[1] - _EPS for rid in st.owned)
+        if self._clock is None:
+            peer.report = (rep, msg)       # lockstep: fed at the clock's step, in robot order
+            return False
+        # Free-running: fed now and decided in this batch's step, so that a grant this report
+        # makes possible goes back in this reply (the timer would add up to a period).
+        self._trigger = (str(robot), msg.session, msg.seq, received)
+        self._feed(robot, rep, msg)
+        return True
 
     def _on_replan(self, robot: RobotId, msg: dict) -> bytes:
         """Swap ``robot``'s path (it stands outside every region): a layout change (rule 7);
         reports on the old path are not read from now on."""
-        path = Path(msg["points"], name=f"replan[{robot!r}]")
-        if path_id(path) != msg["path"]:
-            raise ValueError(f"replan.path {msg['path']!r} does not name its points")
-        if msg["path"] != self._path[robot]:
+        path = Path(msg.points, name=f"replan[{robot!r}]")
+        if path_id(path) != msg.path:
+            raise ValueError(f"replan.path {msg.path!r} does not name its points")
+        if msg.path != self._path[robot]:
             self._change(lambda: self.arbiter.replace_path(robot, path), fresh=robot)
-            self._path[robot] = msg["path"]
+            self._path[robot] = msg.path
             self._peers[robot].report = None      # measured on the old path
             self._decisions.pop(robot, None)      # the next tick decides on the new path
-            log.info("%s: replanned (path %s, layout %s)", robot, msg["path"], self.layout)
-        return self._decision_reply(robot, msg["seq"], msg["session"])
+            log.info("%s: replanned (path %s, layout %s)", robot, msg.path, self.layout)
+        return self._decision_reply(robot, msg.seq, msg.session)
 
-    def _on_ack(self, robot: RobotId, msg: dict) -> bytes:
-        g = self._mine[robot].get(msg["sid"])
-        ok = g is not None and g.gid == msg["gid"]
+    def _on_ack(self, robot: RobotId, msg: Any) -> bytes:
+        g = self._mine[robot].get(msg.sid)
+        ok = g is not None and g.gid == msg.gid
         if ok:
             if not g.confirmed:
                 # from the decision that granted it to the controller holding it [s]
                 now = self._clock() if self._clock is not None else self.t
                 self.confirm_latency.append(max(0.0, now - g.t_offer))
                 g.confirmed = True
-                g.confirm_seq = (msg["session"], msg["seq"])
+                g.confirm_seq = (msg.session, msg.seq)
                 self.grant_log.append({
                     "robot": str(robot), "gid": g.gid, "sid": g.sid,
                     "trigger": None if g.trigger is None else list(g.trigger),
@@ -316,35 +329,53 @@ class ArbiterService:
                     "offered_seq": list(g.offered_seq), "confirmed_ns": time.monotonic_ns()})
             g.lease_until = self.t + self.lease
         else:
-            log.info("%s: ack of %s for section %d refused (not live)", robot, msg["gid"],
-                     msg["sid"])
-        return encode("confirm", robot=str(robot), seq=msg["seq"], epoch=self.epoch,
-                      sid=msg["sid"], gid=msg["gid"], ok=ok, lease=self.lease if ok else 0.0)
+            log.info("%s: ack of %s for section %d refused (not live)", robot, msg.gid, msg.sid)
+        return encode_msg(m.Confirm(v=m.SCHEMA_VERSION, robot=str(robot), seq=msg.seq,
+                                    epoch=self.epoch, sid=msg.sid, gid=msg.gid, ok=ok,
+                                    lease=self.lease if ok else 0.0))
 
-    def _decision_reply(self, robot: RobotId, seq: int, session: int = -1) -> bytes:
+    def _decision_reply(self, robot: RobotId, seq: int, session: int = -1, *,
+                        pushed: bool = False) -> bytes:
         d = self._decisions.get(robot)
-        L = self.coord.paths[robot].length
         if d is None or self.recovering:
             # Nothing decided yet: stand where your confirmed grants let you.
-            d = Decision(robot, L, None, "recovering" if self.recovering else "no decision")
+            d = Decision(robot, self.coord.paths[robot].length, None,
+                         "recovering" if self.recovering else "no decision")
         offers, leases, fresh = [], {}, []
         for sid, g in self._mine[robot].items():
             # Confirmed grants are offered again so that a controller whose confirmation was
             # lost can pick them up (its ack renews them).
-            offers.append({"sid": sid, "gid": g.gid})
+            offers.append(m.Offer(sid, g.gid))
             if g.confirmed:
                 leases[g.gid] = max(0.0, g.lease_until - self.t)
             elif not g.offered_ns:
                 fresh.append(g)
-        out = encode("decision", robot=str(robot), seq=seq, epoch=self.epoch,
-                      step=self._decided_step, limit=float(d.limit), section=d.section,
-                      reason=d.reason, replan=bool(d.replan), offers=offers, leases=leases,
-                      recovering=self.recovering, layout=self.layout, path=self._path[robot])
+        peer = self._peers[robot]
+        peer.sent += 1
+        out = encode_msg(m.Decision(
+            v=m.SCHEMA_VERSION, robot=str(robot), seq=seq, epoch=self.epoch,
+            step=self._decided_step, limit=float(d.limit), section=d.section, reason=d.reason,
+            replan=bool(d.replan), offers=offers, leases=leases, recovering=self.recovering,
+            layout=self.layout, path=self._path[robot], n=peer.sent, pushed=pushed))
         if fresh:
             now = time.monotonic_ns()
             for g in fresh:
                 g.offered_ns, g.offered_seq = now, (session, seq)
+                g.pushed = pushed
         return out
+
+    @property
+    def free_running(self) -> bool:
+        """Whether it decides on its own clock (:meth:`run_every`)."""
+        return self._clock is not None
+
+    def push_payload(self, robot: RobotId) -> bytes | None:
+        """``robot``'s decision now, as pushed to it (:mod:`cpad.fleet.push`): its latest
+        request's sequence number; None if it never sent one."""
+        seq = self._peers[robot].last_seq
+        if seq[1] < 0:
+            return None
+        return self._decision_reply(robot, seq[1], seq[0], pushed=True)
 
     # -- layout changes ----------------------------------------------------------------------
     @property
@@ -458,51 +489,72 @@ class ArbiterService:
         obstacles' states per virtual path (None: keep the last ones); return the arbiter
         events since the last tick, as dicts."""
         with self._lock:
-            self.t = t
-            arb = self.arbiter
-            if self._recover_t0 is None:
-                self._recover_t0 = t
-            fed = []
+            fed = set()
             for r in self.coord.paths:
                 peer = self._peers[r]
-                rep, peer.report = peer.report, None
-                if rep is None:
-                    continue
-                fed.append(r)
-                report = RobotReport(r, rep["s"], rep["speed"], rep["mode"], rep["t"])
-                if self.recovering:
-                    self._restore(r, report, rep["held"])
-                else:
-                    arb.report(report)
-                    self._return_dropped(r, rep)
-                    if r in self._pinned and rep.get("layout") == self.layout:
-                        self._pinned[r] = arb.let_go(r, self._pinned[r])
-                        if not self._pinned[r]:
-                            del self._pinned[r]
-            if self.recovering:
-                missing = [r for r, p in self._peers.items() if not p.reported]
-                if not missing or t - self._recover_t0 > self.recover_timeout:
-                    self._finish_recovery(missing)
-            if not self.recovering:
-                self._decisions = arb.update(t, obstacles=obstacles)
-                new = arb.events[self._events_out:]
-                # a robot's granted sections change when it is granted (an event) or passes
-                # one (its report); a layout change or a restore asks for a full look
-                self._sync_grants(t, None if self._full_sync else
-                                  {*fed, *(e.robot for e in new if e.kind == "grant")})
-            events = [e.to_dict() for e in arb.events[self._events_out:]]
-            self._events_out = len(arb.events)
+                if peer.report is not None:
+                    (rep, msg), peer.report = peer.report, None
+                    self._feed(r, rep, msg)
+                    fed.add(r)
+            self._step(t, obstacles, fed)
+            events = [e.to_dict() for e in self.arbiter.events[self._events_out:]]
+            self._events_out = len(self.arbiter.events)
             return events
 
-    def _return_dropped(self, r: RobotId, rep: dict) -> None:
+    def _feed(self, r: RobotId, report: RobotReport, msg: Any) -> None:
+        """One robot's report into the arbiter (under the lock)."""
+        arb = self.arbiter
+        if self.recovering:
+            self._restore(r, report, msg.held)
+            return
+        arb.report(report)
+        self._return_dropped(r, msg)
+        if r in self._pinned and msg.layout == self.layout:
+            self._pinned[r] = arb.let_go(r, self._pinned[r])
+            if not self._pinned[r]:
+                del self._pinned[r]
+
+    def _step(self, t: float, obstacles: Mapping[str, Sequence[ObstacleState]] | None,
+              fed: set) -> None:
+        """Decide at ``t`` [s] the robots whose decision may have changed (the reports ``fed``
+        in since the last step among them), give grants their ids, and push the decisions
+        that another robot's report made possible (:mod:`cpad.fleet.push`)."""
+        self.t = t
+        arb = self.arbiter
+        if self._recover_t0 is None:
+            self._recover_t0 = t
+        if self.recovering:
+            missing = [r for r, p in self._peers.items() if not p.reported]
+            if not missing or t - self._recover_t0 > self.recover_timeout:
+                self._finish_recovery(missing)
+        if self.recovering:
+            self._trigger = None
+            return
+        n_events = len(arb.events)
+        decided = arb.step(t, obstacles=obstacles)
+        self._decisions = arb.decisions
+        # a robot's granted sections change when it is granted (an event) or passes one (its
+        # report); a layout change or a restore asks for a full look
+        granted = {e.robot for e in arb.events[n_events:] if e.kind == "grant"}
+        self._sync_grants(t, None if self._full_sync else fed | granted)
+        self._trigger = None
+        if self.pusher is not None:
+            self.pusher.decided(decided, fed, granted)
+        if self._clock is not None and len(arb.events) > _EVENTS_KEPT:
+            # free-running: nobody asks for the events; keep the latest
+            cut = len(arb.events) - _EVENTS_KEPT // 2
+            del arb.events[:cut]
+            self._events_out = max(0, self._events_out - cut)
+
+    def _return_dropped(self, r: RobotId, rep: Any) -> None:
         """Return grants the controller no longer holds (its lease ran out before the hold
         point) and offers nobody acknowledged in time."""
-        held = {h["gid"] for h in rep["held"]}
+        held = {h.gid for h in rep.held}
         arb = self.arbiter
         for sid, g in list(self._mine[r].items()):
             if g.gid in held:
                 continue
-            dropped = g.confirmed and (rep["session"], rep["seq"]) > g.confirm_seq
+            dropped = g.confirmed and (rep.session, rep.seq) > g.confirm_seq
             stale = not g.confirmed and self.t - g.t_offer > self.offer_timeout
             if not (dropped or stale):
                 continue
@@ -533,7 +585,7 @@ class ArbiterService:
             self._full_sync = False
         now = time.monotonic_ns()
         for r in robots:
-            live = self.arbiter.state(r).granted
+            live = self.arbiter.granted(r)
             mine = self._mine[r]
             for sid in live:
                 if sid not in mine:
@@ -550,7 +602,7 @@ class ArbiterService:
         mine = {sec.id for sec in self.coord.sections_of(r)}
         sids = []
         for h in held:
-            sid = h["sid"]
+            sid = h.sid
             if sid not in mine:
                 known = any(sid == sec.id for secs in self.coord.sections.values()
                             for sec in secs)
@@ -562,7 +614,7 @@ class ArbiterService:
                 if others and not self.coord.convoy(r, next(iter(others))):
                     log.error("region %d claimed by %s and %s after restart", rid, r, others)
             sids.append(sid)
-            self._add_grant(Grant(r, sid, h["gid"], self.t, confirmed=True,
+            self._add_grant(Grant(r, sid, h.gid, self.t, confirmed=True,
                                   lease_until=self.t + self.lease))
         arb.restore(r, report.s, sids)
 
