@@ -6,6 +6,8 @@ handler may itself block on a request (a vehicle answering its clock by asking t
 without stalling Zenoh's network threads. A responder that never waits on the network (the
 arbiter's) can be served on Zenoh's own thread instead (:meth:`ZenohTransport.serve_inline`):
 one thread hand-over less per request, which is most of a request's time on a loaded machine.
+A responder of many requests at once (:meth:`ZenohTransport.serve_batch`) is handed every query
+waiting each time its thread wakes: under load one wake-up serves many.
 
 :func:`arrival_ns` tells a handler when the message it is handling reached this process (the
 Zenoh callback), so a server can count the time its messages waited for their worker.
@@ -159,6 +161,81 @@ class _Worker:
             self._thread.join(timeout=2.0)
 
 
+class _Batcher:
+    """Answers the queries a Zenoh callback hands over in batches on one thread: each time
+    it wakes it takes every query waiting, calls ``fn([(key, payload, arrival_ns), ...])``
+    once and sends the replies it returns (None: no reply). Under load the batches grow, so
+    one wake-up and one call of ``fn`` serve many queries."""
+
+    _STOP = object()
+
+    def __init__(self, fn, reply_key: str | None, name: str):
+        self._fn = fn
+        self._reply_key = reply_key
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._closed = threading.Event()
+        self.entity: Any = None
+        self.batches = 0
+        self.served = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def put(self, query: Any) -> None:
+        if not self._closed.is_set():
+            self._queue.put((time.monotonic_ns(), query))
+
+    def _run(self) -> None:
+        q = self._queue
+        while True:
+            batch = [q.get()]
+            while True:
+                try:
+                    batch.append(q.get_nowait())
+                except queue.Empty:
+                    break
+            stop = any(e is self._STOP for e in batch)
+            batch = [e for e in batch if e is not self._STOP]
+            if batch:
+                self._serve(batch)
+            if stop:
+                return
+
+    def _serve(self, batch: list) -> None:
+        items = []
+        for arrived, query in batch:
+            data = query.payload.to_bytes() if query.payload is not None else b""
+            items.append((str(query.key_expr), data, arrived))
+        try:
+            outs = self._fn(items)
+        except Exception as e:  # noqa: BLE001 - the queriers get the error, we go on
+            log.exception("zenoh batch responder failed")
+            outs = [e] * len(batch)
+        self.batches += 1
+        self.served += len(batch)
+        for (_, query), out in zip(batch, outs):
+            try:
+                with query:   # dropping the query tells the querier no more replies follow
+                    if isinstance(out, Exception):
+                        query.reply_err(f"{type(out).__name__}: {out}".encode())
+                    elif out is not None:
+                        query.reply(self._reply_key or query.key_expr, bytes(out))
+            except Exception:  # noqa: BLE001 - a querier gone meanwhile
+                log.debug("reply on %s not sent", query.key_expr, exc_info=True)
+
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        try:
+            if self.entity is not None:
+                self.entity.undeclare()
+        except Exception:  # noqa: BLE001 - already gone with its session
+            pass
+        self._queue.put(self._STOP)
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+
+
 class _Declared:
     """A queryable served inline: closing it undeclares it."""
 
@@ -237,6 +314,16 @@ class ZenohTransport:
         network thread) and return quickly. Queries may then be answered concurrently from
         Zenoh's threads: the responder must be thread-safe."""
         return self._serve(key_expr, responder, inline=True)
+
+    def serve_batch(self, key_expr: str, responder: Any) -> _Batcher:
+        """Like :meth:`serve`, for a responder of many queries at once: ``responder(items)``
+        gets the queries waiting, ``(key, payload, arrival_ns)`` each, and returns one reply
+        (bytes, or None for none) per item, in order (see :class:`_Batcher`)."""
+        self._check_open()
+        b = _Batcher(responder, key_expr if "*" not in key_expr else None,
+                     f"zenoh-batch[{key_expr}]")
+        b.entity = self.session.declare_queryable(key_expr, b.put)
+        return self._add(b)
 
     def _serve(self, key_expr: str, responder: Responder, *, inline: bool) -> Any:
         self._check_open()

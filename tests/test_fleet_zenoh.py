@@ -284,10 +284,9 @@ def test_free_running_arbiter_decides_on_receipt_and_logs_what_made_the_grant():
             svc.handle(k.arbiter(r), _report(r, seq, 0.0, mode="moving"))
         assert not svc.recovering
         now[0] = 0.5
-        t_before = svc.arbiter.t
         far = decode(svc.handle(k.arbiter("a"), _report("a", 2, 0.1, speed=0.1,
                                                          mode="moving")), "decision")
-        assert far["offers"] == [] and svc.arbiter.t == t_before     # nothing to decide
+        assert far["offers"] == [] and not svc.grants()               # nothing to grant
         # b reaches its hold point first: granted in the reply to that report
         now[0] = 1.0
         db = decode(svc.handle(k.arbiter("b"), _report("b", 2, sb.hold_s)), "decision")

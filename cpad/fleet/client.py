@@ -105,6 +105,8 @@ class RemoteController:
         self.stale = False               # the last decision is of a layout it could not take
         self.path_id = path_id(coord.paths[robot])   # the path its reports measure
         self._replanning: Any = None                  # the path of a replan under way
+        self._n = ("", 0)       # (epoch, Decision.n) of the decision held: older ones are not taken
+        self.pushed = 0         # pushed decisions taken
         self.mission = MissionController(robot, vehicle, _ArbiterLink(self), speed=speed)
         self._sections = {s.id: s for s in coord.sections_of(robot)}
 
@@ -230,7 +232,36 @@ class RemoteController:
             self._replanning = None
             raise
 
+    def take_pushed(self, payload: bytes) -> dict | None:
+        """A decision the arbiter pushed (:mod:`cpad.fleet.push`): taken if it is of this
+        arbiter and session state (it answers our latest request) and newer than the one
+        held; it renews no lease. Returns it, or None if not taken."""
+        try:
+            msg = decode(payload, "decision")
+        except MessageError as e:
+            log.warning("%s: malformed pushed decision dropped: %s", self.robot, e)
+            return None
+        if msg["robot"] != str(self.robot) or msg["epoch"] != self.epoch \
+                or msg["seq"] != self._seq or not self._newer(msg):
+            return None
+        self._take_decision(msg, -float("inf"))
+        self.pushed += 1
+        return msg
+
+    def _newer(self, msg: dict) -> bool:
+        n = msg.get("n", 0)
+        return not n or msg["epoch"] != self._n[0] or n > self._n[1]
+
     def _take_decision(self, msg: dict, t_sent: float) -> None:
+        if not self._newer(msg):
+            # a push after the reply to this request came first: keep the newer decision,
+            # but the reply's leases count from our request
+            for gid, lease in msg["leases"].items():
+                for h in self.held.values():
+                    if h.gid == gid:
+                        h.expires = max(h.expires, t_sent + float(lease))
+            return
+        self._n = (msg["epoch"], msg.get("n", 0))
         self.stale = not self._current(msg["layout"])
         if self.stale:
             try:

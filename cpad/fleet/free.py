@@ -19,6 +19,7 @@ the vehicle's frame, and the vehicle's poses come back in the fleet's.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import re
@@ -105,12 +106,14 @@ class FreeRunningNode:
     start_delay : [s] wall time after :meth:`start` before the mission starts
     timeout, attempts : per request to the arbiter (kept short: a cycle must not stall)
     clock : wall clock [s]; each node has its own (they need not agree)
+    push : listen to the decisions the arbiter pushes (:mod:`cpad.fleet.push`) and act on
+        them at once
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", rate: float = 10.0, speed: float | None = None,
                  start_delay: float = 0.0, timeout: float = 0.1, attempts: int = 2,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, push: bool = True):
         self.period = 1.0 / check_range(rate, "rate", 1.0 / MAX_FLEET_PERIOD, 1000.0)
         self.robot, self.vehicle, self.transport = robot, vehicle, transport
         self.keys = FleetKeys(fleet)
@@ -129,6 +132,27 @@ class FreeRunningNode:
         self._last: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()    # a cycle and a pushed decision never interleave
+        #: (time.monotonic_ns, offered grant ids) of each pushed decision taken (bounded)
+        self.push_log: collections.deque = collections.deque(maxlen=10_000)
+        self._push_sub = transport.subscribe(self.keys.push(robot), self._on_push) \
+            if push else None
+
+    def _on_push(self, key: str, payload: bytes) -> None:
+        """A decision another robot's report made possible: acted on at once (its offers
+        acknowledged, the vehicle let on), not at the next cycle."""
+        received = time.monotonic_ns()
+        with self._lock:
+            if not self.started or self.faulted:
+                return
+            msg = self.ctl.take_pushed(payload)
+            if msg is None:
+                return
+            self.push_log.append((received, [o["gid"] for o in msg["offers"]]))
+            try:
+                self.decision = self.ctl.apply(self.t)
+            except (TimeoutError, PermissionError, MessageError) as e:
+                log.info("%s: pushed decision not applied (%s)", self.robot, e)
 
     @property
     def t(self) -> float:
@@ -144,6 +168,10 @@ class FreeRunningNode:
 
     def cycle(self) -> None:
         """One report / apply cycle now; a cycle without the arbiter holds on the leases."""
+        with self._lock:
+            self._cycle()
+
+    def _cycle(self) -> None:
         if self.t0 is None:
             self.start()
         t = self.t
@@ -237,3 +265,6 @@ class FreeRunningNode:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._push_sub is not None:
+            self._push_sub.close()
+            self._push_sub = None

@@ -38,6 +38,7 @@ class Pusher:
         self.transport = transport
         self.pushed = 0
         self._last: dict[RobotId, Decision] = {}
+        self._out: list[tuple[str, bytes]] = []
 
     def decided(self, decided: Mapping[RobotId, Decision], fed: Iterable[RobotId],
                 granted: Iterable[RobotId]) -> None:
@@ -59,8 +60,19 @@ class Pusher:
                 payload = svc.push_payload(r)
                 if payload is None:
                     continue          # it never asked: it has no session to take it in
-                try:
-                    self.transport.publish(svc.keys.push(r), payload)
-                    self.pushed += 1
-                except Exception as e:  # noqa: BLE001 - a push is a shortcut, never needed
-                    log.debug("push to %s failed: %s", r, e)
+                self._out.append((svc.keys.push(r), payload))
+
+    def take(self) -> list[tuple[str, bytes]]:
+        """The pushes decided so far, to :meth:`send` (taken under the service's lock)."""
+        out, self._out = self._out, []
+        return out
+
+    def send(self, out: list[tuple[str, bytes]]) -> None:
+        """Publish pushes (outside the service's lock: an in-process subscriber may ask the
+        service at once)."""
+        for key, payload in out:
+            try:
+                self.transport.publish(key, payload)
+                self.pushed += 1
+            except Exception as e:  # noqa: BLE001 - a push is a shortcut, never needed
+                log.debug("push on %s failed: %s", key, e)

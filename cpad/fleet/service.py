@@ -119,6 +119,8 @@ class ArbiterService:
         restarted arbiter must start from the latest layout)
     push : free-running, publish at once a decision another robot's report made possible
         (:mod:`cpad.fleet.push`)
+    batch_serve : answer the requests waiting together where the transport can
+        (``ZenohTransport.serve_batch``: one decision step for the reports among them)
     policy, **arbiter_kw : passed to :class:`~cpad.runtime.Arbiter`
     """
 
@@ -126,7 +128,8 @@ class ArbiterService:
                  fleet: str = "default", lease: float = 2.0, offer_timeout: float = 2.0,
                  report_timeout: float = 1.0, policy: str = "cpad", epoch: str | None = None,
                  on_change: Callable[[Coordination], None] | None = None,
-                 recover_timeout: float | None = None, push: bool = True, **arbiter_kw: Any):
+                 recover_timeout: float | None = None, push: bool = True,
+                 batch_serve: bool = True, **arbiter_kw: Any):
         if not (lease > 0 and offer_timeout > 0 and report_timeout > 0):
             raise ValueError("lease, offer_timeout and report_timeout must be positive, got "
                              f"{lease!r}, {offer_timeout!r}, {report_timeout!r}")
@@ -172,6 +175,7 @@ class ArbiterService:
         self._thread: threading.Thread | None = None
         self._clock: Callable[[], float] | None = None   # set by run_every
         self._obstacle_states: dict | None = None          # the world's latest (free-running)
+        self._obstacles_fresh = False                      # ... not yet given to the arbiter
         self.reports = 0                                   # reports handled
         self.confirm_latency: collections.deque = collections.deque(maxlen=100_000)  # [s]
         self._obstacles_seq = -1
@@ -181,7 +185,12 @@ class ArbiterService:
             # The handlers never wait on the network: served as they arrive where the
             # transport can (ZenohTransport.serve_inline), else on its worker.
             serve = getattr(transport, "serve_inline", None) or transport.serve
-            self._subs.append(serve(self.keys.arbiter_all, self.handle))
+            batch = getattr(transport, "serve_batch", None) if batch_serve else None
+            if batch is not None:
+                # the requests waiting are answered together: one step for their reports
+                self._subs.append(batch(self.keys.arbiter_all, self.handle_batch))
+            else:
+                self._subs.append(serve(self.keys.arbiter_all, self.handle))
             self._subs.append(serve(self.keys.control, self.handle_control))
 
     # -- requests from controllers -----------------------------------------------------------
@@ -204,11 +213,14 @@ class ArbiterService:
                     out[i] = res
             if pending:
                 if self._clock is not None:
-                    self._step(max(self.t, self._clock()), self._obstacle_states,
+                    self._step(max(self.t, self._clock()), self._new_obstacles(),
                                {r for _, r, _ in pending})
                 for i, robot, msg in pending:
                     out[i] = self._peers[robot].cached = self._decision_reply(
                         robot, msg.seq, msg.session)
+            pushes = self.pusher.take() if self.pusher is not None else None
+        if pushes:
+            self.pusher.send(pushes)
         return out
 
     def _handle_one(self, key: str, payload: bytes, received: int) -> Any:
@@ -476,8 +488,17 @@ class ArbiterService:
                 return self._drop("malformed", f"{key}: {e}", refuse=True)
         if states is not None:
             self._obstacle_states = states
+            self._obstacles_fresh = True
         self._obstacles_seq = msg["seq"]
         return self._decided(-1, [])
+
+    def _new_obstacles(self) -> dict | None:
+        """The obstacles' states if new since the last step (else None: the arbiter keeps
+        the last ones)."""
+        if not self._obstacles_fresh:
+            return None
+        self._obstacles_fresh = False
+        return self._obstacle_states
 
     def _decided(self, step: int, events: list) -> bytes:
         return encode("decided", step=step, epoch=self.epoch, recovering=self.recovering,
@@ -529,6 +550,8 @@ class ArbiterService:
                 self._finish_recovery(missing)
         if self.recovering:
             self._trigger = None
+            if obstacles is not None and obstacles is self._obstacle_states:
+                self._obstacles_fresh = True       # for the first step after the recovery
             return
         n_events = len(arb.events)
         decided = arb.step(t, obstacles=obstacles)
@@ -647,7 +670,10 @@ class ArbiterService:
                     now = clock() - t0
                     if now - self.t < period and self._recover_t0 is not None:
                         continue   # a report was decided on within the period: not needed
-                    self.tick(max(self.t, now), self._obstacle_states)
+                    self.tick(max(self.t, now), self._new_obstacles())
+                    pushes = self.pusher.take() if self.pusher is not None else None
+                if pushes:
+                    self.pusher.send(pushes)
 
         self._thread = threading.Thread(target=loop, name="arbiter-tick", daemon=True)
         self._thread.start()
