@@ -917,10 +917,36 @@ def main() -> None:
                     help="lockstep: scenarios for the sim2d-world fleet; '' to skip")
     ap.add_argument("--keep", metavar="DIR", help="copy the free-running runs' traces, node "
                     "logs and coordination to DIR/free, DIR/many")
+    ap.add_argument("--scale", metavar="N[,N...]",
+                    help="only the warehouse-sized runs (bench_fleet_scale.py): N robots at "
+                         "--rate on --shards arbiter processes, one run per N; the last line's "
+                         "JSON has a 'scale' list")
+    ap.add_argument("--shards", type=int, default=1, help="--scale: arbiter shards")
+    ap.add_argument("--scale-wall", type=float, default=25.0, help="--scale: [s] per run")
     ap.add_argument("--node", help=argparse.SUPPRESS)   # a process of the traced fleet
+    ap.add_argument("--scale-node", help=argparse.SUPPRESS)   # a process of a scale run
     a = ap.parse_args()
     if a.node:
         node_main(json.loads(a.node))
+        return
+    if a.scale_node or a.scale:
+        import bench_fleet_scale
+
+        if a.scale_node:
+            bench_fleet_scale.node_main(json.loads(a.scale_node))
+            return
+        try:
+            sizes = [int(x) for x in a.scale.split(",")]
+        except ValueError:
+            ap.error(f"--scale: robots must be integers, got {a.scale!r}")
+        if any(not 4 <= x <= cpad.limits.MAX_ROBOTS for x in sizes) or not 1 <= a.shards <= 64:
+            ap.error(f"--scale: 4 to {cpad.limits.MAX_ROBOTS} robots, --shards 1 to 64")
+        runs = []
+        for n in sizes:
+            r = bench_fleet_scale.run_scale(n, a.shards, wall=a.scale_wall, rate=a.rate)
+            print("scale:", r, flush=True)
+            runs.append(r)
+        print(json.dumps({"command": " ".join(sys.argv[1:]), "scale": runs}))
         return
     if a.free % 2 or a.many % 2:
         ap.error("--free and --many must be even (a grid of two directions)")

@@ -177,6 +177,7 @@ class ArbiterService:
         self._obstacle_states: dict | None = None          # the world's latest (free-running)
         self._obstacles_fresh = False                      # ... not yet given to the arbiter
         self.reports = 0                                   # reports handled
+        self.busy_ns = 0          # thread CPU [ns] spent answering controllers' requests
         self.confirm_latency: collections.deque = collections.deque(maxlen=100_000)  # [s]
         self._obstacles_seq = -1
         #: publishes decisions another robot's report made possible (free-running)
@@ -204,6 +205,7 @@ class ArbiterService:
         step (free-running), then each is answered with its robot's decision."""
         out: list[bytes | None] = [None] * len(items)
         pending: list[tuple[int, RobotId, Any]] = []
+        cpu0 = time.thread_time_ns()
         with self._lock:
             for i, (key, payload, received) in enumerate(items):
                 res = self._handle_one(key, payload, received)
@@ -221,6 +223,7 @@ class ArbiterService:
             pushes = self.pusher.take() if self.pusher is not None else None
         if pushes:
             self.pusher.send(pushes)
+        self.busy_ns += time.thread_time_ns() - cpu0
         return out
 
     def _handle_one(self, key: str, payload: bytes, received: int) -> Any:

@@ -80,7 +80,8 @@ class NodeHost:
     transport : the one transport (session) every node talks through
     robots : which robots to host (default: all of ``coord``)
     fleet, rate, speed, timeout, attempts, push : as :class:`~cpad.fleet.FreeRunningNode`
-    workers : threads cycling the nodes (default: one per 20 nodes, 2 to 64)
+    workers : threads cycling the nodes (default: one per 8 nodes, 2 to 128: a request
+        blocks its worker for a round trip)
     faults : robot -> :class:`NodeFaults`
     seed : seeds the nodes' phases and their lossy transports
     """
@@ -101,7 +102,7 @@ class NodeHost:
             raise InputError(f"NodeHost: faults for robot {bad[0]!r}, which is not hosted")
         self.rate = check_range(rate, "NodeHost: rate", 0.1, 100.0)
         self.period = 1.0 / self.rate
-        n_workers = workers if workers is not None else min(64, max(2, math.ceil(len(robots) / 20)))
+        n_workers = workers if workers is not None else min(128, max(2, math.ceil(len(robots) / 8)))
         self.workers = int(check_range(n_workers, "NodeHost: workers", 1, 256))
         self.transport = transport
         self.coord = coord
