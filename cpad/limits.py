@@ -60,7 +60,11 @@ MAX_SPEED = 100.0                 # [m/s] a robot's or a person's speed
 MAX_ACCEL = 100.0                 # [m/s²] a robot's acceleration or deceleration (10 g)
 MAX_YAW_RATE = 100.0              # [rad/s] a robot's turn rate
 MAX_GRID_CELLS = 25_000_000       # cells of one occupancy grid (5000 x 5000)
-MAX_MAPF_DISTANCES = 10_000_000   # agents x free cells of one MAPF solve (its distance tables)
+# agents x free cells of one MAPF solve: its distance tables, 2 bytes a distance (16-bit, lists
+# of Python ints only up to 10 M). Measured here (2 shared cores, load 13): 2,500 agents on a
+# 500 x 140 warehouse grid (33,920 free cells, 85 M distances) build their tables in 16 s of
+# CPU and 170 MB; the limit, 400 MB of tables, takes ~40 s.
+MAX_MAPF_DISTANCES = 200_000_000
 
 # The command line (sim2d.cli): how much one invocation may ask for.
 MAX_SWEEP_SEEDS = 100_000         # seeds of one `cpad sweep`

@@ -350,9 +350,25 @@ def test_both_distance_fields_agree():
         cell_of, where, nbrs = lacam._graph(free)
         g = [int(cell_of[y * free.shape[1] + x]) for x, y in goals]
         a = lacam._distances_layered(free, where, g)
-        b = lacam._distances_csgraph(nbrs, g)
+        b, unreachable = lacam._distances_csgraph(nbrs, g)
+        assert unreachable == len(nbrs) and b.dtype == np.uint16   # 2 bytes a distance
         assert np.array_equal(a, b)
         assert (a == len(nbrs)).any()  # unreachable cells (other components) are marked V
+
+
+def test_compact_distances_keep_every_order():
+    """Above 65,535 cells "unreachable" becomes 65,535 in 16 bits (every real distance is
+    below it), so the distances' order, which is all the search reads, is kept."""
+    from cpad.planning import lacam
+
+    d = np.array([[0, 5, 70_000, 12], [70_000, 0, 3, 70_000]])
+    c, unreachable = lacam._compact(d, 70_000)
+    assert c.dtype == np.uint16 and unreachable == 0xFFFF
+    assert np.array_equal(np.argsort(c, axis=1, kind="stable"),
+                          np.argsort(d, axis=1, kind="stable"))
+    big = np.array([[0, 66_000, 70_000]])
+    c, unreachable = lacam._compact(big, 70_000)       # a real distance too long for 16 bits
+    assert c.dtype == np.uint32 and unreachable == 70_000 and np.array_equal(c, big)
 
 
 def test_distance_tables_are_bounded(monkeypatch):

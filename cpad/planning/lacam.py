@@ -148,17 +148,40 @@ def _graph(free: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[list[int]]]:
 # The layered BFS costs ~ agents x cells x layers (a few ns each), scipy's ~ agents x cells
 # (~0.1 us each) after a one-off import of ~0.4 s: layered up to this agents x cells x (h + w).
 _LAYERED_MAX = 40_000_000
+#: up to this many distances (agents x free cells) the table is kept as Python lists (8 bytes
+#: and a faster lookup each); above, as the compact numpy table (2 bytes each)
+_LIST_DISTANCES = 10_000_000
+
+
+#: goals per call of the C breadth-first search (its float64 output is goals x V)
+_CSGRAPH_CHUNK = 64
 
 
 def _distances(free: np.ndarray, where: np.ndarray, nbrs: list[list[int]],
-               goals: list[int]) -> np.ndarray:
-    """BFS distance [steps] from every vertex to each goal, shape (k, V); V where unreachable
-    (larger than any real distance). Small problems: :func:`_distances_layered` (numpy only,
-    no import cost); larger: :func:`_distances_csgraph` (scipy, linear time). Same values."""
+               goals: list[int]) -> tuple[np.ndarray, int]:
+    """BFS distance [steps] from every vertex to each goal, shape (k, V), and the value that
+    stands for "unreachable" (larger than any real distance: V, or 65535 when V is larger and
+    every real distance is below it). Stored in 16 bits where they fit (2 bytes a distance:
+    a 2,500-agent solve on a 500 x 140 grid needs 350 MB, not 1.4 GB), else 32. Small
+    problems: :func:`_distances_layered` (numpy only, no import cost); larger:
+    :func:`_distances_csgraph` (scipy, linear time, goals in chunks). Same values."""
     h, w = free.shape
     if len(goals) * h * w * (h + w) <= _LAYERED_MAX:
-        return _distances_layered(free, where, goals)
+        d = _distances_layered(free, where, goals)
+        return _compact(d, where.size)
     return _distances_csgraph(nbrs, goals)
+
+
+def _compact(d: np.ndarray, v: int) -> tuple[np.ndarray, int]:
+    """``d`` (V where unreachable) in the smallest unsigned type that keeps every value's
+    order (see :func:`_distances`)."""
+    real = d[d < v]
+    top = int(real.max()) if real.size else 0
+    if v <= 0xFFFF:
+        return d.astype(np.uint16), v
+    if top < 0xFFFF:
+        return np.where(d < v, d, 0xFFFF).astype(np.uint16), 0xFFFF
+    return d.astype(np.uint32), v
 
 
 def _distances_layered(free: np.ndarray, where: np.ndarray, goals: list[int]) -> np.ndarray:
@@ -190,8 +213,9 @@ def _distances_layered(free: np.ndarray, where: np.ndarray, goals: list[int]) ->
     return dist[:, where]
 
 
-def _distances_csgraph(nbrs: list[list[int]], goals: list[int]) -> np.ndarray:
-    """Breadth-first search in C (scipy.sparse.csgraph), goal by goal."""
+def _distances_csgraph(nbrs: list[list[int]], goals: list[int]) -> tuple[np.ndarray, int]:
+    """Breadth-first search in C (scipy.sparse.csgraph), :data:`_CSGRAPH_CHUNK` goals at a
+    time into the compact table (so the float64 rows never exceed a chunk)."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import shortest_path
 
@@ -200,9 +224,24 @@ def _distances_csgraph(nbrs: list[list[int]], goals: list[int]) -> np.ndarray:
     indptr[1:] = np.cumsum([len(n) for n in nbrs])
     indices = np.fromiter((u for n in nbrs for u in n), dtype=np.int64, count=int(indptr[-1]))
     adj = csr_matrix((np.ones(indices.size), indices, indptr), shape=(v, v))
-    d = shortest_path(adj, method="D", directed=False, unweighted=True, indices=goals)
-    d = np.atleast_2d(d)
-    return np.where(np.isfinite(d), d, v).astype(np.int64)
+    unreachable = v if v <= 0xFFFF else 0xFFFF
+    out = np.empty((len(goals), v), dtype=np.uint16)
+    for a in range(0, len(goals), _CSGRAPH_CHUNK):
+        d = np.atleast_2d(shortest_path(adj, method="D", directed=False, unweighted=True,
+                                        indices=goals[a:a + _CSGRAPH_CHUNK]))
+        finite = np.isfinite(d)
+        if unreachable == 0xFFFF and finite.any() and d[finite].max() >= 0xFFFF:
+            # a real distance that 16 bits cannot keep apart from "unreachable": 32 bits
+            full = np.empty((len(goals), v), dtype=np.uint32)
+            full[:a] = np.where(out[:a] == 0xFFFF, v, out[:a])
+            for b in range(a, len(goals), _CSGRAPH_CHUNK):
+                db = np.atleast_2d(shortest_path(adj, method="D", directed=False,
+                                                 unweighted=True,
+                                                 indices=goals[b:b + _CSGRAPH_CHUNK]))
+                full[b:b + db.shape[0]] = np.where(np.isfinite(db), db, v)
+            return full, v
+        out[a:a + d.shape[0]] = np.where(finite, d, unreachable)
+    return out, unreachable
 
 
 # ----------------------------------------------------------------------------------------------
@@ -456,7 +495,7 @@ def solve(free: np.ndarray, starts: Sequence[Cell], goals: Sequence[Cell], *,
         raise InputError(f"solve: {k} agents on {n_v} free cells need {k * n_v} distances, "
                          f"more than cpad.limits.MAX_MAPF_DISTANCES = "
                          f"{limits.MAX_MAPF_DISTANCES}")
-    dist_arr = _distances(free, where, nbrs, list(goals_v))
+    dist_arr, unreachable = _distances(free, where, nbrs, list(goals_v))
 
     def out(configs: list[tuple[int, ...]] | None, expanded: int, reason: str) -> MapfSolution:
         cpu = time.process_time() - t0
@@ -473,14 +512,15 @@ def solve(free: np.ndarray, starts: Sequence[Cell], goals: Sequence[Cell], *,
 
     if k:
         d_start = dist_arr[np.arange(k), np.asarray(starts_v)]
-        bad = np.flatnonzero(d_start >= n_v)
+        bad = np.flatnonzero(d_start >= unreachable)
         if bad.size:
             i = int(bad[0])
             return out(None, 0, f"unreachable goal for agent {i}: goal {g_cells[i]} is not "
                                 f"connected to start {s_cells[i]}")
     if starts_v == goals_v:
         return out([starts_v], 1, "")
-    dist = dist_arr.tolist()
+    # rows as Python lists where they are few (faster to index); else the compact rows
+    dist = dist_arr.tolist() if k * n_v <= _LIST_DISTANCES else list(dist_arr)
     cands = [n + [v] for v, n in enumerate(nbrs)]
 
     goal_arr = np.asarray(goals_v, dtype=np.int64)
@@ -492,7 +532,7 @@ def solve(free: np.ndarray, starts: Sequence[Cell], goals: Sequence[Cell], *,
         p = np.where(at, prio - np.floor(prio), prio + 1.0)
         return np.argsort(-p, kind="stable").tolist(), p
 
-    prio0 = dist_arr[np.arange(k), np.asarray(starts_v, dtype=np.int64)] / n_v
+    prio0 = dist_arr[np.arange(k), np.asarray(starts_v, dtype=np.int64)].astype(np.float64) / n_v
     root = _Node(starts_v, None, np.argsort(-prio0, kind="stable").tolist(), prio0)
     explored: dict[tuple[int, ...], _Node] = {starts_v: root}
     stack = [root]
