@@ -180,8 +180,13 @@ def _host(cfg: dict, stop: threading.Event, tr) -> dict:
     from sim2d.fleet.host import NodeHost
 
     coord = Coordination.from_json(pathlib.Path(cfg["coord"]).read_text())
+    shard_map = None
+    if cfg.get("shards", 1) > 1:
+        from cpad.fleet.shards import ShardMap
+
+        shard_map = ShardMap.partition(coord, cfg["shards"])
     host = NodeHost(coord, tr, fleet=cfg["fleet"], rate=cfg["rate"], speed=1.0,
-                    timeout=0.25, attempts=2, seed=0)
+                    timeout=0.25, attempts=2, seed=0, shard_map=shard_map)
     pathlib.Path(cfg["ready"]).touch()
     go = pathlib.Path(cfg["go"])
     while not go.exists() and not stop.wait(0.02):
@@ -292,7 +297,7 @@ def run_scale(n: int, shards: int = 1, wall: float = 25.0, rate: float = 10.0) -
         spawn("echo", role="echo", key=f"raw{os.getpid()}/q")
         for i in range(shards):
             spawn(f"arbiter{i}", role="arbiter", shard=i, shards=shards)
-        spawn("host", role="host")
+        spawn("host", role="host", shards=shards)
         up_by = time.monotonic() + 120.0 + 0.05 * n
         while not all((d / f"{k}.ready").exists() for k in procs):
             for k, p in procs.items():

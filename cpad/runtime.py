@@ -90,6 +90,7 @@ class _Robot:
     owned: set = field(default_factory=set)     # region ids owned
     waiting_since: float | None = None
     failed: bool = False
+    elsewhere: frozenset = frozenset()  # sections another shard granted it (its report says)
 
 
 class Arbiter(ArbiterSteps, ArbiterChanges):
@@ -107,12 +108,15 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
     incremental : decide again only the robots whose decision may have changed (see
         :meth:`step`); False decides every robot at every update (the specification the
         incremental decisions are tested against)
+    decides : the section ids this arbiter decides (a shard, :mod:`cpad.fleet.shards`); None:
+        all. At a section another shard decides, a robot's decision here stops looking
+        further unless the robot holds that section (:meth:`hold_elsewhere`)
     """
 
     def __init__(self, coord: Coordination, *, policy: Policy | str = Policy.CPAD,
                  grant_horizon: float = 1.0, safe_time: float = 2.0,
                  report_timeout: float = math.inf, obstacle_clearance: float = 1.0,
-                 incremental: bool = True):
+                 incremental: bool = True, decides: Iterable[int] | None = None):
         for name, v in (("grant_horizon", grant_horizon), ("safe_time", safe_time),
                         ("obstacle_clearance", obstacle_clearance)):
             check_range(v, f"Arbiter: {name}", 0.0)
@@ -131,6 +135,7 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         self.report_timeout = report_timeout
         self.obstacle_clearance = obstacle_clearance
         self.incremental = bool(incremental)
+        self.decides = None if decides is None else frozenset(decides)
         self.events: list[RuntimeEvent] = []
         self.obstacles: dict[RobotId, ObstacleState] = {}
         self.t = 0.0
@@ -157,7 +162,10 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         for r in self._robots.values():
             secs = self._sections[r.id]
             if secs and secs[0].span.lo <= _EPS and secs[0].hold_s <= _EPS:
-                r.granted.add(secs[0].id)
+                if secs[0].id in self._foreign:
+                    r.elsewhere = frozenset({secs[0].id})   # its shard grants it
+                else:
+                    r.granted.add(secs[0].id)
             self._silent.append((r.t, r.index, r.id))    # never reported: due from the start
         heapq.heapify(self._silent)
 
@@ -185,9 +193,15 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         self._trailed = c.trailed_regions
         self._trailed_secs = {sec.id for secs in self._sections.values() for sec in secs
                               if self._trailed and self._trailed.issuperset(sec.regions)}
+        all_sids = {sec.id for secs in self._sections.values() for sec in secs}
+        self._foreign = frozenset() if self.decides is None else frozenset(all_sids - self.decides)
+        mine = None if self.decides is None else {
+            rid for secs in self._sections.values() for sec in secs if sec.id in self.decides
+            for rid in sec.regions}
         self._trails: dict[RobotId, list] = {}
         for tr in c.trails:
-            self._trails.setdefault(tr.robot, []).append(tr)
+            if mine is None or tr.region in mine:     # a shard keeps the trails it decides
+                self._trails.setdefault(tr.robot, []).append(tr)
         self._index_readers()
 
     # -- ownership -------------------------------------------------------------------------
@@ -231,6 +245,15 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         leaders = frozenset((rid, L) for (rid, f), L in self._leader.items() if f == r.id)
         return RobotState(r.id, r.s, r.speed, r.mode, r.t, r.next_sec, frozenset(r.granted),
                           frozenset(r.owned), r.waiting_since, r.failed, leaders)
+
+    def hold_elsewhere(self, robot: RobotId, sections: Iterable[int]) -> None:
+        """The sections of ``robot`` that other shards granted it (what its report lists as
+        held, of the sections this arbiter does not decide)."""
+        r = self._robot(robot, "hold_elsewhere")
+        held = frozenset(sections) & self._foreign
+        if held != r.elsewhere:
+            r.elsewhere = held
+            self._touch(robot)
 
     def granted(self, robot: RobotId) -> frozenset:
         """The sections granted to ``robot`` that it has not left (cheaper than
@@ -458,11 +481,17 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         limit = r.length
         k = r.next_sec
         reason, held, replan = "", None, False
+        foreign = self._foreign
         while k < len(secs):
             sec = secs[k]
             if sec.id in r.granted or sec.id in self._trailed_secs:
                 k += 1
                 continue
+            if foreign and sec.id in foreign:
+                if sec.id in r.elsewhere:
+                    k += 1
+                    continue
+                break      # another shard decides it (and its limit holds the robot there)
             if self.policy is Policy.UNCOORDINATED:
                 k += 1
                 continue

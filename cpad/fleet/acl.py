@@ -47,7 +47,7 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
     listen_in = (["declare_subscriber"], shared, ["ingress"])
     for r in robots:
         add(str(r), [
-            (q, [f"{root}/arbiter/req/{r}"]),
+            (q, [f"{root}/arbiter/req/{r}", f"{root}/arbiter/shard/*/req/{r}"]),
             (["declare_queryable", *q], [f"{root}/vehicle/{r}/**"]),
             (["put"], [f"{root}/state/{r}", f"{root}/observations/{r}",
                        f"{root}/virtual_paths/{r}"], ["ingress"]),

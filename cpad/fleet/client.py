@@ -75,17 +75,20 @@ class RemoteController:
     fleet : key namespace
     speed : cruise speed [m/s] passed to the vehicle
     timeout : [s] per attempt; ``attempts`` tries per request before giving up (TimeoutError)
+    arbiter_key : where to ask (default ``arbiter/req/<robot>``; a robot whose sections one
+        arbiter shard decides asks ``FleetKeys.shard_arbiter(shard, robot)``)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", speed: float | None = None, timeout: float = 0.2,
-                 attempts: int = 10):
+                 attempts: int = 10, arbiter_key: str | None = None):
         if robot not in coord.paths:
             raise KeyError(f"robot {robot!r} is not in the coordination")
         self.robot = robot
         self.coord = coord
         self.transport = transport
         self.keys = FleetKeys(fleet)
+        self.arbiter_key = arbiter_key or self.keys.arbiter(robot)
         self.timeout = timeout
         self.attempts = attempts
         self.vehicle = vehicle
@@ -128,7 +131,7 @@ class RemoteController:
         self._seq += 1
         payload = encode(kind, robot=str(self.robot), session=self.session, seq=self._seq,
                          **fields)
-        key = self.keys.arbiter(self.robot)
+        key = self.arbiter_key
         last: Exception | None = None
         for attempt in range(self.attempts):
             if attempt:

@@ -108,17 +108,19 @@ class FreeRunningNode:
     clock : wall clock [s]; each node has its own (they need not agree)
     push : listen to the decisions the arbiter pushes (:mod:`cpad.fleet.push`) and act on
         them at once
+    arbiter_key : where its controller asks (:class:`~cpad.fleet.client.RemoteController`)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", rate: float = 10.0, speed: float | None = None,
                  start_delay: float = 0.0, timeout: float = 0.1, attempts: int = 2,
-                 clock: Callable[[], float] = time.monotonic, push: bool = True):
+                 clock: Callable[[], float] = time.monotonic, push: bool = True,
+                 arbiter_key: str | None = None):
         self.period = 1.0 / check_range(rate, "rate", 1.0 / MAX_FLEET_PERIOD, 1000.0)
         self.robot, self.vehicle, self.transport = robot, vehicle, transport
         self.keys = FleetKeys(fleet)
         self.ctl = RemoteController(robot, vehicle, coord, transport, fleet=fleet, speed=speed,
-                                    timeout=timeout, attempts=attempts)
+                                    timeout=timeout, attempts=attempts, arbiter_key=arbiter_key)
         self.start_delay = check_range(start_delay, "start_delay", 0.0, None)
         self.clock = clock
         self.t0: float | None = None

@@ -6,6 +6,8 @@ key                                    what                                     
 ``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
 ``arbiter/push/<robot>``               a decision another robot's report made possible  publish
+``arbiter/shard/<i>/req/<robot>``      as ``arbiter/req``, to arbiter shard i           request
+``arbiter/shard/<i>/ctl``              as ``arbiter/ctl``, of shard i                   request
 ``vehicle/<robot>/tick``               lockstep clock -> vehicle node                   request
 ``state/<robot>``                      progress and mode, for anybody listening         publish
 ``observations/<source>``              :class:`~cpad.types.Observation` batches         publish
@@ -44,6 +46,16 @@ class FleetKeys:
     @property
     def arbiter_all(self) -> str:
         return f"{self.root}/arbiter/req/*"
+
+    def shard_arbiter(self, shard: int, robot: RobotId) -> str:
+        """Where ``robot`` asks arbiter shard ``shard`` (:mod:`cpad.fleet.shards`)."""
+        return f"{self.root}/arbiter/shard/{int(shard)}/req/{robot}"
+
+    def shard_arbiter_all(self, shard: int) -> str:
+        return f"{self.root}/arbiter/shard/{int(shard)}/req/*"
+
+    def shard_control(self, shard: int) -> str:
+        return f"{self.root}/arbiter/shard/{int(shard)}/ctl"
 
     def push(self, robot: RobotId) -> str:
         return f"{self.root}/arbiter/push/{robot}"

@@ -129,7 +129,8 @@ class ArbiterService:
                  report_timeout: float = 1.0, policy: str = "cpad", epoch: str | None = None,
                  on_change: Callable[[Coordination], None] | None = None,
                  recover_timeout: float | None = None, push: bool = True,
-                 batch_serve: bool = True, **arbiter_kw: Any):
+                 batch_serve: bool = True, serve_keys: tuple[str, str] | None = None,
+                 **arbiter_kw: Any):
         if not (lease > 0 and offer_timeout > 0 and report_timeout > 0):
             raise ValueError("lease, offer_timeout and report_timeout must be positive, got "
                              f"{lease!r}, {offer_timeout!r}, {report_timeout!r}")
@@ -187,12 +188,13 @@ class ArbiterService:
             # transport can (ZenohTransport.serve_inline), else on its worker.
             serve = getattr(transport, "serve_inline", None) or transport.serve
             batch = getattr(transport, "serve_batch", None) if batch_serve else None
+            req, ctl = serve_keys or (self.keys.arbiter_all, self.keys.control)
             if batch is not None:
                 # the requests waiting are answered together: one step for their reports
-                self._subs.append(batch(self.keys.arbiter_all, self.handle_batch))
+                self._subs.append(batch(req, self.handle_batch))
             else:
-                self._subs.append(serve(self.keys.arbiter_all, self.handle))
-            self._subs.append(serve(self.keys.control, self.handle_control))
+                self._subs.append(serve(req, self.handle))
+            self._subs.append(serve(ctl, self.handle_control))
 
     # -- requests from controllers -----------------------------------------------------------
     def handle(self, key: str, payload: bytes) -> bytes | None:
@@ -239,6 +241,9 @@ class ArbiterService:
             return self._drop("unknown", f"unknown robot {name!r} on {key}", refuse=True)
         if key.rsplit("/", 1)[-1] != name:
             return self._drop("spoofed", f"{name!r} wrote on {key}", refuse=True)
+        if not self.accepts(robot):
+            return self._drop("wrong_shard", f"{name!r} does not report to this shard",
+                              refuse=True)
         peer = self._peers[robot]
         # A restarted controller starts a new session (its start time): (session, seq)
         # orders every message of a robot.
@@ -269,6 +274,10 @@ class ArbiterService:
                               f"{name}: {e}", refuse=True)
         peer.last_seq, peer.cached = seq, out
         return out
+
+    def accepts(self, robot: RobotId) -> bool:
+        """Whether ``robot`` reports here (a shard: :class:`cpad.fleet.shards.ShardService`)."""
+        return True
 
     def _drop(self, why: str, detail: str, *, refuse: bool = False) -> bytes | None:
         with self._lock:      # handlers may run on several of the transport's threads
@@ -531,6 +540,8 @@ class ArbiterService:
         if self.recovering:
             self._restore(r, report, msg.held)
             return
+        if arb.decides is not None:     # a shard: what other shards granted it
+            arb.hold_elsewhere(r, [h.sid for h in msg.held])
         arb.report(report)
         self._return_dropped(r, msg)
         if r in self._pinned and msg.layout == self.layout:
@@ -627,6 +638,9 @@ class ArbiterService:
         arb.report(report)   # progress and mode: releases whatever a fresh arbiter assumed it left
         mine = {sec.id for sec in self.coord.sections_of(r)}
         sids = []
+        if arb.decides is not None:
+            arb.hold_elsewhere(r, [h.sid for h in held])
+            held = [h for h in held if h.sid in arb.decides]
         for h in held:
             sid = h.sid
             if sid not in mine:

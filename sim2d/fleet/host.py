@@ -35,7 +35,7 @@ from typing import Any, Iterable, Mapping
 
 from cpad.builder import Coordination
 from cpad.errors import InputError
-from cpad.fleet import FreeRunningNode, LossyTransport
+from cpad.fleet import FleetKeys, FreeRunningNode, LossyTransport
 from cpad.kinematic import KinematicVehicle
 from cpad.limits import MAX_ROBOTS, check_count, check_range
 from cpad.transport import Transport
@@ -84,13 +84,17 @@ class NodeHost:
         blocks its worker for a round trip)
     faults : robot -> :class:`NodeFaults`
     seed : seeds the nodes' phases and their lossy transports
+    shard_map : a :class:`cpad.fleet.shards.ShardMap`: each node asks the one shard it reports
+        to (a robot reporting to several shards needs a controller of several arbiters,
+        which this host does not have: refused)
     """
 
     def __init__(self, coord: Coordination, transport: Transport,
                  robots: Iterable[RobotId] | None = None, *, fleet: str = "default",
                  rate: float = 10.0, speed: float | None = None, timeout: float = 0.2,
                  attempts: int = 2, workers: int | None = None, push: bool = True,
-                 faults: Mapping[RobotId, NodeFaults] | None = None, seed: int = 0):
+                 faults: Mapping[RobotId, NodeFaults] | None = None, seed: int = 0,
+                 shard_map: Any = None):
         robots = list(coord.paths if robots is None else robots)
         check_count(len(robots), MAX_ROBOTS, "NodeHost: robots")
         unknown = [r for r in robots if r not in coord.paths]
@@ -114,9 +118,17 @@ class NodeHost:
             if f.loss or f.delay or f.duplicate or f.cut:
                 lossy = tr = LossyTransport(transport, loss=f.loss, delay=f.delay,
                                             duplicate=f.duplicate, seed=seed * 100_003 + k)
+            key = None
+            if shard_map is not None:
+                shards = shard_map.shards_of(r)
+                if len(shards) != 1:
+                    raise InputError(f"NodeHost: robot {r!r} reports to shards "
+                                     f"{sorted(shards)}: one controller asks one arbiter")
+                key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), r)
             veh = KinematicVehicle(coord.paths[r], max_speed=speed or coord.speeds[r])
             node = FreeRunningNode(r, veh, coord, tr, fleet=fleet, rate=self.rate, speed=speed,
-                                   timeout=timeout, attempts=attempts, push=push)
+                                   timeout=timeout, attempts=attempts, push=push,
+                                   arbiter_key=key)
             # the nodes' phases spread over the period (golden-ratio sequence, from the seed)
             phase = ((k + seed) * 0.6180339887498949) % 1.0 * self.period
             self.slots.append(_Slot(node, lossy, f, phase))
