@@ -377,6 +377,19 @@ class ZenohTransport:
             raise RemoteError(f"{key}: {err}")
         raise TimeoutError(f"no reply on {key!r} within {timeout} s")
 
+    def declare_alive(self, key: str) -> Any:
+        """A Zenoh liveliness token on ``key``: :meth:`alive` sees it on every session until
+        it is closed or this session ends (a killed process's token goes with its session)."""
+        self._check_open()
+        return self._add(_Declared(self.session.liveliness().declare_token(key)))
+
+    def alive(self, key_expr: str, *, timeout: float = 0.5) -> list[str]:
+        """The keys of the liveliness tokens alive on ``key_expr``."""
+        self._check_open()
+        return [str(r.ok.key_expr) for r in
+                self.session.liveliness().get(key_expr, timeout=float(timeout))
+                if r.ok is not None]
+
     def request_all(self, key_expr: str, payload: bytes, *,
                     timeout: float = 1.0) -> list[tuple[str, bytes]]:
         """Every successful reply to one query on ``key_expr`` (which may match many

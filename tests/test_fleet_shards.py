@@ -150,3 +150,60 @@ def test_a_shard_never_grants_past_a_section_another_shard_has_not_granted():
     a1.hold_elsewhere("e0", a0.granted("e0"))
     a1.update(0.1, [RobotReport("e0", s0.hold_s, 3.5, "moving", 0.1)])
     assert s1.id in a1.granted("e0")
+
+
+def test_a_standby_waits_while_its_primary_lives_then_takes_over_and_recovers():
+    """Over Zenoh: a second primary for a served shard is refused; a standby waits (counting
+    its looks) while the primary lives and takes the shard when the primary's session dies;
+    the new shard arbiter grants nothing until the robots report what they hold, then keeps
+    the grant the robot reports (never a double grant)."""
+    import threading
+    import time
+
+    from cpad.fleet.shards import take_shard
+    from cpad.zenoh_transport import ZenohTransport, zenoh_config
+    from sim2d.fleet import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = ZenohTransport(zenoh_config(mode="router", listen=[ep]))
+    cfg = zenoh_config(mode="client", connect=[ep])
+    primary, standby, other = (ZenohTransport(cfg) for _ in range(3))
+    try:
+        assert take_shard(primary, 1, fleet="t") is not None
+        with pytest.raises(ShardError, match="served already"):
+            take_shard(other, 1, fleet="t")
+        got: list = []
+        th = threading.Thread(target=lambda: got.append(
+            take_shard(standby, 1, fleet="t", standby=True, poll=0.05)), daemon=True)
+        th.start()
+        time.sleep(0.5)
+        assert not got and take_shard.refused >= 2
+        primary.close()                      # the primary dies
+        th.join(timeout=10)
+        assert got and got[0] is not None
+    finally:
+        for t in (other, standby, primary, router):
+            t.close()
+    # the standby starts as a restarted arbiter: recovering until the robots have reported
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)],
+                    "c": [(100, 0), (110, 0)], "d": [(105, -5), (105, 5)]}, 0.5)
+    first = ShardService(c, shard=0, shards=2, recover_timeout=60.0)
+    k = FleetKeys()
+    sa = c.sections_of("a")[0]
+    first.tick(0.0)
+    rep = lambda r, seq, s, held=(): encode(  # noqa: E731
+        "report", robot=r, session=1, seq=seq, t=0.0, s=s, speed=0.0, mode="holding",
+        held=list(held), epoch=None)
+    first.handle(k.shard_arbiter(0, "a"), rep("a", 1, sa.hold_s))
+    first.handle(k.shard_arbiter(0, "b"), rep("b", 1, 0.0))
+    first.tick(0.1)
+    (g,) = [g for g in first.grants() if g.robot == "a"]
+    second = ShardService(c, shard=0, shards=2, recover_timeout=60.0)   # after the take-over
+    second.tick(0.0)
+    d = decode(second.handle(k.shard_arbiter(0, "b"), rep("b", 2, 0.0)), "decision")
+    assert d["recovering"] and d["offers"] == []
+    second.handle(k.shard_arbiter(0, "a"), rep("a", 2, sa.hold_s + 0.1,
+                                               [{"sid": sa.id, "gid": g.gid}]))
+    second.tick(0.2)
+    assert not second.recovering
+    assert [(x.robot, x.sid, x.gid) for x in second.grants()] == [("a", sa.id, g.gid)]

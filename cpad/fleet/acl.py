@@ -57,6 +57,8 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
             listen, listen_in,
         ])
     add(arbiter_user, [(["declare_queryable", *q], [f"{root}/arbiter/**"]),
+                       (["liveliness_token", "liveliness_query"],
+                        [f"{root}/arbiter/shard/*/alive/*"]),
                        (["put"], [f"{root}/arbiter/push/*"], ["ingress"]), listen, listen_in])
     add(clock_user, [(q, [f"{root}/vehicle/*/tick", f"{root}/arbiter/ctl"]), listen, listen_in])
     for o in observers:

@@ -8,6 +8,7 @@ key                                    what                                     
 ``arbiter/push/<robot>``               a decision another robot's report made possible  publish
 ``arbiter/shard/<i>/req/<robot>``      as ``arbiter/req``, to arbiter shard i           request
 ``arbiter/shard/<i>/ctl``              as ``arbiter/ctl``, of shard i                   request
+``arbiter/shard/<i>/alive/<id>``       shard i's serving arbiter                        liveliness
 ``vehicle/<robot>/tick``               lockstep clock -> vehicle node                   request
 ``state/<robot>``                      progress and mode, for anybody listening         publish
 ``observations/<source>``              :class:`~cpad.types.Observation` batches         publish
@@ -56,6 +57,10 @@ class FleetKeys:
 
     def shard_control(self, shard: int) -> str:
         return f"{self.root}/arbiter/shard/{int(shard)}/ctl"
+
+    def shard_alive(self, shard: int) -> str:
+        """The liveliness token of shard ``shard``'s serving arbiter (its standby waits)."""
+        return f"{self.root}/arbiter/shard/{int(shard)}/alive"
 
     def push(self, robot: RobotId) -> str:
         return f"{self.root}/arbiter/push/{robot}"

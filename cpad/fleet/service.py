@@ -559,7 +559,7 @@ class ArbiterService:
         if self._recover_t0 is None:
             self._recover_t0 = t
         if self.recovering:
-            missing = [r for r, p in self._peers.items() if not p.reported]
+            missing = [r for r, p in self._peers.items() if not p.reported and self.accepts(r)]
             if not missing or t - self._recover_t0 > self.recover_timeout:
                 self._finish_recovery(missing)
         if self.recovering:

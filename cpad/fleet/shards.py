@@ -37,7 +37,7 @@ from ..types import RobotId
 from .keys import FleetKeys
 from .service import ArbiterService
 
-__all__ = ["ShardMap", "ShardService", "ShardError", "MAX_SHARDS"]
+__all__ = ["ShardMap", "ShardService", "ShardError", "MAX_SHARDS", "take_shard"]
 
 log = logging.getLogger(__name__)
 
@@ -192,3 +192,43 @@ class ShardService(ArbiterService):
 
     def accepts(self, robot: RobotId) -> bool:
         return robot in self.members
+
+
+def take_shard(transport: Any, shard: int, *, fleet: str = "default", standby: bool = False,
+               poll: float = 0.2, stop: Any = None) -> Any:
+    """Become the serving arbiter of ``shard`` (a Zenoh liveliness token under
+    :meth:`FleetKeys.shard_alive`), so that two arbiters never serve one shard at once.
+
+    A primary (``standby=False``) that finds the shard served already is refused
+    (:class:`ShardError`). A standby waits while the primary lives, counting each look
+    (``take_shard.refused``), and takes the shard once the primary's token is gone (its
+    process died, or its link did); it then starts as a restarted arbiter: from the persisted
+    layout, granting nothing until the robots have reported what they hold. Two that declare
+    at once both see two tokens: the older stays, the younger gives way. Returns the token
+    (close it to give the shard up); None if ``stop`` was set first."""
+    import os
+    import time
+
+    base = FleetKeys(fleet).shard_alive(shard)
+    me = f"{time.time_ns():020d}-{os.getpid():x}"
+    while True:
+        token = None
+        if not transport.alive(f"{base}/*"):
+            token = transport.declare_alive(f"{base}/{me}")
+            others = sorted(k.rsplit("/", 1)[-1] for k in transport.alive(f"{base}/*"))
+            if not others or others[0] == me:
+                return token
+            token.close()
+        take_shard.refused += 1
+        if not standby:
+            raise ShardError(f"shard {shard} is served already (a live arbiter holds "
+                             f"{base}/*): start this one with --standby")
+        log.info("shard %d: primary alive, standing by", shard)
+        if stop is not None:
+            if stop.wait(poll):
+                return None
+        else:
+            time.sleep(poll)
+
+
+take_shard.refused = 0   # type: ignore[attr-defined]

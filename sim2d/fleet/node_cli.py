@@ -68,6 +68,13 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--speed", type=float, help="[m/s] cruise speed (default: the coordination's)")
     ap.add_argument("--period", type=float, help="arbiter: decide every PERIOD [s]")
     ap.add_argument("--persist", help="arbiter: layout file written on change, read at start")
+    ap.add_argument("--shard", metavar="I/N", help="arbiter: serve shard I of N "
+                    "(cpad.fleet.shards: the sections partitioned by place); vehicle: give "
+                    "--shards N instead")
+    ap.add_argument("--shards", type=int, help="vehicle: the fleet's arbiter shards (it asks "
+                    "the one that decides its sections)")
+    ap.add_argument("--standby", action="store_true", help="arbiter --shard: wait while the "
+                    "shard's primary lives, then take over from --persist")
     ap.add_argument("--stats", help="arbiter: write reports handled, CPU time and grant "
                     "confirmation latencies here as JSON at the end")
     ap.add_argument("--report-timeout", type=float, default=0.5)
@@ -157,6 +164,21 @@ def _check(a: argparse.Namespace) -> None:
         raise InputError("world: --scenario and --robots are required")
     if a.role == "watcher" and a.watch and not a.scenario:
         raise InputError("watcher --watch: --scenario is required")
+    if a.shard is not None:
+        parts = a.shard.split("/")
+        try:
+            i, n = (int(x) for x in parts)
+        except ValueError:
+            raise InputError(f"--shard {a.shard!r}: must be I/N (two integers)") from None
+        from cpad.fleet.shards import MAX_SHARDS
+
+        if not (1 <= n <= MAX_SHARDS and 0 <= i < n):
+            raise InputError(f"--shard {a.shard!r}: I must be in 0..N-1, N in 1..{MAX_SHARDS}")
+        a.shard_index, a.shard_count = i, n
+    if a.standby and a.shard is None:
+        raise InputError("--standby: needs --shard I/N")
+    if a.shards is not None:
+        check_range(a.shards, "--shards", 1, 64)
     if a.role == "vehicle" and not a.robot:
         raise InputError("vehicle: --robot is required")
     if a.role == "vehicle" and bool(a.plan) == bool(a.driver):
@@ -250,10 +272,24 @@ def _node(a: argparse.Namespace, coord: Any, tr: Any, stop: threading.Event):
             tmp.write_text(c.to_json())
             tmp.replace(persist)
 
-        node: Any = ArbiterService(coord, tr, fleet=a.fleet, lease=a.lease,
-                                   report_timeout=a.report_timeout,
-                                   recover_timeout=a.recover_timeout,
-                                   on_change=save if persist is not None else None)
+        kw = dict(fleet=a.fleet, lease=a.lease, report_timeout=a.report_timeout,
+                  recover_timeout=a.recover_timeout,
+                  on_change=save if persist is not None else None)
+        if a.shard is not None:
+            from cpad.fleet.shards import ShardService, take_shard
+
+            # never two arbiters on one shard: a primary found alive refuses this one; a
+            # standby waits for it to go, then starts as a restarted arbiter
+            if take_shard(tr, a.shard_index, fleet=a.fleet, standby=a.standby,
+                          stop=stop) is None:
+                from types import SimpleNamespace
+
+                return SimpleNamespace(close=lambda: None), _wait(stop)
+            if persist is not None and persist.exists():
+                coord = read_coordination(str(persist))
+            node: Any = ShardService(coord, tr, shard=a.shard_index, shards=a.shard_count, **kw)
+        else:
+            node = ArbiterService(coord, tr, **kw)
         if a.period is not None:
             node.run_every(a.period)
         if not a.stats:
@@ -306,9 +342,19 @@ def _node(a: argparse.Namespace, coord: Any, tr: Any, stop: threading.Event):
     if len(origin) != 3:
         raise InputError(f"--origin {a.origin!r}: must be x,y,yaw")
     offset = float(a.clock_offset)
+    key = None
+    if a.shards:
+        from cpad.fleet import FleetKeys
+        from cpad.fleet.shards import ShardMap
+
+        mine = ShardMap.partition(coord, a.shards).shards_of(robot)
+        if len(mine) != 1:
+            raise InputError(f"--shards {a.shards}: {a.robot!r} reports to shards "
+                             f"{sorted(mine)}; a vehicle node asks one arbiter")
+        key = FleetKeys(a.fleet).shard_arbiter(next(iter(mine)), robot)
     free = FreeRunningNode(robot, FramedVehicle(vehicle, origin), coord, tr, fleet=a.fleet,
                            rate=a.rate, speed=a.speed, start_delay=a.start_delay,
-                           clock=lambda: time.monotonic() + offset)
+                           clock=lambda: time.monotonic() + offset, arbiter_key=key)
 
     def loop() -> None:
         try:
