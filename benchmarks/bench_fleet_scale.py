@@ -209,28 +209,28 @@ def _host(cfg: dict, stop: threading.Event, tr) -> dict:
 
     view = View()
     collisions: set = set()
+    nodes = [host.nodes[r] for r in ids]
     t0 = time.monotonic()
-    while not stop.wait(0.05):
+    while not stop.wait(0.2):
         view.p = host.progress()
         monitor.observe(time.monotonic() - t0, view)
-        xy = np.array([(p.x, p.y) for p in (host.nodes[r].vehicle.pose() for r in ids)])
-        cell = np.floor(xy / 4.0).astype(np.int64)
-        order = np.lexsort((cell[:, 1], cell[:, 0]))
-        # neighbours within a 4 m cell and the next one along x (enough for 0.5 m discs)
-        for a_i in range(len(order) - 1):
-            i = order[a_i]
-            for b_i in range(a_i + 1, min(a_i + 6, len(order))):
-                j = order[b_i]
-                if abs(cell[j, 0] - cell[i, 0]) > 1:
-                    break
-                if np.hypot(*(xy[i] - xy[j])) < radius[i] + radius[j] - 1e-6:
-                    collisions.add(tuple(sorted((ids[i], ids[j]))))
+        xy = np.array([(p.x, p.y) for p in (nd.vehicle.pose() for nd in nodes)])
+        # pairs closer than their radii: robots in 4 m columns (twice, the columns offset by
+        # 2 m, so a close pair shares one) sorted by y, each against the next few
+        for off in (0.0, 2.0):
+            order = np.lexsort((xy[:, 1], np.floor((xy[:, 0] + off) / 4.0)))
+            sx, rr = xy[order], radius[order]
+            for lag in range(1, 9):
+                d = np.hypot(*(sx[lag:] - sx[:-lag]).T)
+                for k in np.flatnonzero(d < rr[lag:] + rr[:-lag] - 1e-6).tolist():
+                    collisions.add(tuple(sorted((ids[order[k]], ids[order[k + lag]]))))
         if host.arrived == len(ids):
             break
     counts = host.counts()
     push_log = {gid: ns for nd in host.nodes.values() for ns, gids in nd.push_log
                 for gid in gids}
     out = {"arrived": host.arrived, "cycles": counts["cycles"], "missed": counts["missed"],
+           "errors": host.errors,
            "violations": monitor.violations, "collisions": len(collisions),
            "push_log": push_log, "wall": time.monotonic() - t0,
            "run_cpu_s": time.process_time() - cpu0}
@@ -370,7 +370,8 @@ def run_scale(n: int, shards: int = 1, wall: float = 25.0, rate: float = 10.0) -
         "rss_mb_per_robot": round((host["rss_max_kb"] + sum(a["rss_max_kb"] for a in arbs))
                                   / 1024 / n, 3),
         "host_cpu_per_cycle_us": round(1e6 * host["run_cpu_s"] / max(1, host["cycles"]), 1),
-        "arrived": host["arrived"], "collisions": host["collisions"],
+        "arrived": host["arrived"], "host_errors": host["errors"],
+        "collisions": host["collisions"],
         "region_violations": host["violations"],
         "dropped": {k: v for a in arbs for k, v in a["dropped"].items()},
         "raw_query_p50_ms": _pct(raw, 50), "raw_query_p99_ms": _pct(raw, 99),

@@ -109,13 +109,14 @@ class FreeRunningNode:
     push : listen to the decisions the arbiter pushes (:mod:`cpad.fleet.push`) and act on
         them at once
     arbiter_key : where its controller asks (:class:`~cpad.fleet.client.RemoteController`)
+    publish_state : publish its state each cycle (``state/<robot>``)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", rate: float = 10.0, speed: float | None = None,
                  start_delay: float = 0.0, timeout: float = 0.1, attempts: int = 2,
                  clock: Callable[[], float] = time.monotonic, push: bool = True,
-                 arbiter_key: str | None = None):
+                 arbiter_key: str | None = None, publish_state: bool = True):
         self.period = 1.0 / check_range(rate, "rate", 1.0 / MAX_FLEET_PERIOD, 1000.0)
         self.robot, self.vehicle, self.transport = robot, vehicle, transport
         self.keys = FleetKeys(fleet)
@@ -137,12 +138,14 @@ class FreeRunningNode:
         self._lock = threading.Lock()    # a cycle and a pushed decision never interleave
         #: (time.monotonic_ns, offered grant ids) of each pushed decision taken (bounded)
         self.push_log: collections.deque = collections.deque(maxlen=10_000)
-        self._push_sub = transport.subscribe(self.keys.push(robot), self._on_push) \
+        self._push_sub = transport.subscribe(self.keys.push(robot), self.on_push) \
             if push else None
+        self.publish_state = publish_state
 
-    def _on_push(self, key: str, payload: bytes) -> None:
+    def on_push(self, key: str, payload: bytes) -> None:
         """A decision another robot's report made possible: acted on at once (its offers
-        acknowledged, the vehicle let on), not at the next cycle."""
+        acknowledged, the vehicle let on), not at the next cycle. (Subscribed to with
+        ``push``; a host of many nodes subscribes once and hands each its own.)"""
         received = time.monotonic_ns()
         with self._lock:
             if not self.started or self.faulted:
@@ -233,6 +236,8 @@ class FreeRunningNode:
         return d.reason, (m.group(1) if m else "")
 
     def _publish_state(self, t: float) -> None:
+        if not self.publish_state:
+            return
         st = self.vehicle.status()
         why, whom = self.waiting()
         try:

@@ -27,6 +27,7 @@ True
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -42,6 +43,8 @@ from cpad.transport import Transport
 from cpad.types import RobotId
 
 __all__ = ["NodeHost", "NodeFaults"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,8 @@ class NodeHost:
         blocks its worker for a round trip)
     faults : robot -> :class:`NodeFaults`
     seed : seeds the nodes' phases and their lossy transports
+    publish_state : the nodes publish their states (``state/<robot>``; off: the host knows
+        them, :meth:`progress`)
     shard_map : a :class:`cpad.fleet.shards.ShardMap`: each node asks the one shard it reports
         to (a robot reporting to several shards needs a controller of several arbiters,
         which this host does not have: refused)
@@ -94,7 +99,7 @@ class NodeHost:
                  rate: float = 10.0, speed: float | None = None, timeout: float = 0.2,
                  attempts: int = 2, workers: int | None = None, push: bool = True,
                  faults: Mapping[RobotId, NodeFaults] | None = None, seed: int = 0,
-                 shard_map: Any = None):
+                 shard_map: Any = None, publish_state: bool = False):
         robots = list(coord.paths if robots is None else robots)
         check_count(len(robots), MAX_ROBOTS, "NodeHost: robots")
         unknown = [r for r in robots if r not in coord.paths]
@@ -127,12 +132,23 @@ class NodeHost:
                 key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), r)
             veh = KinematicVehicle(coord.paths[r], max_speed=speed or coord.speeds[r])
             node = FreeRunningNode(r, veh, coord, tr, fleet=fleet, rate=self.rate, speed=speed,
-                                   timeout=timeout, attempts=attempts, push=push,
-                                   arbiter_key=key)
+                                   timeout=timeout, attempts=attempts, push=False,
+                                   arbiter_key=key, publish_state=publish_state)
             # the nodes' phases spread over the period (golden-ratio sequence, from the seed)
             phase = ((k + seed) * 0.6180339887498949) % 1.0 * self.period
             self.slots.append(_Slot(node, lossy, f, phase))
         self.nodes = {s.node.robot: s.node for s in self.slots}
+        self.errors = 0            # node cycles that raised (logged; the node cycles on)
+        by_name = {str(r): n for r, n in self.nodes.items()}
+        keys = FleetKeys(fleet)
+
+        def pushed(key: str, payload: bytes) -> None:
+            node = by_name.get(key.rsplit("/", 1)[-1])
+            if node is not None:
+                node.on_push(key, payload)
+
+        # one subscription for every node's pushed decisions (not one thread per node)
+        self._push_sub = transport.subscribe(keys.push("*"), pushed) if push else None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.t0: float | None = None
@@ -168,7 +184,11 @@ class NodeHost:
             if f.silent is None or not f.silent[0] <= t < f.silent[1]:
                 if now - s.due > period:
                     s.missed += 1
-                s.node.cycle()
+                try:
+                    s.node.cycle()
+                except Exception:  # noqa: BLE001 - one node's failure must not stop the others
+                    log.exception("%s: cycle failed", s.node.robot)
+                    self.errors += 1
                 s.cycles += 1
             # the next due time on this node's own timer (a late node does not catch up)
             s.due += period * max(1, math.floor((time.monotonic() - s.due) / period) + 1)
@@ -199,6 +219,9 @@ class NodeHost:
         return {s.node.robot: s.node.ctl.s for s in self.slots}
 
     def close(self) -> None:
+        if self._push_sub is not None:
+            self._push_sub.close()
+            self._push_sub = None
         self._stop.set()
         for th in self._threads:
             th.join(timeout=5.0)
