@@ -65,7 +65,7 @@ def _crossing():
 
 
 def _following():
-    return cpad.build({"l0": [(-8, 0), (10, 0)], "l1": [(-12, 0), (10, 0)],
+    return cpad.build({"l0": [(-8, 0), (14, 0)], "l1": [(-12, 0), (10, 0)],
                        "n0": [(-2, -8), (-2, 8)], "n1": [(4, -10), (4, 8)]},
                       cpad.Footprint(0.5), margin=0.2, speeds=1.0, follow=True).to_dict()
 
