@@ -207,3 +207,55 @@ def test_a_standby_waits_while_its_primary_lives_then_takes_over_and_recovers():
     second.tick(0.2)
     assert not second.recovering
     assert [(x.robot, x.sid, x.gid) for x in second.grants()] == [("a", sa.id, g.gid)]
+
+
+def test_robots_across_two_shards_arrive_safely_in_process():
+    """The east robots cross both shards' sections: their controllers report to both, ack
+    each offer at its shard and drive on the least limit; everyone arrives, no two robots are
+    ever inside one region, no shard saw a report it should not have."""
+    from cpad.executor import RegionMonitor
+    from cpad.fleet import FreeRunningNode
+    from cpad.fleet.shard_client import ShardedController
+    from cpad.kinematic import KinematicVehicle
+    from cpad.transport import InProcessTransport
+
+    c = _site(n_north=4)
+    m = ShardMap.partition(c, 2)
+    tr = InProcessTransport()
+    now = [0.0]
+    svcs = [ShardService(c, tr, shard=i, shards=2, shard_map=m, lease=5.0, report_timeout=60.0,
+                         recover_timeout=60.0) for i in range(2)]
+    for s in svcs:
+        s.run_every(3600.0, clock=lambda: now[0])
+    nodes = {r: FreeRunningNode(r, KinematicVehicle(c.paths[r], max_speed=2.0), c, tr,
+                                rate=10.0, clock=lambda: now[0], shard_map=m)
+             for r in c.paths}
+    assert sum(isinstance(n.ctl, ShardedController) for n in nodes.values()) == 3
+
+    class View:
+        regions = {r.id: r for r in c.regions}
+
+        def progress(self, r):
+            return nodes[r].ctl.s
+
+    mon = RegionMonitor(c)
+    try:
+        for step in range(600):
+            now[0] += 0.1
+            for n in nodes.values():
+                n.cycle()
+            mon.observe(now[0], View())
+            if all(n.arrived for n in nodes.values()):
+                break
+        assert all(n.arrived for n in nodes.values()), {r: n.ctl.s for r, n in nodes.items()}
+        assert mon.violations == 0
+        assert all(not s.dropped.get("wrong_shard") for s in svcs)
+        assert all(n.ctl.refused_offers == 0 for n in nodes.values()
+                   if isinstance(n.ctl, ShardedController))
+        for s in svcs:      # each shard granted the east robots their crossings there
+            assert {g["robot"] for g in s.grant_log} >= {"e0", "e1", "e2"}
+    finally:
+        for n in nodes.values():
+            n.close()
+        for s in svcs:
+            s.close()

@@ -126,12 +126,14 @@ class RemoteController:
         self.mission.start()
 
     # -- messaging -------------------------------------------------------------------------
-    def _call(self, kind: str, *, wait: float | None = None, **fields: Any) -> dict:
-        """Send one request (``attempts`` tries of ``wait`` [s], default ``timeout``)."""
+    def _call(self, kind: str, *, wait: float | None = None, key: str | None = None,
+              **fields: Any) -> dict:
+        """Send one request (``attempts`` tries of ``wait`` [s], default ``timeout``) to
+        ``key`` (default :attr:`arbiter_key`)."""
         self._seq += 1
         payload = encode(kind, robot=str(self.robot), session=self.session, seq=self._seq,
                          **fields)
-        key = self.arbiter_key
+        key = key or self.arbiter_key
         last: Exception | None = None
         for attempt in range(self.attempts):
             if attempt:

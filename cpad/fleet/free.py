@@ -110,18 +110,32 @@ class FreeRunningNode:
         them at once
     arbiter_key : where its controller asks (:class:`~cpad.fleet.client.RemoteController`)
     publish_state : publish its state each cycle (``state/<robot>``)
+    shard_map : the fleet's arbiter shards (:class:`cpad.fleet.shards.ShardMap`): it asks the
+        shard that decides its sections, or, reporting to several, every one of them
+        (:class:`cpad.fleet.shard_client.ShardedController`)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", rate: float = 10.0, speed: float | None = None,
                  start_delay: float = 0.0, timeout: float = 0.1, attempts: int = 2,
                  clock: Callable[[], float] = time.monotonic, push: bool = True,
-                 arbiter_key: str | None = None, publish_state: bool = True):
+                 arbiter_key: str | None = None, publish_state: bool = True,
+                 shard_map: Any = None):
         self.period = 1.0 / check_range(rate, "rate", 1.0 / MAX_FLEET_PERIOD, 1000.0)
         self.robot, self.vehicle, self.transport = robot, vehicle, transport
         self.keys = FleetKeys(fleet)
-        self.ctl = RemoteController(robot, vehicle, coord, transport, fleet=fleet, speed=speed,
-                                    timeout=timeout, attempts=attempts, arbiter_key=arbiter_key)
+        ckw = dict(fleet=fleet, speed=speed, timeout=timeout, attempts=attempts)
+        shards = shard_map.shards_of(robot) if shard_map is not None else ()
+        if len(shards) > 1:
+            from .shard_client import ShardedController
+
+            self.ctl: RemoteController = ShardedController(robot, vehicle, coord, transport,
+                                                           shard_map=shard_map, **ckw)
+        else:
+            if shards:
+                arbiter_key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), robot)
+            self.ctl = RemoteController(robot, vehicle, coord, transport,
+                                        arbiter_key=arbiter_key, **ckw)
         self.start_delay = check_range(start_delay, "start_delay", 0.0, None)
         self.clock = clock
         self.t0: float | None = None

@@ -89,9 +89,8 @@ class NodeHost:
     seed : seeds the nodes' phases and their lossy transports
     publish_state : the nodes publish their states (``state/<robot>``; off: the host knows
         them, :meth:`progress`)
-    shard_map : a :class:`cpad.fleet.shards.ShardMap`: each node asks the one shard it reports
-        to (a robot reporting to several shards needs a controller of several arbiters,
-        which this host does not have: refused)
+    shard_map : a :class:`cpad.fleet.shards.ShardMap`: each node asks the shards it reports
+        to
     """
 
     def __init__(self, coord: Coordination, transport: Transport,
@@ -123,17 +122,10 @@ class NodeHost:
             if f.loss or f.delay or f.duplicate or f.cut:
                 lossy = tr = LossyTransport(transport, loss=f.loss, delay=f.delay,
                                             duplicate=f.duplicate, seed=seed * 100_003 + k)
-            key = None
-            if shard_map is not None:
-                shards = shard_map.shards_of(r)
-                if len(shards) != 1:
-                    raise InputError(f"NodeHost: robot {r!r} reports to shards "
-                                     f"{sorted(shards)}: one controller asks one arbiter")
-                key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), r)
             veh = KinematicVehicle(coord.paths[r], max_speed=speed or coord.speeds[r])
             node = FreeRunningNode(r, veh, coord, tr, fleet=fleet, rate=self.rate, speed=speed,
                                    timeout=timeout, attempts=attempts, push=False,
-                                   arbiter_key=key, publish_state=publish_state)
+                                   shard_map=shard_map, publish_state=publish_state)
             # the nodes' phases spread over the period (golden-ratio sequence, from the seed)
             phase = ((k + seed) * 0.6180339887498949) % 1.0 * self.period
             self.slots.append(_Slot(node, lossy, f, phase))

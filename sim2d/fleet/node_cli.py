@@ -342,19 +342,14 @@ def _node(a: argparse.Namespace, coord: Any, tr: Any, stop: threading.Event):
     if len(origin) != 3:
         raise InputError(f"--origin {a.origin!r}: must be x,y,yaw")
     offset = float(a.clock_offset)
-    key = None
+    shard_map = None
     if a.shards:
-        from cpad.fleet import FleetKeys
         from cpad.fleet.shards import ShardMap
 
-        mine = ShardMap.partition(coord, a.shards).shards_of(robot)
-        if len(mine) != 1:
-            raise InputError(f"--shards {a.shards}: {a.robot!r} reports to shards "
-                             f"{sorted(mine)}; a vehicle node asks one arbiter")
-        key = FleetKeys(a.fleet).shard_arbiter(next(iter(mine)), robot)
+        shard_map = ShardMap.partition(coord, a.shards)
     free = FreeRunningNode(robot, FramedVehicle(vehicle, origin), coord, tr, fleet=a.fleet,
                            rate=a.rate, speed=a.speed, start_delay=a.start_delay,
-                           clock=lambda: time.monotonic() + offset, arbiter_key=key)
+                           clock=lambda: time.monotonic() + offset, shard_map=shard_map)
 
     def loop() -> None:
         try:
