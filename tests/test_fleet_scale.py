@@ -101,3 +101,72 @@ def test_an_older_decision_is_not_taken_after_a_newer_one():
         for n in nodes.values():
             n.close()
         svc.close()
+
+
+def test_a_report_beyond_its_path_is_refused_and_changes_nothing():
+    c = _cross()
+    svc = ArbiterService(c, report_timeout=60.0)
+    k = FleetKeys()
+    svc.tick(0.0)
+    bad = encode("report", robot="a", session=1, seq=1, t=0.0, s=c.paths["a"].length + 5.0,
+                 speed=0.0, mode="moving", held=[], epoch=None)
+    out = decode(svc.handle(k.arbiter("a"), bad), "refused")
+    assert "off its path" in out["why"] and svc.dropped["malformed"] == 1
+    assert svc.arbiter.state("a").s == 0.0 and svc.reports == 0
+
+
+@pytest.mark.slow
+def test_many_nodes_in_one_process_with_their_own_faults():
+    """A NodeHost of 16 nodes over one in-process transport: the lossy ones retry, the one
+    silent from the start is failed by the arbiter (it keeps its regions), the others arrive
+    and no two robots are ever inside one region."""
+    import threading
+
+    from cpad.executor import RegionMonitor
+    from sim2d.fleet.host import NodeFaults, NodeHost
+
+    paths = {}
+    for k in range(4):
+        paths[f"e{k}"] = [(-6.0, 3.0 * k), (12.0, 3.0 * k)]
+        paths[f"n{k}"] = [(3.0 * k, -6.0 - k), (3.0 * k, 14.0)]
+    for k in range(8):     # far away, on their own
+        paths[f"f{k}"] = [(100.0 + 3 * k, 0.0), (100.0 + 3 * k, 10.0)]
+    c = cpad.build(paths, cpad.Footprint(0.4), margin=0.2)
+    tr = InProcessTransport()
+    svc = ArbiterService(c, tr, lease=2.0, report_timeout=0.6, recover_timeout=1.0)
+    svc.run_every(0.05)
+    faults = {"e1": NodeFaults(loss=0.2), "n2": NodeFaults(delay=0.01, duplicate=0.1),
+              "f3": NodeFaults(silent=(0.0, 1e9))}
+    host = NodeHost(c, tr, rate=20.0, speed=3.0, faults=faults, seed=1, workers=4)
+    mon = RegionMonitor(c)
+    stop = threading.Event()
+
+    class View:
+        regions = {r.id: r for r in c.regions}
+
+        def progress(self, r):
+            return host.nodes[r].ctl.s
+
+    def watch():
+        while not stop.wait(0.01):
+            mon.observe(0.0, View())
+
+    th = threading.Thread(target=watch, daemon=True)
+    th.start()
+    try:
+        host.start()
+        others = [r for r in c.paths if r != "f3"]
+        for _ in range(400):
+            if all(host.nodes[r].arrived for r in others):
+                break
+            stop.wait(0.1)
+        assert all(host.nodes[r].arrived for r in others)
+        assert svc.arbiter.state("f3").failed and not host.nodes["f3"].arrived
+        assert host.nodes["e1"].ctl.retries > 0
+        assert mon.violations == 0 and host.errors == 0
+        assert host.counts()["cycles"] > 16
+    finally:
+        stop.set()
+        th.join()
+        host.close()
+        svc.close()

@@ -97,13 +97,14 @@ class ArbiterService:
     """The :class:`~cpad.runtime.Arbiter` behind a transport: serves controllers' requests on
     ``arbiter/req/<robot>`` and the clock on ``arbiter/ctl``.
 
-    Reports are buffered and fed to the arbiter in robot order at each :meth:`tick`, so the
-    outcome does not depend on the order messages arrived in. In a lockstep fleet the clock
-    calls ``decide`` (which runs :meth:`tick`); free-running (``run_every``) the service also
-    decides on receipt of a report that can make a grant possible (its robot nears the hold
-    point of a section ahead, has reached the end of a region it owns, or changed mode), so
-    that the grant goes back in the reply to that very report instead of waiting for the
-    timer; the timer decides for the rest (timeouts, obstacles, a waiting robot's turn).
+    In a lockstep fleet reports are buffered and fed to the arbiter in robot order at each
+    :meth:`tick` (the clock's ``decide``), so the outcome does not depend on the order messages
+    arrived in. Free-running (``run_every``), the reports received together
+    (:meth:`handle_batch`) are fed at once and decided in one incremental step
+    (:meth:`cpad.runtime.Arbiter.step`: only the robots they can change), so that a grant a
+    report makes possible goes back in the reply to that very report, and one it makes possible
+    for another robot is pushed to that robot (:mod:`cpad.fleet.push`); the timer decides for
+    the rest (timeouts, obstacles).
 
     Parameters
     ----------
