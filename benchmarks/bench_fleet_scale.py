@@ -209,12 +209,13 @@ def _host(cfg: dict, stop: threading.Event, tr) -> dict:
 
     view = View()
     collisions: set = set()
+    first: list = []
     nodes = [host.nodes[r] for r in ids]
     t0 = time.monotonic()
     while not stop.wait(0.2):
         view.p = host.progress()
         monitor.observe(time.monotonic() - t0, view)
-        xy = np.array([(p.x, p.y) for p in (nd.vehicle.pose() for nd in nodes)])
+        xy = np.array([coord.paths[nd.robot].point_at(nd.vehicle.progress) for nd in nodes])
         # pairs closer than their radii: robots in 4 m columns (twice, the columns offset by
         # 2 m, so a close pair shares one) sorted by y, each against the next few
         for off in (0.0, 2.0):
@@ -223,14 +224,18 @@ def _host(cfg: dict, stop: threading.Event, tr) -> dict:
             for lag in range(1, 9):
                 d = np.hypot(*(sx[lag:] - sx[:-lag]).T)
                 for k in np.flatnonzero(d < rr[lag:] + rr[:-lag] - 1e-6).tolist():
-                    collisions.add(tuple(sorted((ids[order[k]], ids[order[k + lag]]))))
+                    pair = tuple(sorted((ids[order[k]], ids[order[k + lag]])))
+                    if pair not in collisions and len(collisions) < 5:
+                        first.append([*map(str, pair), round(float(d[k]), 3),
+                                      [round(view.p[x], 2) for x in pair]])
+                    collisions.add(pair)
         if host.arrived == len(ids):
             break
     counts = host.counts()
     push_log = {gid: ns for nd in host.nodes.values() for ns, gids in nd.push_log
                 for gid in gids}
     out = {"arrived": host.arrived, "cycles": counts["cycles"], "missed": counts["missed"],
-           "errors": host.errors,
+           "errors": host.errors, "collision_pairs": first,
            "violations": monitor.violations, "collisions": len(collisions),
            "push_log": push_log, "wall": time.monotonic() - t0,
            "run_cpu_s": time.process_time() - cpu0}
@@ -371,7 +376,7 @@ def run_scale(n: int, shards: int = 1, wall: float = 25.0, rate: float = 10.0) -
                                   / 1024 / n, 3),
         "host_cpu_per_cycle_us": round(1e6 * host["run_cpu_s"] / max(1, host["cycles"]), 1),
         "arrived": host["arrived"], "host_errors": host["errors"],
-        "collisions": host["collisions"],
+        "collisions": host["collisions"], "collision_pairs": host["collision_pairs"],
         "region_violations": host["violations"],
         "dropped": {k: v for a in arbs for k, v in a["dropped"].items()},
         "raw_query_p50_ms": _pct(raw, 50), "raw_query_p99_ms": _pct(raw, 99),

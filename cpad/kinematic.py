@@ -37,19 +37,22 @@ class KinematicVehicle:
         self._estop = False
         self._closed = False
         self._t = 0.0
-        self._pose_key: tuple = (None, math.nan)  # (path, s) of the cached pose
-        self._pose_cache: Pose | None = None
+        # (path, s, pose): the cached pose, one tuple so that a reader on another thread never
+        # sees one step's pose under another step's key
+        self._pose_cached: tuple = (None, math.nan, None)
 
     # -- Vehicle protocol ------------------------------------------------------------------
     def pose(self) -> Pose:
         if self._path is None:
             return self._pose0
         # executors ask for the pose several times a step, and a holding vehicle does not move
-        if self._pose_key[0] is not self._path or self._pose_key[1] != self._s:
-            x, y = self._path.point_at(self._s)
-            self._pose_cache = Pose(float(x), float(y), self._path.heading_at(self._s))
-            self._pose_key = (self._path, self._s)
-        return self._pose_cache
+        path, s = self._path, self._s
+        cached = self._pose_cached
+        if cached[0] is not path or cached[1] != s:
+            x, y = path.point_at(s)
+            cached = (path, s, Pose(float(x), float(y), path.heading_at(s)))
+            self._pose_cached = cached
+        return cached[2]
 
     def speed(self) -> float:
         return self._v
