@@ -246,6 +246,16 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         return RobotState(r.id, r.s, r.speed, r.mode, r.t, r.next_sec, frozenset(r.granted),
                           frozenset(r.owned), r.waiting_since, r.failed, leaders)
 
+    def trail_bound(self, robot: RobotId) -> float:
+        """[m] how far ``robot`` may go on its trails now, from its leaders' last known
+        progress (the path's length without trails): what a decision says before any
+        decision is made (a leader's progress only grows, so it stays safe)."""
+        r = self._robot(robot, "trail_bound")
+        out = r.length
+        for tr in self._trails.get(robot, ()):
+            out = min(out, max(r.s, trail_limit(tr, self._robots[tr.leader].s)))
+        return out
+
     def hold_elsewhere(self, robot: RobotId, sections: Iterable[int]) -> None:
         """The sections of ``robot`` that other shards granted it (what its report lists as
         held, of the sections this arbiter does not decide)."""

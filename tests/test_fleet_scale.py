@@ -170,3 +170,26 @@ def test_many_nodes_in_one_process_with_their_own_faults():
         th.join()
         host.close()
         svc.close()
+
+
+def test_a_recovering_arbiter_keeps_a_trailing_robot_behind_its_leader():
+    """While the arbiter recovers (not every robot has reported yet), a robot on a trail is
+    told no more than its trail allows from its leader's last known progress, not its
+    path's end: its controller passes trailed sections on that limit alone."""
+    from cpad.planning import from_timed_paths
+
+    tp = from_timed_paths({"a": [(x, 0) for x in range(0, 10)],
+                           "b": [(x - 2, 0) for x in range(0, 10)],
+                           "c": [(5, 7)] * 4 + [(5, y) for y in range(7, -3, -1)]}, 0.3)
+    c = tp.coordination
+    assert any(t.robot == "b" and t.leader == "a" for t in c.trails)
+    svc = ArbiterService(c, report_timeout=60.0, recover_timeout=60.0)
+    k = FleetKeys()
+    svc.tick(0.0)
+    rep = encode("report", robot="b", session=1, seq=1, t=0.0, s=0.0, speed=0.0,
+                 mode="moving", held=[], epoch=None)
+    svc.handle(k.arbiter("b"), rep)
+    d = decode(svc.handle(k.arbiter("b"), encode("poll", robot="b", session=1, seq=2, t=0.0)),
+               "decision")
+    assert d["recovering"] and d["limit"] < c.paths["b"].length - 1.0
+    assert d["limit"] == pytest.approx(svc.arbiter.trail_bound("b"))

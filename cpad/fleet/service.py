@@ -363,8 +363,10 @@ class ArbiterService:
                         pushed: bool = False) -> bytes:
         d = self._decisions.get(robot)
         if d is None or self.recovering:
-            # Nothing decided yet: stand where your confirmed grants let you.
-            d = Decision(robot, self.coord.paths[robot].length, None,
+            # Nothing decided yet: stand where your confirmed grants let you, and on trails
+            # no further than the leaders' last known progress allows (a controller passes
+            # trailed sections on the arbiter's limit alone)
+            d = Decision(robot, self.arbiter.trail_bound(robot), None,
                          "recovering" if self.recovering else "no decision")
         offers, leases, fresh = [], {}, []
         for sid, g in self._mine[robot].items():
