@@ -63,7 +63,8 @@ MAX_GRID_CELLS = 25_000_000       # cells of one occupancy grid (5000 x 5000)
 # agents x free cells of one MAPF solve: its distance tables, 2 bytes a distance (16-bit, lists
 # of Python ints only up to 10 M). Measured here (2 shared cores, load 13): 2,500 agents on a
 # 500 x 140 warehouse grid (33,920 free cells, 85 M distances) build their tables in 16 s of
-# CPU and 170 MB; the limit, 400 MB of tables, takes ~40 s.
+# CPU and 170 MB (319 MB peak RSS with the search running; the search itself did not finish
+# within 15 minutes of wall time here: it is bounded by its time_limit); the limit is 400 MB.
 MAX_MAPF_DISTANCES = 200_000_000
 
 # The command line (sim2d.cli): how much one invocation may ask for.
