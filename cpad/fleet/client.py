@@ -75,17 +75,20 @@ class RemoteController:
     fleet : key namespace
     speed : cruise speed [m/s] passed to the vehicle
     timeout : [s] per attempt; ``attempts`` tries per request before giving up (TimeoutError)
+    arbiter_key : where to ask (default ``arbiter/req/<robot>``; a robot whose sections one
+        arbiter shard decides asks ``FleetKeys.shard_arbiter(shard, robot)``)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", speed: float | None = None, timeout: float = 0.2,
-                 attempts: int = 10):
+                 attempts: int = 10, arbiter_key: str | None = None):
         if robot not in coord.paths:
             raise KeyError(f"robot {robot!r} is not in the coordination")
         self.robot = robot
         self.coord = coord
         self.transport = transport
         self.keys = FleetKeys(fleet)
+        self.arbiter_key = arbiter_key or self.keys.arbiter(robot)
         self.timeout = timeout
         self.attempts = attempts
         self.vehicle = vehicle
@@ -105,6 +108,8 @@ class RemoteController:
         self.stale = False               # the last decision is of a layout it could not take
         self.path_id = path_id(coord.paths[robot])   # the path its reports measure
         self._replanning: Any = None                  # the path of a replan under way
+        self._n = ("", 0)       # (epoch, Decision.n) of the decision held: older ones are not taken
+        self.pushed = 0         # pushed decisions taken
         self.mission = MissionController(robot, vehicle, _ArbiterLink(self), speed=speed)
         self._sections = {s.id: s for s in coord.sections_of(robot)}
 
@@ -121,12 +126,14 @@ class RemoteController:
         self.mission.start()
 
     # -- messaging -------------------------------------------------------------------------
-    def _call(self, kind: str, *, wait: float | None = None, **fields: Any) -> dict:
-        """Send one request (``attempts`` tries of ``wait`` [s], default ``timeout``)."""
+    def _call(self, kind: str, *, wait: float | None = None, key: str | None = None,
+              **fields: Any) -> dict:
+        """Send one request (``attempts`` tries of ``wait`` [s], default ``timeout``) to
+        ``key`` (default :attr:`arbiter_key`)."""
         self._seq += 1
         payload = encode(kind, robot=str(self.robot), session=self.session, seq=self._seq,
                          **fields)
-        key = self.keys.arbiter(self.robot)
+        key = key or self.arbiter_key
         last: Exception | None = None
         for attempt in range(self.attempts):
             if attempt:
@@ -230,7 +237,36 @@ class RemoteController:
             self._replanning = None
             raise
 
+    def take_pushed(self, payload: bytes) -> dict | None:
+        """A decision the arbiter pushed (:mod:`cpad.fleet.push`): taken if it is of this
+        arbiter and session state (it answers our latest request) and newer than the one
+        held; it renews no lease. Returns it, or None if not taken."""
+        try:
+            msg = decode(payload, "decision")
+        except MessageError as e:
+            log.warning("%s: malformed pushed decision dropped: %s", self.robot, e)
+            return None
+        if msg["robot"] != str(self.robot) or msg["epoch"] != self.epoch \
+                or msg["seq"] != self._seq or not self._newer(msg):
+            return None
+        self._take_decision(msg, -float("inf"))
+        self.pushed += 1
+        return msg
+
+    def _newer(self, msg: dict) -> bool:
+        n = msg.get("n", 0)
+        return not n or msg["epoch"] != self._n[0] or n > self._n[1]
+
     def _take_decision(self, msg: dict, t_sent: float) -> None:
+        if not self._newer(msg):
+            # a push after the reply to this request came first: keep the newer decision,
+            # but the reply's leases count from our request
+            for gid, lease in msg["leases"].items():
+                for h in self.held.values():
+                    if h.gid == gid:
+                        h.expires = max(h.expires, t_sent + float(lease))
+            return
+        self._n = (msg["epoch"], msg.get("n", 0))
         self.stale = not self._current(msg["layout"])
         if self.stale:
             try:

@@ -19,6 +19,7 @@ the vehicle's frame, and the vehicle's poses come back in the fleet's.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import re
@@ -105,17 +106,36 @@ class FreeRunningNode:
     start_delay : [s] wall time after :meth:`start` before the mission starts
     timeout, attempts : per request to the arbiter (kept short: a cycle must not stall)
     clock : wall clock [s]; each node has its own (they need not agree)
+    push : listen to the decisions the arbiter pushes (:mod:`cpad.fleet.push`) and act on
+        them at once
+    arbiter_key : where its controller asks (:class:`~cpad.fleet.client.RemoteController`)
+    publish_state : publish its state each cycle (``state/<robot>``)
+    shard_map : the fleet's arbiter shards (:class:`cpad.fleet.shards.ShardMap`): it asks the
+        shard that decides its sections, or, reporting to several, every one of them
+        (:class:`cpad.fleet.shard_client.ShardedController`)
     """
 
     def __init__(self, robot: RobotId, vehicle: Any, coord: Coordination, transport: Transport,
                  *, fleet: str = "default", rate: float = 10.0, speed: float | None = None,
                  start_delay: float = 0.0, timeout: float = 0.1, attempts: int = 2,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, push: bool = True,
+                 arbiter_key: str | None = None, publish_state: bool = True,
+                 shard_map: Any = None):
         self.period = 1.0 / check_range(rate, "rate", 1.0 / MAX_FLEET_PERIOD, 1000.0)
         self.robot, self.vehicle, self.transport = robot, vehicle, transport
         self.keys = FleetKeys(fleet)
-        self.ctl = RemoteController(robot, vehicle, coord, transport, fleet=fleet, speed=speed,
-                                    timeout=timeout, attempts=attempts)
+        ckw = dict(fleet=fleet, speed=speed, timeout=timeout, attempts=attempts)
+        shards = shard_map.shards_of(robot) if shard_map is not None else ()
+        if len(shards) > 1:
+            from .shard_client import ShardedController
+
+            self.ctl: RemoteController = ShardedController(robot, vehicle, coord, transport,
+                                                           shard_map=shard_map, **ckw)
+        else:
+            if shards:
+                arbiter_key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), robot)
+            self.ctl = RemoteController(robot, vehicle, coord, transport,
+                                        arbiter_key=arbiter_key, **ckw)
         self.start_delay = check_range(start_delay, "start_delay", 0.0, None)
         self.clock = clock
         self.t0: float | None = None
@@ -129,6 +149,29 @@ class FreeRunningNode:
         self._last: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()    # a cycle and a pushed decision never interleave
+        #: (time.monotonic_ns, offered grant ids) of each pushed decision taken (bounded)
+        self.push_log: collections.deque = collections.deque(maxlen=10_000)
+        self._push_sub = transport.subscribe(self.keys.push(robot), self.on_push) \
+            if push else None
+        self.publish_state = publish_state
+
+    def on_push(self, key: str, payload: bytes) -> None:
+        """A decision another robot's report made possible: acted on at once (its offers
+        acknowledged, the vehicle let on), not at the next cycle. (Subscribed to with
+        ``push``; a host of many nodes subscribes once and hands each its own.)"""
+        received = time.monotonic_ns()
+        with self._lock:
+            if not self.started or self.faulted:
+                return
+            msg = self.ctl.take_pushed(payload)
+            if msg is None:
+                return
+            self.push_log.append((received, [o["gid"] for o in msg["offers"]]))
+            try:
+                self.decision = self.ctl.apply(self.t)
+            except (TimeoutError, PermissionError, MessageError) as e:
+                log.info("%s: pushed decision not applied (%s)", self.robot, e)
 
     @property
     def t(self) -> float:
@@ -144,6 +187,10 @@ class FreeRunningNode:
 
     def cycle(self) -> None:
         """One report / apply cycle now; a cycle without the arbiter holds on the leases."""
+        with self._lock:
+            self._cycle()
+
+    def _cycle(self) -> None:
         if self.t0 is None:
             self.start()
         t = self.t
@@ -203,6 +250,8 @@ class FreeRunningNode:
         return d.reason, (m.group(1) if m else "")
 
     def _publish_state(self, t: float) -> None:
+        if not self.publish_state:
+            return
         st = self.vehicle.status()
         why, whom = self.waiting()
         ms = self.ctl.stats
@@ -241,3 +290,6 @@ class FreeRunningNode:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._push_sub is not None:
+            self._push_sub.close()
+            self._push_sub = None
