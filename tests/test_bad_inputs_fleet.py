@@ -167,7 +167,7 @@ def test_a_report_beyond_the_path_is_refused_and_the_next_tick_runs():
     svc = ArbiterService(crossing())
     k = FleetKeys()
     out = decode(svc.handle(k.arbiter("a"), encode("report", **dict(VALID["report"], s=1e6))))
-    assert out["type"] == "refused" and "report from 'a': s" in out["why"], out
+    assert out["type"] == "refused" and "a: report.s = 1000000.0 is off its path" in out["why"], out
     reply = decode(svc.handle_control(k.control, encode("decide", step=0, t=0.0)))
     assert reply["type"] != "refused", reply
 

@@ -47,7 +47,6 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from ..builder import Coordination
 from ..geometry import Path
-from ..limits import check_range
 from ..runtime import Arbiter, Decision, ObstacleState, RobotMode, RobotReport
 from ..transport import Subscription, Transport
 from ..types import ObstaclePath, RobotId
