@@ -7,8 +7,11 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
+import numpy as np
+
 from .arbiter_values import RuntimeEvent
 from .errors import Error
+from .geometry import Path
 from .limits import check_range
 from .types import RobotId
 
@@ -94,16 +97,51 @@ class ArbiterChanges:
         for rid in list(r.owned):
             if self.inside(robot, rid):
                 raise ReplanRefused(f"{robot!r} is inside region {rid}: it cannot replan there")
+        path = path if isinstance(path, Path) else Path(path, name=f"paths[{robot!r}]")
+        here = self.coord.paths[robot].point_at(r.s)
+        far = float(np.hypot(*(np.asarray(path.start, dtype=float) - here)))
+        tol = max(0.05, 0.5 * self.coord.footprints[robot].radius)
+        if far > tol:   # a path from elsewhere would move the robot's footprint unchecked
+            raise ReplanRefused(
+                f"replace_path[{robot!r}]: the new path starts {far:.3f} m from where the robot "
+                f"is (({here[0]:.3f}, {here[1]:.3f}) at s={r.s:.3f} m; at most {tol:.3f} m)")
         progress = {x.id: x.s for x in self._robots.values()}
+        undo = self.coord.snapshot()
+        before = {(p.kind, frozenset(p.robots)) for p in self.coord.problems if p.blocking}
         self.coord.replace_path(robot, path, progress=progress)  # refused: nothing changed
+        c = self.coord
+        # The new path starts where the robot stands: the regions it starts inside are its own
+        # from now (as a coordination's initial owners are at the start), and none of them may
+        # be another robot's; a path that brings a new blocking problem of its own (the
+        # certificate's, or the builder's) is refused too: the robots would run on with a
+        # layout nobody proved.
+        starts = [rid for rid, who in (*c.initial_owner.items(), *c.initial_convoy.items())
+                  if who == robot]
+        taken = {rid: self.owner.get(rid, set()) - {robot} for rid in starts}
+        taken = {rid: who for rid, who in taken.items() if who and rid in self.owner}
+        bad = [p for p in c.problems if p.blocking and robot in p.robots
+               and (p.kind, frozenset(p.robots)) not in before]
+        if taken or bad:
+            undo()
+            why = (f"it would start inside region(s) {sorted(taken)} that "
+                   f"{sorted(map(str, set().union(*taken.values())))} hold" if taken else
+                   "the new layout is not feasible: " + "; ".join(p.message for p in bad[:3]))
+            self.events.append(RuntimeEvent(self.t, robot, "replan_refused", detail=why))
+            raise ReplanRefused(f"replace_path[{robot!r}]: {why}")
         for rid in list(r.owned):
             self._release(robot, rid)
-        r.length = self.coord.paths[robot].length
+        r.length = c.paths[robot].length
         r.s = 0.0
         r.next_sec = 0
         r.granted.clear()
         r.waiting_since = None
         self._restructure(skip=robot)
+        for rid in starts:
+            self._take(robot, rid)
+        secs = self._sections[robot]
+        if secs and secs[0].span.lo <= _EPS and secs[0].hold_s <= _EPS and set(
+                secs[0].regions) <= r.owned | self._trailed:
+            r.granted.add(secs[0].id)   # as at the start: the section it stands in is its own
         self.events.append(RuntimeEvent(self.t, robot, "replan"))
 
     def add_obstacles(self, obstacles: Mapping[RobotId, Any], *,
@@ -165,6 +203,9 @@ class ArbiterChanges:
                     committed = o.s > sec.span.lo + _EPS
                 else:
                     committed = o.s > sec.hold_s + _EPS or bool(kept)
+                # never granted whole over a region another robot holds (a section that grew
+                # under a robot past its new hold point): it stops and asks again
+                committed = committed and not self._held_by_others(o, sec)
                 if committed:
                     o.granted.add(sec.id)
                     for rid in sec.regions:
@@ -174,6 +215,31 @@ class ArbiterChanges:
                 # first): it must not hold, meanwhile, regions further on that it is not in.
                 for later in rest[k:]:
                     for rid in set(later.regions) & o.owned:
-                        if not self.inside(o.id, rid):
+                        if not self._in_or_committed(o, rid):
                             self._release(o.id, rid)
                 break
+
+    def _held_by_others(self, o, sec) -> bool:
+        """Whether a region of ``sec`` that ``o`` does not hold is held by another robot
+        (other than a leader ``o`` may follow into a shared region), or one that a hard or
+        forced precedence keeps for another robot that has not passed yet."""
+        for h in self._hard.get(o.id, ()):
+            if h.region in sec.regions and h.region not in o.owned \
+                    and self._robots[h.before].s < h.s - _EPS:
+                return True
+        for rid in sec.regions:
+            if rid in o.owned or rid in self._trailed:
+                continue
+            holders = self.owner.get(rid, set()) - {o.id}
+            if holders and not self._convoy_share(o, self._regions[rid], holders):
+                return True
+        return False
+
+    def _in_or_committed(self, o, rid: int) -> bool:
+        """Whether ``o`` must keep region ``rid``: it is inside it, stands at the start of its
+        path in a region that begins there (its footprint is on it already), or cannot stop
+        before it any more."""
+        lo, _ = self._iv[(rid, o.id)]
+        stop = float(self.coord.stopping_distance.get(o.id, 0.0))
+        return (self.inside(o.id, rid) or o.s + stop > lo + _EPS
+                or (lo <= _EPS and o.s <= _EPS))

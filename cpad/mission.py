@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .geometry import Path
-from .runtime import Arbiter, Decision, RobotMode, RobotReport
+from .runtime import Arbiter, Decision, ReplanRefused, RobotMode, RobotReport
 from .types import RobotId
 from .vehicle import Vehicle, VehicleState
 
@@ -35,6 +35,7 @@ class ControllerStats:
     waiting_time: float = 0.0        # [s] stopped at a hold point by the arbiter
     checkpoints_held: int = 0        # stops at hold points (one per stop, however long)
     replans: int = 0
+    replans_refused: int = 0         # replans the arbiter refused (it drove on, old path)
     arrival_time: float | None = None
     held_at: list = field(default_factory=list)  # (t, section, reason)
 
@@ -103,7 +104,13 @@ class MissionController:
         self._last_t = t
         st = self.vehicle.status()
         if self._pending is not None and self._can_swap():
-            self.arbiter.replace_path(self.robot, self._pending)
+            try:
+                self.arbiter.replace_path(self.robot, self._pending)
+            except ReplanRefused as e:   # the arbiter keeps the old path: drive on with it
+                log.info("%r: replan refused: %s", self.robot, e)
+                self._pending = None
+                self.stats.replans_refused += 1
+                return
             self.vehicle.follow(self._pending, self.speed)
             self._pending = None
             self.stats.replans += 1

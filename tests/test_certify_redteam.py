@@ -1,0 +1,108 @@
+"""What the red-team check (benchmarks/redteam_certificate.py) found getting past the
+certificate, each shrunk to a small case: run-time changes on a running arbiter (a section
+granted whole over a region another robot holds, a region of a robot's own start released, a
+replanned robot standing in a new region it does not hold, a path from elsewhere), and the
+Executor's region monitor reading a stale table."""
+
+from __future__ import annotations
+
+import pytest
+
+import cpad
+from cpad.executor import Executor
+from cpad.runtime import Arbiter, ReplanRefused, RobotReport
+
+# a crossing of r0 and r2 (region 0; r2 goes first) and an obstacle's band over r0's start,
+# which merges r0's stretch up to region 0 into one section whose hold point is s = 0
+CROSS = {"r0": [(3.603, 0.936), (5.995, 2.604)],
+         "r2": [(6.065, 0.34), (4.295, 6.852), (1.563, 3.857)]}
+PERSON = {"o": cpad.ObstaclePath([(3.392, 8.744), (4.188, 0.82)], 0.6)}
+
+
+def _owners(arb):
+    return {rid: set(who) for rid, who in arb.owner.items() if who}
+
+
+def exclusive_owned_once(arb) -> None:
+    for rid, who in _owners(arb).items():
+        if not arb.coord.may_share(rid):
+            assert len(who) <= 1, (rid, who)
+
+
+def test_a_section_that_grows_under_a_robot_is_not_granted_over_a_held_region():
+    c = cpad.build(CROSS, 0.5, margin=0.0, stopping_distance=0.5)
+    arb = Arbiter(c)
+    arb.update(0.0, [RobotReport("r0", 0.0, 0.0), RobotReport("r2", 0.0, 0.0)])
+    assert 0 in arb.state("r2").owned           # r2 holds the crossing
+    arb.update(0.1, [RobotReport("r0", 0.08, 1.0), RobotReport("r2", 0.0, 0.0)])
+    arb.add_obstacles(PERSON)                  # r0 is past its new section's hold point
+    exclusive_owned_once(arb)
+    assert 0 not in arb.state("r0").owned
+    d = arb.update(0.2, [RobotReport("r0", 0.1, 1.0), RobotReport("r2", 0.0, 0.0)])
+    assert d["r0"].limit < c.paths["r0"].length   # it is held, not sent through
+    exclusive_owned_once(arb)
+
+
+def test_a_robot_standing_at_its_start_in_a_region_keeps_it_through_a_change():
+    # r1 starts inside region 0 (its initial owner) and has not moved; an obstacle added
+    # elsewhere on its path must not take the region from it while r0 waits for it
+    c = cpad.build({"r0": [(-1.402, 0.206), (6.598, 0.206)],
+                    "r1": [(1.214, -0.099), (9.214, -0.099)]}, 0.3, margin=0.0,
+                   stopping_distance=2.0)
+    arb = Arbiter(c)
+    arb.update(0.0, [RobotReport("r0", 0.0, 0.0), RobotReport("r1", 0.0, 0.0)])
+    assert arb.state("r1").owned == {0}
+    arb.add_obstacles({"o": cpad.ObstaclePath([(9.513, 0.118), (3.444, 4.384)], 0.6)})
+    assert 0 in arb.state("r1").owned
+    d = arb.update(0.1, [RobotReport("r0", 0.0, 0.0), RobotReport("r1", 0.0, 0.0)])
+    assert 0 not in arb.state("r0").owned and d["r0"].limit < 2.1
+
+
+def test_a_replanned_robot_holds_the_regions_it_starts_in():
+    # r1 stands on r0's lane (the initial owner of their region) and replans from there
+    # across it: the new region it starts in is its own, r0 is not let in
+    c = cpad.build({"r0": [(0, 0), (10, 0)], "r1": [(3, 0.5), (3, 5)]}, 0.3, margin=0.0)
+    arb = Arbiter(c)
+    arb.update(0.0, [RobotReport("r0", 0.0, 0.0), RobotReport("r1", 0.0, 0.0)])
+    arb.replace_path("r1", [(3, 0.5), (3, -5)])
+    mine = [g.id for g in arb.coord.regions if g.interval("r1").lo <= 1e-9]
+    assert mine and set(mine) <= arb.state("r1").owned
+    d = arb.update(0.1, [RobotReport("r0", 0.0, 1.0), RobotReport("r1", 0.0, 0.0)])
+    exclusive_owned_once(arb)
+    assert d["r0"].limit < 3.0
+
+
+def test_a_replan_from_elsewhere_is_refused_naming_the_robot():
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(5, -5), (5, 5)]}, 0.5)
+    arb = Arbiter(c)
+    arb.update(0.0, [RobotReport("a", 0.0, 0.0), RobotReport("b", 0.0, 0.0)])
+    with pytest.raises(ReplanRefused, match=r"replace_path\['a'\].*starts 3\.000 m from"):
+        arb.replace_path("a", [(0, 3), (10, 3)])
+    assert c.paths["a"].to_list() == [[0.0, 0.0], [10.0, 0.0]]   # nothing changed
+
+
+def test_the_region_monitor_follows_a_changed_layout():
+    # the arbiter builds a new region table at each change; a new dict may reuse a freed
+    # one's id (and have its size): the monitor must read the new one, not a stale copy
+    from cpad.executor import RegionMonitor
+
+    c = cpad.build(CROSS, 0.5, margin=0.0, stopping_distance=0.5)
+    reg = c.regions[0]
+
+    class View:
+        regions = {reg.id: reg}
+
+        @staticmethod
+        def progress(robot):
+            return 1.5
+
+    mon = RegionMonitor(c)
+    for k in range(50):
+        mon.observe(float(k), View)
+        View.regions = None                          # freed, then a new one of one region
+        View.regions = {reg.id + k + 1: type(reg)(reg.id + k + 1, reg.a, reg.b, reg.on_a,
+                                                   reg.on_b, reg.kind, reg.obstacle)}
+        c.regions = list(View.regions.values())
+        c.forget_lookups()
+    mon.observe(50.0, View)
+    assert max(mon.entries) == reg.id + 50
