@@ -120,7 +120,9 @@ class KinematicVehicle:
             v_new = max(v_new, self._v - caps.max_decel * dt, 0.0)
         ds = 0.5 * (self._v + v_new) * dt
         s_new = self._s + ds
-        if not self._estop and self._s <= limit and s_new >= limit:
+        if self._s <= limit and s_new >= limit:
+            # it stops at the hold point, braking for it or stopping dead (an emergency stop
+            # brakes at least as hard as the stop it was making: it never ends further on)
             s_new, v_new = limit, 0.0
         self._s = min(s_new, L)
         self._v = v_new if self._s < L else 0.0

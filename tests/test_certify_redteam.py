@@ -106,3 +106,31 @@ def test_the_region_monitor_follows_a_changed_layout():
         c.forget_lookups()
     mon.observe(50.0, View)
     assert max(mon.entries) == reg.id + 50
+
+
+def test_an_emergency_stop_never_ends_past_the_hold_point_it_was_braking_for():
+    from cpad.kinematic import KinematicVehicle
+
+    v = KinematicVehicle(cpad.Path([(0, 0), (10, 0)]), max_speed=1.0, max_decel=2.0)
+    v.set_speed(1.0)
+    v.follow(cpad.Path([(0, 0), (10, 0)]), 1.0)
+    v.hold(2.0)
+    while v.progress < 1.95:
+        v.step(0.1)
+    v.emergency_stop()              # a pause just before the hold point
+    for _ in range(20):
+        v.step(0.1)
+    assert v.progress <= 2.0 + 1e-12
+
+
+def test_a_paused_robot_at_its_trail_bound_does_not_overshoot_into_its_leader():
+    # three robots rotating round a 2 x 2 block (a timed plan, trails on): a pause right
+    # before a trail's bound used to carry r2 0.09 m past it, into r0
+    plan = {"r0": [(0, 0), (1, 0), (1, 1), (0, 1)], "r1": [(1, 0), (1, 1), (0, 1), (0, 0)],
+            "r2": [(1, 1), (0, 1), (0, 0), (1, 0)]}
+    tp = cpad.from_timed_paths(plan, 0.45, margin=0.05, stopping_distance=0.25, trail=True)
+    assert tp.ok
+    res = Executor(tp.coordination, seed=17, speed_range=(0.8915523549585311, 1.1287784729352857),
+                   start_delay=3.3464672841941527, pause_rate=0.036807994166427126,
+                   pause_duration=(0.5, 4.0), deadlock_timeout=25.0).run()
+    assert res.collisions == 0, (res.contacts, res.min_clearance)
