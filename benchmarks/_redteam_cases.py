@@ -346,6 +346,7 @@ def gen_runtime(rng) -> dict:
     b = gen_build(rng)
     b["radius"] = float(rng.choice([0.3, 0.5]))
     b["follow"] = False
+    b["stopping"] = float(rng.choice([0.5, 2.0]))   # >= what the Executor's vehicles need
     robots = list(b["paths"])
     change = {"kind": str(rng.choice(["replace", "obstacle", "both"])),
               "robot": robots[int(rng.integers(0, len(robots)))],

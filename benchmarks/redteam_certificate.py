@@ -105,7 +105,10 @@ def produce(spec: dict):
 
 def run_once(c, spec: dict, seed: int):
     rng = np.random.default_rng(seed)
-    ex = Executor(c, seed=seed, speed_range=(float(rng.uniform(0.3, 1.0)), float(rng.uniform(1.0, 1.8))),
+    # run-time changes: the vehicles keep the stopping distance the coordination claims (a
+    # new path's hold points are not known in advance); elsewhere up to 1.8 x nominal speed
+    fast = 1.4 if spec["family"] == "runtime" else 1.8
+    ex = Executor(c, seed=seed, speed_range=(float(rng.uniform(0.3, 1.0)), float(rng.uniform(1.0, fast))),
                   start_delay=float(rng.uniform(0, 6)), pause_rate=float(rng.uniform(0, 0.1)),
                   pause_duration=(0.5, 4.0), deadlock_timeout=25.0, dt=0.1)
     if spec["family"] == "runtime":

@@ -9,7 +9,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .arbiter_values import RuntimeEvent
+from .arbiter_values import RobotMode, RuntimeEvent
 from .errors import Error
 from .geometry import Path
 from .limits import check_range
@@ -121,11 +121,21 @@ class ArbiterChanges:
         taken = {rid: who for rid, who in taken.items() if who and rid in self.owner}
         bad = [p for p in c.problems if p.blocking and robot in p.robots
                and (p.kind, frozenset(p.robots)) not in before]
-        if taken or bad:
+        # a moving robot needs its stopping distance before the first hold point it must keep
+        # (a hold point at s = 0 stands for "where it has not moved", not where it drives)
+        stop = float(c.stopping_distance.get(robot, 0.0))
+        short = [sec for sec in c.sections_of(robot) if sec.hold_s < stop - _EPS
+                 and not set(sec.regions) <= set(starts) | self._trailed]
+        short = short[:1] if r.speed > 1e-3 and r.mode is not RobotMode.STOPPED else []
+        if taken or bad or short:
             undo()
             why = (f"it would start inside region(s) {sorted(taken)} that "
                    f"{sorted(map(str, set().union(*taken.values())))} hold" if taken else
-                   "the new layout is not feasible: " + "; ".join(p.message for p in bad[:3]))
+                   "the new layout is not feasible: " + "; ".join(p.message for p in bad[:3])
+                   if bad else
+                   f"it moves at {r.speed:.2f} m/s and the new path's hold point at "
+                   f"s={short[0].hold_s:.3f} m is less than its stopping distance "
+                   f"{stop:.3f} m ahead (replan standing, or on a path with room to stop)")
             self.events.append(RuntimeEvent(self.t, robot, "replan_refused", detail=why))
             raise ReplanRefused(f"replace_path[{robot!r}]: {why}")
         for rid in list(r.owned):

@@ -115,6 +115,12 @@ class MissionController:
             self._pending = None
             self.stats.replans += 1
             self._limit = self._held_limit = None
+            granted = self.arbiter.state(self.robot).granted
+            for sec in self.arbiter.coord.sections_of(self.robot):   # as at the start: not
+                if sec.id not in granted:                            # past the first hold
+                    self.vehicle.hold(sec.hold_s)                    # point until told
+                    self._limit = sec.hold_s
+                    break
             return
         held = d.section is not None or d.reason.startswith("trail")
         waiting = (held and d.reason != "approaching"

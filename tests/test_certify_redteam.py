@@ -134,3 +134,60 @@ def test_a_paused_robot_at_its_trail_bound_does_not_overshoot_into_its_leader():
                    start_delay=3.3464672841941527, pause_rate=0.036807994166427126,
                    pause_duration=(0.5, 4.0), deadlock_timeout=25.0).run()
     assert res.collisions == 0, (res.contacts, res.min_clearance)
+
+
+def test_a_moving_robot_may_not_replan_onto_a_hold_point_it_cannot_stop_for():
+    # c parks 1 m beside a's road; a, at 1 m/s, turns towards c's path: the new region
+    # begins 0.4 m ahead, less than a's stopping distance
+    c = cpad.build({"a": [(0, 0), (10, 0)], "c": [(1.5, 6), (1.5, 1.0)]}, 0.3,
+                   stopping_distance=0.5)
+    arb = Arbiter(c)
+    arb.update(0.0, [RobotReport("a", 0.0, 0.0), RobotReport("c", 0.0, 0.0)])
+    arb.update(0.1, [RobotReport("a", 1.0, 1.0), RobotReport("c", 0.0, 0.0)])
+    new = [(1, 0), (1, 2), (5, 2)]
+    with pytest.raises(ReplanRefused, match=r"moves at 1\.00 m/s.*stopping distance"):
+        arb.replace_path("a", new)
+    assert c.paths["a"].to_list() == [[0.0, 0.0], [10.0, 0.0]]
+    arb.update(0.2, [RobotReport("a", 1.0, 0.0, "stopped"), RobotReport("c", 0.0, 0.0)])
+    arb.replace_path("a", new)                 # standing, it may
+    assert c.paths["a"].to_list()[0] == [1.0, 0.0]
+
+
+def _replan_run(paths, change, seed, **kw):
+    """An Executor run with an obstacle added at change['t'] (removed 6 s later) and the
+    robot's new path handed to its controller from where it stands, once it is outside every
+    region it holds (as benchmarks/redteam_certificate.py does)."""
+    c = cpad.build(paths, 0.3, margin=0.0, stopping_distance=2.0)
+    ex = Executor(c, seed=seed, **kw)
+    arb, update, r = ex.arbiter, ex.arbiter.update, change["robot"]
+    st = {"o": False, "gone": False, "path": False}
+
+    def wrapped(t, *a, **k):
+        if t >= change["t"]:
+            if not st["o"]:
+                st["o"] = True
+                arb.add_obstacles({"o": cpad.ObstaclePath(change["obstacle"], 0.6)})
+            elif not st["gone"] and t >= change["t"] + 6.0:
+                st["gone"] = True
+                arb.remove_obstacles(["o"])
+            if not st["path"] and not any(arb.inside(r, g) for g in arb.state(r).owned):
+                st["path"] = True
+                x, y = ex.vehicles[r].pose().as_array()[:2]
+                ex.controllers[r].replan([(float(x), float(y)), *change["via"],
+                                          change["goal"]])
+        return update(t, *a, **k)
+
+    arb.update = wrapped
+    return ex.run(t_max=ex.bound() * 1.5 + 200.0)
+
+
+def test_a_robot_that_replans_while_moving_stops_at_its_new_hold_point():
+    # r0 replans at 1 m/s on the way; its new path crosses r1's: it used to drive on for a
+    # cycle with no hold point and overshoot into the region r1 had been granted
+    res = _replan_run({"r0": [(9.559, 4.826), (1.348, 9.581), (0.313, 3.127)],
+                       "r1": [(3.554, 2.017), (8.6, 8.521), (1.37, 6.537)]},
+                      {"robot": "r0", "t": 5.7, "via": [(6.371, 4.938), (1.914, 6.022)],
+                       "goal": (7.348, 1.311), "obstacle": [(1.359, 3.486), (9.073, 5.48)]},
+                      17, speed_range=(0.6, 1.4), start_delay=2.0, pause_rate=0.03,
+                      pause_duration=(0.5, 4.0), deadlock_timeout=25.0)
+    assert res.collisions == 0, (res.contacts, res.min_clearance)
