@@ -223,9 +223,15 @@ class ArbiterChanges:
                     continue
                 # It stops at this hold point and asks again (a new obstacle region is checked
                 # first): it must not hold, meanwhile, regions further on that it is not in.
+                # What it stands in (or can no longer stop before) is its own all the same: a
+                # new path of another robot may have put a region where it already is.
                 for later in rest[k:]:
-                    for rid in set(later.regions) & o.owned:
-                        if not self._in_or_committed(o, rid):
+                    for rid in later.regions:
+                        if rid in self._trailed:
+                            continue
+                        if self._in_or_committed(o, rid):
+                            self._take(o.id, rid)
+                        elif rid in o.owned:
                             self._release(o.id, rid)
                 break
 
@@ -250,6 +256,7 @@ class ArbiterChanges:
         path in a region that begins there (its footprint is on it already), or cannot stop
         before it any more."""
         lo, _ = self._iv[(rid, o.id)]
-        stop = float(self.coord.stopping_distance.get(o.id, 0.0))
+        moving = o.speed > 1e-3 and o.mode is not RobotMode.STOPPED
+        stop = float(self.coord.stopping_distance.get(o.id, 0.0)) if moving else 0.0
         return (self.inside(o.id, rid) or o.s + stop > lo + _EPS
                 or (lo <= _EPS and o.s <= _EPS))

@@ -191,3 +191,24 @@ def test_a_robot_that_replans_while_moving_stops_at_its_new_hold_point():
                       17, speed_range=(0.6, 1.4), start_delay=2.0, pause_rate=0.03,
                       pause_duration=(0.5, 4.0), deadlock_timeout=25.0)
     assert res.collisions == 0, (res.contacts, res.min_clearance)
+
+
+def test_a_robot_standing_where_a_new_path_puts_a_region_owns_it():
+    # a waits at s = 4.5 for the crossing b holds; c replans across a's road right where a
+    # stands: the new region is a's (it is in it), c waits, and a still waits for b
+    c = cpad.build({"a": [(0, 0), (10, 0)], "b": [(6, -1.5), (6, 5)],
+                    "c": [(4.9, -3), (4.9, -2.5)]}, 0.3, stopping_distance=0.5)
+    arb = Arbiter(c)
+    stand = lambda t, sa: [RobotReport("a", sa, 0.0, "stopped"), RobotReport("b", 0.0, 0.0),
+                           RobotReport("c", 0.0, 0.0, "stopped")]
+    arb.update(0.0, stand(0.0, 0.0))
+    (ab,) = [g.id for g in c.regions if {g.a, g.b} == {"a", "b"}]
+    assert ab in arb.state("b").owned
+    arb.update(0.1, stand(0.1, 4.5))
+    arb.replace_path("c", [(4.9, -3), (4.9, 3)])
+    (ac,) = [g.id for g in arb.coord.regions if {g.a, g.b} == {"a", "c"}]
+    assert arb.coord.region(ac).interval("a").lo < 4.5 < arb.coord.region(ac).interval("a").hi
+    d = arb.update(0.2, stand(0.2, 4.5))
+    assert ac in arb.state("a").owned and ac not in arb.state("c").owned
+    assert d["c"].limit < arb.coord.region(ac).interval("c").lo
+    exclusive_owned_once(arb)
