@@ -112,14 +112,14 @@ class ArbiterChanges:
         c = self.coord
         # The new path starts where the robot stands: the regions it starts inside are its own
         # from now (as a coordination's initial owners are at the start), and none of them may
-        # be another robot's; a path that brings a new blocking problem of its own (the
-        # certificate's, or the builder's) is refused too: the robots would run on with a
-        # layout nobody proved.
+        # be another robot's; a path that brings a new blocking problem (the certificate's or
+        # the builder's, of any robots: a new region renumbers and reorders others) is refused
+        # too: the robots would run on with a layout nobody proved.
         starts = [rid for rid, who in (*c.initial_owner.items(), *c.initial_convoy.items())
                   if who == robot]
         taken = {rid: self.owner.get(rid, set()) - {robot} for rid in starts}
         taken = {rid: who for rid, who in taken.items() if who and rid in self.owner}
-        bad = [p for p in c.problems if p.blocking and robot in p.robots
+        bad = [p for p in c.problems if p.blocking
                and (p.kind, frozenset(p.robots)) not in before]
         # a moving robot needs its stopping distance before the first hold point it must keep
         # (a hold point at s = 0 stands for "where it has not moved", not where it drives)

@@ -153,11 +153,11 @@ def test_a_moving_robot_may_not_replan_onto_a_hold_point_it_cannot_stop_for():
     assert c.paths["a"].to_list()[0] == [1.0, 0.0]
 
 
-def _replan_run(paths, change, seed, **kw):
+def _replan_run(paths, change, seed, radius=0.3, stopping=2.0, **kw):
     """An Executor run with an obstacle added at change['t'] (removed 6 s later) and the
     robot's new path handed to its controller from where it stands, once it is outside every
     region it holds (as benchmarks/redteam_certificate.py does)."""
-    c = cpad.build(paths, 0.3, margin=0.0, stopping_distance=2.0)
+    c = cpad.build(paths, radius, margin=0.0, stopping_distance=stopping)
     ex = Executor(c, seed=seed, **kw)
     arb, update, r = ex.arbiter, ex.arbiter.update, change["robot"]
     st = {"o": False, "gone": False, "path": False}
@@ -166,7 +166,8 @@ def _replan_run(paths, change, seed, **kw):
         if t >= change["t"]:
             if not st["o"]:
                 st["o"] = True
-                arb.add_obstacles({"o": cpad.ObstaclePath(change["obstacle"], 0.6)})
+                arb.add_obstacles({"o": cpad.ObstaclePath(change["obstacle"],
+                                                           change.get("radius", 0.6))})
             elif not st["gone"] and t >= change["t"] + 6.0:
                 st["gone"] = True
                 arb.remove_obstacles(["o"])
@@ -212,3 +213,20 @@ def test_a_robot_standing_where_a_new_path_puts_a_region_owns_it():
     assert ac in arb.state("a").owned and ac not in arb.state("c").owned
     assert d["c"].limit < arb.coord.region(ac).interval("c").lo
     exclusive_owned_once(arb)
+
+
+def test_a_replan_that_leaves_others_without_a_live_order_is_refused():
+    # r2's new path renumbers the regions of r1 and r3, whose goals park in each other's:
+    # accepted, the layout was no longer live and r3 waited for ever; now refused, r2 drives
+    # on with its old path and everyone arrives
+    res = _replan_run(
+        {"r0": [(9.81, 7.294), (4.032, 1.889)],
+         "r1": [(9.525, 1.189), (2.436, 0.769), (7.238, 9.509), (5.568, 2.977)],
+         "r2": [(9.638, 5.871), (9.601, 3.731), (1.456, 0.699)],
+         "r3": [(4.333, 7.635), (4.689, 2.693), (9.005, 5.769), (6.027, 8.201)]},
+        {"robot": "r2", "t": 4.9, "via": [(7.023, 0.994)], "goal": (4.751, 9.47),
+         "obstacle": [(8.959, 6.038), (7.932, 6.632)], "radius": 0.2},
+        17, radius=0.5, stopping=0.5, speed_range=(0.8915523549585311, 1.0643892364676428),
+        start_delay=3.3464672841941527, pause_rate=0.036807994166427126,
+        pause_duration=(0.5, 4.0), deadlock_timeout=25.0)
+    assert res.collisions == 0 and not res.deadlock and res.all_arrived, res.arrived
