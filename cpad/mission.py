@@ -115,7 +115,7 @@ class MissionController:
             self._pending = None
             self.stats.replans += 1
             self._limit = self._held_limit = None
-            granted = self.arbiter.state(self.robot).granted
+            granted = getattr(self.arbiter.state(self.robot), "granted", frozenset())
             for sec in self.arbiter.coord.sections_of(self.robot):   # as at the start: not
                 if sec.id not in granted:                            # past the first hold
                     self.vehicle.hold(sec.hold_s)                    # point until told
