@@ -208,7 +208,7 @@ def test_cpad_node_bad_arguments_and_unreachable_router_exit_2_with_one_line(tmp
     cut.write_text(crossing().to_json()[:100])
     base = ["--connect", "tcp/127.0.0.1:1"]
     cases = [
-        (["arbiter", "--coord", str(tmp_path / "nope.json"), *base], "no such coordination"),
+        (["arbiter", "--coord", str(tmp_path / "nope.json"), *base], "cannot read coordination file: no such file"),
         (["arbiter", "--coord", str(cut), *base], "not a Coordination JSON"),
         (["arbiter", "--coord", str(coord), *base], "cannot reach the router"),
         (["vehicle", "--coord", str(coord), "--robot", "a", "--driver", "kinematic",
