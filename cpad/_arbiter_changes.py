@@ -1,6 +1,6 @@
 """What changes an :class:`~cpad.runtime.Arbiter` from outside its update loop: grants held
 elsewhere (a transport's leases, a restarted arbiter: revoke, restore, keep, let_go,
-block_path), a robot's new path, and moving obstacles' paths added or removed while the robots
+block_path), a robot's new path (a parked robot's join: :mod:`cpad._arbiter_join`), and moving obstacles' paths added or removed while the robots
 run. A mixin of the arbiter, apart from the update and the decisions."""
 
 from __future__ import annotations
@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Mapping
 
 from .arbiter_values import RuntimeEvent
+from ._arbiter_join import ArbiterJoin
 from .errors import Error
 from .limits import check_range
 from .types import RobotId
@@ -21,7 +22,7 @@ class ReplanRefused(Error, RuntimeError):
     """A robot asked to replan while it is inside a region (it must stand outside them all)."""
 
 
-class ArbiterChanges:
+class ArbiterChanges(ArbiterJoin):
     """The arbiter's methods for changes from outside (see the module)."""
 
     # -- grants held elsewhere (a transport's leases, a restarted arbiter) -------------------

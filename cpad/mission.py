@@ -71,6 +71,13 @@ class MissionController:
             self.vehicle.hold(secs[0].hold_s)
             self._limit = secs[0].hold_s
 
+    def restart(self) -> None:
+        """Drive the robot's path from its start again: after :meth:`Arbiter.join` gave the
+        parked robot a new one (the arbiter's decisions then lead it, as after :meth:`start`)."""
+        self._limit = self._held_limit = None
+        self._pending = None
+        self.start()
+
     def pause(self, t: float, duration: float) -> None:
         """A random pause (an operator, a sensor glitch): stop now and stay stopped a while."""
         self._paused_until = max(self._paused_until, t + duration)
