@@ -18,6 +18,9 @@ steps, what :func:`cpad.build` makes; DESIGN.md §3, §10):
   already there (or committed to it) would make the joining robot wait until that robot
   leaves, which nothing guarantees: refused for now. A robot still on its way to park there
   waits for the joining robot instead (the builder's forced precedence).
+* **No region to two robots.** A section of another robot that gains a region may move its
+  hold point back past where that robot waits; the arbiter then grants it the section whole
+  (it can no longer stop before it), which must not hand it a region someone else holds.
 * **No cycle of precedences** (the builder's check of forced and hard precedences with path
   order), and no blocking problem naming the joining robot.
 
@@ -91,6 +94,7 @@ class ArbiterJoin:
                              f"{np.round(here, 3).tolist()} (at most {JOIN_TOLERANCE} m)")
         undo = self._save()
         self.replace_path(robot, path)   # a refused update raises and changes nothing
+        self._release_passed(robot)
         why, retry = self._join_blocked(robot)
         if not why and check is not None:
             why, retry = check(self.coord), False
@@ -109,6 +113,12 @@ class ArbiterJoin:
         """Why the layout just installed cannot take ``robot`` now ('' if it can), and whether
         later may do (see the module)."""
         c = self.coord
+        for rid, holders in self.owner.items():
+            # a section that gained a region moved its hold point back past a robot waiting
+            # at the old one: the layout would grant it a region another robot holds
+            if len(holders) > 1 and not c.may_share(rid):
+                return (f"the new layout would give region {rid} to {sorted(map(str, holders))} "
+                        "at once"), True
         for p in c.problems:
             if p.blocking and robot in p.robots and not self._stale_start(p, robot):
                 return f"{p.kind.value}: {p.message}", True
@@ -134,6 +144,17 @@ class ArbiterJoin:
                 return (f"would wait in region {reg.id} for {x.id!r}, parked there "
                         "(nothing says when it leaves)"), True
         return "", False
+
+    def _release_passed(self, robot: RobotId) -> None:
+        """Release the regions others own but have passed (a layout change grants a committed
+        robot its section whole, the part behind it too; its next report would release them)."""
+        for x in self._robots.values():
+            if x.id == robot or x.failed:
+                continue
+            for rid in list(x.owned):
+                hi = self._iv[(rid, x.id)][1]
+                if x.s >= hi - _EPS and hi < x.length - _EPS:
+                    self._release(x.id, rid)
 
     def _stale_start(self, p, robot: RobotId) -> bool:
         """A start problem of another robot that has long left its start (the builder reads

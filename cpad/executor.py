@@ -31,7 +31,7 @@ from .limits import MAX_SIM_STEPS, MIN_DT, check_count, check_range
 from .runtime import Arbiter, Policy
 from .types import RobotId
 
-__all__ = ["Executor", "RunResult", "Contact", "RegionMonitor"]
+__all__ = ["Executor", "RunResult", "Contact", "RegionMonitor", "contact_pairs"]
 
 
 class RegionMonitor:
@@ -301,25 +301,8 @@ class Executor:
             # safety: geometry and region occupancy
             pos = np.array([self.vehicles[r].pose().as_array() for r in self.robots])
             if n > 1:
-                if n <= 64:
-                    d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
-                    gap = d - self._radius[:, None] - self._radius[None, :]
-                    iu = np.triu_indices(n, 1)
-                    g = gap[iu]
-                    min_clear = min(min_clear, float(g.min()))
-                    close = np.flatnonzero(g < -1e-9)
-                    pairs = {(int(iu[0][k]), int(iu[1][k])) for k in close}
-                else:
-                    from scipy.spatial import cKDTree
-
-                    tree = cKDTree(pos)
-                    cand = tree.query_pairs(2 * float(self._radius.max()), output_type="ndarray")
-                    pairs = set()
-                    if len(cand):
-                        dd = np.hypot(*(pos[cand[:, 0]] - pos[cand[:, 1]]).T)
-                        gg = dd - self._radius[cand[:, 0]] - self._radius[cand[:, 1]]
-                        min_clear = min(min_clear, float(gg.min()))
-                        pairs = {(int(a), int(b)) for (a, b), x in zip(cand, gg) if x < -1e-9}
+                pairs, g = contact_pairs(pos, self._radius)
+                min_clear = min(min_clear, g)
                 for p in pairs - touching:
                     a, b = p
                     contacts.append(Contact(t, self.robots[a], self.robots[b],
@@ -368,6 +351,29 @@ class Executor:
                   for r in self.robots},
             problems=[p.to_dict() for p in self.coord.problems],
         )
+
+
+def contact_pairs(pos: np.ndarray, radius: np.ndarray) -> tuple[set, float]:
+    """Index pairs ``(a, b)``, a < b, of discs at ``pos`` (N, 2) with ``radius`` (N,) that
+    overlap now, and the smallest gap between any two seen (inf when none is near)."""
+    n = len(pos)
+    if n < 2:
+        return set(), math.inf
+    if n <= 64:
+        d = np.hypot(pos[:, None, 0] - pos[None, :, 0], pos[:, None, 1] - pos[None, :, 1])
+        gap = d - radius[:, None] - radius[None, :]
+        iu = np.triu_indices(n, 1)
+        g = gap[iu]
+        close = np.flatnonzero(g < -1e-9)
+        return {(int(iu[0][k]), int(iu[1][k])) for k in close}, float(g.min())
+    from scipy.spatial import cKDTree
+
+    cand = cKDTree(pos).query_pairs(2 * float(radius.max()), output_type="ndarray")
+    if not len(cand):
+        return set(), math.inf
+    dd = np.hypot(*(pos[cand[:, 0]] - pos[cand[:, 1]]).T)
+    gg = dd - radius[cand[:, 0]] - radius[cand[:, 1]]
+    return {(int(a), int(b)) for (a, b), x in zip(cand, gg) if x < -1e-9}, float(gg.min())
 
 
 def _check_options(coord: Coordination, *, dt, seed, speed_range, start_delay, pause_rate,
