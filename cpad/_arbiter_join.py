@@ -40,7 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .arbiter_values import RuntimeEvent
+from .arbiter_values import RobotMode, RuntimeEvent
 from .errors import InputError
 from .geometry import Path
 from .types import RobotId
@@ -71,7 +71,8 @@ class ArbiterJoin:
     def parked(self, robot: RobotId) -> bool:
         """Whether ``robot`` stands at the end of its path (arrived, or at an errand)."""
         r = self._robot(robot, "parked")
-        return not r.failed and r.s >= r.length - 1e-6 and r.speed < 1e-6
+        return not r.failed and r.speed < 1e-3 and (
+            r.s >= r.length - 1e-6 or r.mode is RobotMode.ARRIVED)
 
     def join(self, robot: RobotId, path: Path | Any, *,
              check: Callable[[Any], str | None] | None = None) -> JoinResult:
@@ -87,6 +88,7 @@ class ArbiterJoin:
             raise InputError(f"join: {robot!r} is not parked (s={r.s:.3f} of {r.length:.3f} m, "
                              f"speed {r.speed:.3f} m/s): only a robot at the end of its path joins")
         path = path if isinstance(path, Path) else Path(path, name=f"join[{robot!r}]")
+        r.s = r.length   # arrived: it stands at its goal (a vehicle stops within a tolerance)
         here = self.coord.paths[robot].point_at(r.s)
         gap = float(np.hypot(*(path.start - here)))
         if gap > JOIN_TOLERANCE:
