@@ -83,6 +83,11 @@ class MissionController:
         self._paused_until = max(self._paused_until, t + duration)
         self.vehicle.emergency_stop()
 
+    def end_pause(self, t: float) -> None:
+        """End a pause (see :meth:`pause`) at time ``t``: the robot drives on at its next cycle."""
+        if self._paused_until > t:
+            self._paused_until = t
+
     def paused(self, t: float) -> bool:
         """Whether a pause (see :meth:`pause`) holds the robot at time ``t``."""
         return t < self._paused_until

@@ -157,6 +157,12 @@ def event_marks(outcome: Mapping[str, Any], tracks: Mapping[Hashable, np.ndarray
 
 
 def _run_title(outcome: Mapping[str, Any]) -> str:
+    tasks = outcome.get("tasks")
+    if tasks:   # a lifelong run: nobody "arrives"
+        return (f"{outcome.get('scenario', 'run')}: {tasks['finished']} tasks finished "
+                f"({tasks['throughput_per_hour']:.0f}/h), {tasks['refused']} refused, "
+                f"collisions {outcome.get('collisions', 0)}"
+                + (", DEADLOCK" if outcome.get("deadlock") else ""))
     robots = outcome.get("robots", {})
     arrived = sum(bool(v.get("arrived")) for v in robots.values())
     times = [v.get("arrival_time") for v in robots.values()]
@@ -256,8 +262,29 @@ def run_png(path: str | pathlib.Path, frames: Sequence[Frame], static: WorldStat
                               label="contact"))
     _legend(ax, handles + _kind_handles(regions, cps))
     ax.set_title(title or _run_title(outcome), fontsize=10)
+    if outcome.get("tasks"):
+        throughput_inset(ax, outcome["tasks"], float(outcome.get("sim_time", 0.0)))
     _save(fig, path)
     return fig
+
+
+def throughput_inset(ax, tasks: Mapping[str, Any], horizon: float):
+    """A lifelong run's throughput in a corner of ``ax``: tasks released and finished over
+    time (a step each), the finished rate per hour in the legend."""
+    inset = ax.inset_axes([0.70, 0.70, 0.29, 0.28], gid="throughput")
+    rows = tasks.get("tasks", [])
+    for key, colour, label in (("release", "#888888", "released"),
+                               ("finish", "#2ca02c", f"finished "
+                                f"({tasks.get('throughput_per_hour', 0):.0f}/h)")):
+        ts = sorted(float(r[key]) for r in rows if r.get(key) is not None)
+        inset.step([0.0, *ts, max(horizon, *ts, 0.0)], [0, *range(1, len(ts) + 1), len(ts)],
+                   where="post", color=colour, lw=1.4, label=label)
+    inset.set_xlabel("t [s]", fontsize=6)
+    inset.set_ylabel("tasks", fontsize=6)
+    inset.tick_params(labelsize=6)
+    inset.legend(fontsize=6, loc="upper left", frameon=False)
+    inset.patch.set_alpha(0.85)
+    return inset
 
 
 def sweep_png(path: str | pathlib.Path, per_robot: Mapping[Hashable, Mapping[str, Sequence]], *,

@@ -18,8 +18,8 @@ from __future__ import annotations
 from .dispatcher import Dispatcher, DispatchError, TaskRecord
 from .energy import Energy
 from .paths import Leg, MapPaths
-from .run import LifelongExecutor, LifelongResult
+from .run import LifelongExecutor, LifelongResult, stand_paths
 from .stream import TaskStream
 
 __all__ = ["Dispatcher", "DispatchError", "TaskRecord", "Energy", "MapPaths", "Leg",
-           "LifelongExecutor", "LifelongResult", "TaskStream"]
+           "LifelongExecutor", "LifelongResult", "TaskStream", "stand_paths"]

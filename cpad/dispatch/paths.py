@@ -105,6 +105,23 @@ class MapPaths:
                 out[k] = d[ib]
         return out
 
+    def sampler(self, near: Iterable[Sequence[float]]):
+        """``sample(rng) -> (x, y)``: a free cell's centre drawn uniformly among the cells free
+        space connects to one of the points ``near`` (the robots' starts)."""
+        lab = self._components()
+        ids = [self.cell_id(p) for p in near]
+        keep = {int(lab[i]) for i in ids if i is not None}
+        flat = np.flatnonzero(self.raster.free.ravel() & np.isin(lab, list(keep)))
+        if not len(flat):
+            raise ValueError("no free cell connected to the robots' starts")
+        R = self.raster
+
+        def sample(rng) -> tuple[float, float]:
+            k = int(flat[int(rng.integers(len(flat)))])
+            x, y = R.centres(np.array([[k % R.width, k // R.width]]))[0]
+            return float(x), float(y)
+        return sample
+
     def blocked_cells(self, avoid: Iterable[tuple[float, float, float]]) -> np.ndarray:
         """(H, W) bool: cells whose centre lies within ``radius + R + margin`` of a parked
         robot ``(x, y, R)``."""

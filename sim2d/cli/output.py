@@ -21,6 +21,13 @@ def print_summary(res: Mapping[str, Any], wall: float | None = None) -> None:
         print(f"  {rid:<10} {('yes' if r['arrived'] else 'NO'):>8} {at:>12} "
               f"{r['waiting_time']:>12.1f} {r['checkpoints_held']:>5} {r['replans']:>8}")
     print(f"  collisions: {res['collisions']}   deadlock: {'YES' if res['deadlock'] else 'no'}")
+    tasks = res.get("tasks")
+    if tasks:
+        print(f"  tasks: {tasks['finished']} finished of {tasks['released']} released, "
+              f"{tasks['refused']} refused, {tasks['throughput_per_hour']:.1f} per hour")
+        for t in tasks["tasks"]:
+            if t["refused"]:
+                print(f"  refused {t['id']}: {t['refused']}")
     for p in res.get("problems", []):
         if p.get("blocking"):
             print(f"  problem: {p['message']}")

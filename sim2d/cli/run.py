@@ -40,11 +40,23 @@ def run(args: argparse.Namespace) -> int:
 
     scn = load_scenario(args.scenario)
     pics = wants_pictures(args)
-    with progress(args, total=scn.duration, desc=scn.name, unit="s",
+    keep = (0.1 if (args.gif or args.mp4) else 0.25) if pics else None
+    total = scn.dispatch.get("horizon", 600.0) if scn.lifelong else scn.duration
+    with progress(args, total=total, desc=scn.name, unit="s",
                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s sim [{elapsed}<{remaining}]") as bar:
-        out = run_scenario(scn, seed=args.seed, policy=args.policy, record=args.record,
-                           keep_frames=(0.1 if (args.gif or args.mp4) else 0.25) if pics else None,
-                           progress=ticker(bar), motion_structure=args.motion_structure)
+        if scn.lifelong:   # [dispatch]: tasks to the horizon (sim2d.lifelong)
+            from ..lifelong import run_lifelong
+
+            if args.record or args.motion_structure:
+                print("  --record and --motion-structure are not available for a lifelong "
+                      "run ([dispatch]) yet")
+                return 2
+            out = run_lifelong(scn, seed=args.seed, policy=args.policy, keep_frames=keep,
+                               progress=ticker(bar))
+        else:
+            out = run_scenario(scn, seed=args.seed, policy=args.policy, record=args.record,
+                               keep_frames=keep, progress=ticker(bar),
+                               motion_structure=args.motion_structure)
     res = out.outcome.to_dict()
     if not args.quiet:
         for line in out.plan.report() if out.plan is not None else ():

@@ -51,7 +51,14 @@ def _robots(f: S.ScenarioFile, data: dict, file: str) -> list[RobotSpec]:
         if r.id in seen:
             raise fail(file, f"{key}.id", "duplicate robot id", r.id)
         seen.add(r.id)
-        if r.waypoints is not None:
+        if f.dispatch is not None:   # a lifelong run: a start, and tasks instead of a goal
+            if r.waypoints is not None or r.goal is not None:
+                raise fail(file, f"{key}.{'waypoints' if r.waypoints is not None else 'goal'}",
+                           "with [dispatch] a robot has a start only (its tasks say where to go)")
+            if r.start is None:
+                raise fail(file, f"{key}.start", "missing required key (with [dispatch] a robot "
+                           "needs a start)")
+        elif r.waypoints is not None:
             if r.start is not None or r.goal is not None:
                 raise fail(file, f"{key}.{'start' if r.start is not None else 'goal'}",
                            "give either waypoints, or start and goal (not both)")
@@ -76,7 +83,8 @@ def _robots(f: S.ScenarioFile, data: dict, file: str) -> list[RobotSpec]:
             driver=v.driver,
             driver_options={k: getattr(v, k) for k in ("url", "channel", "dbc")
                             if getattr(v, k) is not None})
-        ends = (r.start, r.goal) if spec.waypoints is None else (spec.waypoints[0], spec.waypoints[-1])
+        ends = ((r.start, r.start) if f.dispatch is not None else (r.start, r.goal)
+                if spec.waypoints is None else (spec.waypoints[0], spec.waypoints[-1]))
         spec.start, spec.goal = (tuple(ends[0]), tuple(ends[1]))
         finite_tree(v.options, file, f"{key}.vehicle.options")
         if v.driver == "sim":
@@ -337,8 +345,41 @@ def to_scenario(f: S.ScenarioFile, data: dict, path: str | pathlib.Path | None) 
         motion_structure=dict(data.get("motion_structure", {})),
         occupancy=dict(data.get("occupancy", {})), planning=dict(data.get("planning", {})),
         map=map_path)
+    if f.dispatch is not None:
+        _lifelong(f, data, scn, file)
+    elif f.tasks or f.chargers:
+        raise fail(file, "tasks" if f.tasks else "chargers", "needs a [dispatch] table (a "
+                   "lifelong run)")
     check_geometry(scn, file)
     return scn
+
+
+def _lifelong(f: S.ScenarioFile, data: dict, scn: Scenario, file: str) -> None:
+    """The ``[dispatch]``, ``[[tasks]]`` and ``[[chargers]]`` of a lifelong run, as given
+    (tasks are read by :func:`cpad.tasks.load_tasks` on the map when the run starts)."""
+    d = f.dispatch
+    if d.horizon / f.dt > MAX_SIM_STEPS:
+        raise fail(file, "dispatch.horizon", f"{d.horizon / f.dt:.0f} steps of dt = {f.dt:g} s, "
+                   f"over the limit of {MAX_SIM_STEPS} (cpad.limits.MAX_SIM_STEPS)", d.horizon)
+    for k, (lo, hi) in (("pause_duration", d.pause_duration),
+                        ("generator.service", d.generator.service if d.generator else (0, 0))):
+        if lo > hi:
+            raise fail(file, f"dispatch.{k}", "low above high", [lo, hi])
+    g = d.generator
+    if g is not None and (g.rate is None) == (g.backlog is None):
+        raise fail(file, "dispatch.generator", "give exactly one of rate [1/s] and backlog")
+    if d.energy is not None and not f.chargers:
+        raise fail(file, "chargers", "[dispatch.energy] needs at least one [[chargers]] place")
+    if not f.tasks and g is None:
+        raise fail(file, "tasks", "a lifelong run needs [[tasks]] or a [dispatch.generator]")
+    xmin, ymin, xmax, ymax = scn.bounds
+    for i, c in enumerate(f.chargers):
+        if not (xmin <= c.point[0] <= xmax and ymin <= c.point[1] <= ymax):
+            raise fail(file, f"chargers[{i}].point", f"lies outside world.bounds "
+                       f"{list(scn.bounds)}", list(c.point))
+    scn.dispatch = dict(data["dispatch"])
+    scn.tasks = [dict(t) for t in data.get("tasks", [])]
+    scn.chargers = [tuple(c.point) for c in f.chargers]
 
 
 def check_geometry(scn: Scenario, file: str) -> None:

@@ -73,6 +73,14 @@ class Scenario:
     occupancy: dict = field(default_factory=dict)
     planning: dict = field(default_factory=dict)
     map: pathlib.Path | None = None   # the ROS map whose occupied cells are in ``obstacles``
+    dispatch: dict | None = None      # a lifelong run's [dispatch] (sim2d.lifelong), as given
+    tasks: list[dict] = field(default_factory=list)          # its [[tasks]], as given
+    chargers: list[tuple[float, float]] = field(default_factory=list)   # [m]
+
+    @property
+    def lifelong(self) -> bool:
+        """A lifelong run (``[dispatch]``): robots have a start only; tasks come over time."""
+        return self.dispatch is not None
 
     def robot(self, rid: str) -> RobotSpec:
         for r in self.robots:
@@ -91,4 +99,4 @@ class Scenario:
         some robots have no path, or ``[planning] repair = true``. Its options are
         ``planning`` (``repair``, ``time_limit`` [s], as given), the map its static obstacles
         (``sim2d.maps.KnownMap(scn)``), each robot's start, goal and radius."""
-        return bool(self.to_plan) or bool(self.planning.get("repair", False))
+        return not self.lifelong and (bool(self.to_plan) or bool(self.planning.get("repair", False)))

@@ -20,6 +20,7 @@ from cpad.limits import (MAX_ACCEL, MAX_COORD, MAX_LIDAR_BEAMS, MAX_OBSTACLES, M
 
 __all__ = ["ScenarioFile", "World", "Obstacle", "Wall", "Coordination", "Hard", "ConvoyEntry",
            "Robot", "Vehicle", "Lidar", "Person", "MotionStructure", "Occupancy", "Planning",
+           "Dispatch", "Task", "Errand", "Charger", "Generator", "Energy", "Sensor",
            "MAX_TIME", "scenario_json_schema"]
 
 FORMAT = 1
@@ -177,6 +178,80 @@ class Planning(_Table):
     time_limit: Period | None = None      # [s] planning budget (default: plan_fleet's)
 
 
+ErrandKind = Literal["visit", "pick", "drop", "view", "charge"]
+Count = Annotated[int, Meta(ge=1, le=1_000_000)]
+
+
+class Errand(_Table):
+    point: Point
+    service: Time = 0.0
+    kind: ErrandKind = "visit"
+
+
+class Sensor(_Table):
+    range: Length
+    fov: Annotated[float, Meta(gt=0, le=2 * math.pi)] = 2 * math.pi   # [rad]
+    headings: Annotated[int, Meta(ge=1, le=360)] | None = None
+
+
+class Task(_Table):
+    """A ``[[tasks]]`` entry, read by :func:`cpad.tasks.load_tasks` (which checks the rules
+    between fields: a pick_and_drop has two errands, a survey an area and a sensor, ...)."""
+
+    id: Name
+    errands: _limited(list[Point | Errand], "MAX_WAYPOINTS", min_length=1,
+                      max_length=MAX_WAYPOINTS) | None = None
+    release: Time = 0.0
+    deadline: Time | None = None
+    priority: Annotated[int, Meta(ge=-1_000_000, le=1_000_000)] = 0
+    kind: Literal["visit", "pick_and_drop", "patrol", "survey"] = "visit"
+    service: Time | None = None
+    laps: Annotated[int, Meta(ge=1, le=1000)] | None = None
+    area: _points(3) | None = None
+    sensor: Sensor | None = None
+    robots: _limited(int, "MAX_ROBOTS", ge=1, le=MAX_ROBOTS) | None = None
+
+
+class Charger(_Table):
+    point: Point
+    name: Name | None = None
+
+
+class Generator(_Table):
+    rate: Annotated[float, Meta(gt=0, le=1000.0)] | None = None     # [1/s]
+    backlog: Annotated[float, Meta(gt=0, le=100_000.0)] | None = None
+    errands: Annotated[int, Meta(ge=1, le=16)] = 2
+    service: tuple[Time, Time] = (0.0, 0.0)
+    points: _points(2) | None = None
+    limit: Count = 100_000
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] | None = None
+
+
+class Energy(_Table):
+    capacity: Positive = 100.0
+    per_metre: NonNeg = 0.1
+    per_second: NonNeg = 0.01
+    margin: NonNeg = 5.0
+    charge_rate: Positive = 1.0
+    initial: Annotated[float, Meta(gt=0, le=1.0)] = 1.0
+
+
+class Dispatch(_Table):
+    """A lifelong run (:mod:`cpad.dispatch`): robots given a start only, tasks over time."""
+
+    horizon: Period = 600.0
+    allocation: Literal["regret", "hungarian", "greedy", "milp"] = "regret"
+    queue_limit: Count | None = None
+    retry_every: Period = 1.0
+    max_join_wait: Period = 120.0
+    allocate_every: Period = 1.0
+    resolution: Annotated[float, Meta(ge=0.01, le=MAX_COORD)] | None = None   # [m]
+    generator: Generator | None = None
+    energy: Energy | None = None
+    pause_rate: Annotated[float, Meta(ge=0, le=10.0)] = 0.0    # [1/s] random delays per robot
+    pause_duration: tuple[Time, Time] = (1.0, 4.0)
+
+
 class ScenarioFile(_Table):
     format: Literal[1]
     world: World
@@ -192,6 +267,9 @@ class ScenarioFile(_Table):
     motion_structure: MotionStructure = msgspec.field(default_factory=MotionStructure)
     occupancy: Occupancy = msgspec.field(default_factory=Occupancy)
     planning: Planning = msgspec.field(default_factory=Planning)
+    dispatch: Dispatch | None = None
+    tasks: Annotated[list[Task], Meta(max_length=100_000)] = []
+    chargers: _limited(list[Charger], "MAX_OBSTACLES", max_length=MAX_OBSTACLES) = []
 
 
 # what each key means, for editors that show a schema's descriptions (units in brackets)
@@ -203,7 +281,39 @@ DESCRIPTIONS = {
         "duration": "[s] The run stops here at the latest.",
         "deadlock_timeout": "[s] No progress of the robots for this long is a deadlock.",
         "dt": "[s] Simulation step.",
-        "people": "Pedestrians: route walkers, spawners (rate > 0) or replayed files."},
+        "people": "Pedestrians: route walkers, spawners (rate > 0) or replayed files.",
+        "dispatch": "A lifelong run: robots given a start only get tasks until the horizon.",
+        "tasks": "Tasks for [dispatch]: ordered errands, released over time.",
+        "chargers": "Charging places for [dispatch.energy]."},
+    "Dispatch": {
+        "horizon": "[s] A lifelong run ends here, not when robots arrive.",
+        "allocation": "cpad.allocate's method: regret, hungarian, greedy or milp.",
+        "queue_limit": "Released tasks waiting for a robot beyond this are refused "
+                       "(default 4 per robot).",
+        "retry_every": "[s] A join that cannot be proven safe and live now is asked again.",
+        "max_join_wait": "[s] A leg that cannot join this long is refused with its reason.",
+        "allocate_every": "[s] At most one allocation this often.",
+        "resolution": "[m] Cell of the map legs are planned on (default 0.1 m, coarser for "
+                      "large worlds).",
+        "pause_rate": "[1/s] Random delays per robot.", "pause_duration": "[s] (lo, hi)."},
+    "Task": {
+        "id": "Unique name.", "errands": "[m] Points [x, y] or {point, service, kind}, in order.",
+        "release": "[s] Not known or startable before.", "deadline": "[s] Reported.",
+        "priority": "Higher first.", "kind": "visit, pick_and_drop, patrol or survey.",
+        "service": "[s] At each errand given as a bare point.",
+        "laps": "Patrol: the loop this many times.",
+        "area": "[m] Survey: the polygon to cover.", "sensor": "Survey: range [m], fov [rad].",
+        "robots": "Survey: split among this many robots."},
+    "Generator": {
+        "rate": "[1/s] Poisson releases (or backlog).",
+        "backlog": "Keep this many released unfinished tasks.",
+        "errands": "Per task (2: pick then drop).", "service": "[s] (lo, hi) per errand.",
+        "points": "[m] Errand points drawn from (default: free cells of the map).",
+        "limit": "At most this many tasks.", "seed": "Default: the scenario's seed."},
+    "Energy": {
+        "capacity": "Battery units.", "per_metre": "Drain per metre.",
+        "per_second": "Drain per second.", "margin": "Units kept in reserve.",
+        "charge_rate": "Units per second at a charger.", "initial": "Share of capacity at start."},
     "World": {
         "bounds": "[m] [xmin, ymin, xmax, ymax] (default: the extent of map).",
         "boundary": "Walls along the bounds.",
