@@ -14,6 +14,9 @@ steps, what :func:`cpad.build` makes; DESIGN.md §3, §10):
   its first section, when that section starts at s = 0, are taken at the join, atomically. If
   another robot owns one of them (it is inside, or committed to it), the join is refused for
   now: the robot stays parked (its old layout kept it safe) and asks again later.
+* **Nobody stands in its way unprotected.** A robot whose progress lies in one of the new
+  regions (at s = 0 of a leg it has not been granted yet, where a region clipped to its start
+  begins) but does not own it would be driven into: refused for now.
 * **No wait on a parked robot.** A region further on whose other robot parks in it and is
   already there (or committed to it) would make the joining robot wait until that robot
   leaves, which nothing guarantees: refused for now. A robot still on its way to park there
@@ -137,10 +140,17 @@ class ArbiterJoin:
                 return (f"starts inside region {rid}, owned by {sorted(map(str, holders))}: "
                         "waits until it can be granted"), True
         for reg in c.regions_of(robot):
-            if reg.obstacle or (first and reg.id in first.regions):
+            if reg.obstacle:
                 continue
             x = self._robots[reg.other(robot)]
             lo, hi = self._iv[(reg.id, x.id)]
+            if lo - _EPS <= x.s < hi - _EPS and reg.id not in x.owned:
+                # x stands where the new path runs (e.g. at s = 0 of a leg it has not been
+                # granted yet) and holds nothing to keep the joining robot out
+                return (f"would pass where {x.id!r} stands (region {reg.id}, not granted to "
+                        "it)"), True
+            if first and reg.id in first.regions:
+                continue
             parks = hi >= x.length - 1e-6
             if parks and (x.s >= lo - _EPS or reg.id in x.owned):
                 return (f"would wait in region {reg.id} for {x.id!r}, parked there "

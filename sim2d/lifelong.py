@@ -27,7 +27,7 @@ from .scenario.model import Scenario
 __all__ = ["LifelongRun", "run_lifelong", "make_dispatcher"]
 
 _KEPT = ("join", "join_refused", "swap", "failed")
-PLANNING_TRACKING = 0.1   # [m] kept from obstacles beyond the radius (as sim2d.maps)
+PLANNING_TRACKING = 0.1   # [m] kept from obstacles beyond radius and margin (as sim2d.maps)
 
 
 def _fail(scn: Scenario, key: str, e: Exception) -> ScenarioError:
@@ -53,7 +53,7 @@ def make_dispatcher(scn: Scenario, *, seed: int | None = None):
             energy = Energy(**d["energy"])
         disp = Dispatcher(
             {r.id: r.start for r in scn.robots}, map=known,
-            radius=max(r.radius for r in scn.robots) + PLANNING_TRACKING,
+            radius=max(r.radius for r in scn.robots) + scn.margin + PLANNING_TRACKING,
             speed=min(r.speed for r in scn.robots), allocation=d.get("allocation", "regret"),
             queue_limit=d.get("queue_limit"), retry_every=d.get("retry_every", 1.0),
             max_join_wait=d.get("max_join_wait", 120.0),
@@ -213,6 +213,7 @@ class LifelongRun:
                             key=lambda e: (e["t"], str(e.get("robot"))))
         out.entries = {}
         out.held = {}
+        out.problems = []   # the last layout's are history (paths read from s = 0)
         out.parts["tasks"] = self.d.summary(min(self.t, self.horizon), held)
         return out
 

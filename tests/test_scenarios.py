@@ -255,7 +255,7 @@ def _as_before(scn) -> dict:
         p["file"] = None if p["file"] is None else str(p["file"])
     for r in d["robots"]:
         del r["start"], r["goal"]
-    del d["map"], d["follow"], d["follow_gap"]
+    del d["map"], d["follow"], d["follow_gap"], d["dispatch"], d["tasks"], d["chargers"]
     return json.loads(json.dumps(d))
 
 

@@ -268,9 +268,10 @@ class Dispatcher:
             a.phase = "idle"
             self._dirty = True
         else:
-            self._to_join(a, t)
+            self.next_leg(a, t)
 
-    def _to_join(self, a: _Agent, t: float) -> None:
+    def next_leg(self, a: _Agent, t: float) -> None:
+        """Make robot ``a`` (parked) ask to join with the leg to its next errand."""
         a.phase, a.next_try, a.join_since, a.why = "join", t, t, ""
         if self.energy is not None and not a.extra:
             self.energy.maybe_charge(a, t)
@@ -293,7 +294,7 @@ class Dispatcher:
             a.task, a.errand = task, 0
             self.events.append({"t": round(t, 3), "robot": r, "kind": "task_assigned",
                                 "task": task.id})
-            self._to_join(a, t)
+            self.next_leg(a, t)
         for tid, why in unassigned.items():
             if tid in self.queue and "unreachable" in str(why).lower():
                 self._refuse(self.records[tid], str(why), t)
@@ -333,13 +334,27 @@ class Dispatcher:
                 self._give_up(a, t, f"join refused: {why}")
                 return False
         else:
-            why = "the leg passes only through parked robots"
+            why = "the leg passes only through parked robots " + str(self._blockers(a, e.point))
         a.why = why
         if t - a.join_since > self.max_join_wait:
             self._give_up(a, t, f"could not join for {t - a.join_since:.0f} s: {why}")
         else:
             a.next_try = t + self.retry_every
         return False
+
+    def _blockers(self, a: _Agent, goal) -> list:
+        """The parked robots in the way of ``a``'s leg to ``goal`` ignoring robots."""
+        leg = self.paths.plan(a.position, goal)
+        if not leg.ok:
+            return []
+        out = []
+        for b in self.agents.values():
+            if b.id != a.id and b.phase != "drive":
+                reach = self.radius + b.radius + self.paths.margin
+                s = leg.path.project(b.position)
+                if math.dist(leg.path.point_at(s), b.position) < reach:
+                    out.append(b.id)
+        return out
 
     def _give_up(self, a: _Agent, t: float, why: str) -> None:
         if a.extra:

@@ -95,7 +95,7 @@ class Energy:
             self.stranded.append({"robot": a.id, "t": round(t, 3)})
         if a.phase == "idle" and lv < self.reserve(a.position) + self.per_second * 30.0:
             self._send(a, t)
-            self.d._to_join(a, t)
+            self.d.next_leg(a, t)
 
     def maybe_charge(self, a: Any, t: float) -> None:
         """Before a task's next leg: charge first unless, after it and its errand, the robot
