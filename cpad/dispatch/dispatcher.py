@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
+import numpy as np
+
 from ..errors import InputError
 from ..limits import check_range
 from ..types import RobotId
@@ -79,7 +81,8 @@ class _Agent:
     legs: int = 0
     errands: int = 0
     distance: float = 0.0
-    extra: list = field(default_factory=list)   # errands inserted before the task's (a charge)
+    extra: list = field(default_factory=list)   # errands before the task's (a charge, aside)
+    aside: bool = False                          # extra[0] is a step aside
 
 
 class Dispatcher:
@@ -94,6 +97,8 @@ class Dispatcher:
     allocation : ``"regret"``, ``"hungarian"``, ``"greedy"`` or ``"milp"``
     queue_limit : released tasks waiting for a robot beyond this are refused (default 4 per robot)
     retry_every, max_join_wait : [s] see the module
+    yield_after : [s] a leg blocked this long by robots waiting to join (or idle) has them step
+        aside to a refuge off its way
     allocate_every : [s] at most one allocation this often
     coordinate : join through the arbiter's checks (False: swap paths unchecked, the open-loop
         baseline)
@@ -104,6 +109,7 @@ class Dispatcher:
                  radius: float = 0.5, speed: float = 1.0, allocation: str = "regret",
                  queue_limit: int | None = None, retry_every: float = 1.0,
                  max_join_wait: float = 120.0, allocate_every: float = 1.0,
+                 yield_after: float = 3.0,
                  coordinate: bool = True, certify: bool = True, margin: float = 0.2,
                  resolution: float | None = None, chargers: Iterable[Sequence[float]] = (),
                  energy: Energy | None = None, seed: int = 0):
@@ -125,6 +131,7 @@ class Dispatcher:
         self.allocation, self.seed = allocation, int(seed)
         self.retry_every, self.max_join_wait = float(retry_every), float(max_join_wait)
         self.allocate_every = float(allocate_every)
+        self.yield_after = check_range(yield_after, "dispatch.yield_after", 0.0)
         self.coordinate, self.certify = bool(coordinate), bool(certify)
         self.agents: dict[RobotId, _Agent] = {}
         for r, p in starts.items():
@@ -252,6 +259,7 @@ class Dispatcher:
     def _served(self, a: _Agent, t: float) -> None:
         if a.extra:
             a.extra.pop(0)
+            a.aside = False
             if self.energy is not None:
                 self.energy.charged(a, t)
         else:
@@ -334,7 +342,10 @@ class Dispatcher:
                 self._give_up(a, t, f"join refused: {why}")
                 return False
         else:
-            why = "the leg passes only through parked robots " + str(self._blockers(a, e.point))
+            blockers = self._blockers(a, e.point)
+            why = f"the leg passes only through parked robots {blockers}"
+            if t - a.join_since >= self.yield_after:
+                self._step_aside(a, e.point, blockers, t)
         a.why = why
         if t - a.join_since > self.max_join_wait:
             self._give_up(a, t, f"could not join for {t - a.join_since:.0f} s: {why}")
@@ -355,6 +366,33 @@ class Dispatcher:
                 if math.dist(leg.path.point_at(s), b.position) < reach:
                     out.append(b.id)
         return out
+
+    def _step_aside(self, a: _Agent, goal, blockers: list, t: float) -> None:
+        """Robots in ``a``'s way that are not serving (waiting to join, or idle) step aside to a
+        refuge off its way, then go on with their own errands: two robots that each wait for
+        the other's place (a swap of errands, a narrow aisle) would otherwise wait for ever."""
+        from ..tasks import Errand
+
+        leg = self.paths.plan(a.position, goal)
+        if not leg.ok:
+            return
+        s = np.arange(0.0, leg.path.length, 0.5)
+        way = [tuple(leg.path.point_at(x)) for x in s] + [tuple(goal)]
+        for bid in blockers:
+            b = self.agents[bid]
+            if b.phase not in ("join", "idle") or b.aside:
+                continue
+            spot = self.paths.refuge(b.position, self._parked_others(b), way)
+            if spot is None:
+                continue
+            b.extra.insert(0, Errand(spot, 0.0, "visit"))
+            b.aside = True
+            self.events.append({"t": round(t, 3), "robot": bid, "kind": "step_aside",
+                                "detail": f"for {a.id!r} to {[round(v, 2) for v in spot]}"})
+            if b.phase == "idle":
+                self.next_leg(b, t)
+            else:
+                b.next_try = t
 
     def _give_up(self, a: _Agent, t: float, why: str) -> None:
         if a.extra:

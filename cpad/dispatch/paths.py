@@ -141,6 +141,41 @@ class MapPaths:
             out[j0:j1, i0:i1] |= np.hypot(cx[None, :] - x, cy[:, None] - y) < reach
         return out
 
+    def refuge(self, start: Sequence[float], avoid: Iterable[tuple[float, float, float]],
+               clear: Sequence[Sequence[float]], *, near: float = 1.5, far: float = 10.0
+               ) -> tuple[float, float] | None:
+        """A free place to step aside to: the nearest cell centre between ``near`` and ``far``
+        metres (on the map, around the parked robots ``avoid``) from ``start`` that is clear
+        of the points ``clear`` (another robot's way) by two radii and the margin."""
+        from scipy.sparse.csgraph import dijkstra
+        from scipy.spatial import cKDTree
+
+        R = self.raster
+        ia = self.cell_id(start)
+        if ia is None:
+            return None
+        flat = self.blocked_cells(avoid).ravel()
+        flat[ia] = False
+        T, perm, rr, cc, base = R.graph8()
+        G = T.copy()
+        G.data = np.where(flat[rr] | flat[cc], np.inf, base)[perm]
+        G.data[~np.isfinite(G.data)] = 0.0
+        G.eliminate_zeros()
+        dist = dijkstra(G, directed=True, indices=ia, limit=far)
+        ok = np.isfinite(dist) & (dist >= near) & R.free.ravel() & ~flat
+        cand = np.flatnonzero(ok)
+        if not len(cand):
+            return None
+        pts = R.centres(np.column_stack([cand % R.width, cand // R.width]))
+        if len(clear):
+            gap = cKDTree(np.asarray(clear, float)).query(pts)[0]
+            keep = gap > 2 * self.radius + self.margin
+            cand, pts = cand[keep], pts[keep]
+        if not len(cand):
+            return None
+        k = int(np.argmin(dist[cand]))
+        return float(pts[k, 0]), float(pts[k, 1])
+
     def plan(self, start: Sequence[float], goal: Sequence[float],
              avoid: Iterable[tuple[float, float, float]] = ()) -> Leg:
         """A leg from ``start`` to ``goal`` [m] keeping clear of the parked robots ``avoid``
