@@ -77,6 +77,10 @@ class ArbiterJoin:
         return not r.failed and r.speed < 1e-3 and (
             r.s >= r.length - 1e-6 or r.mode is RobotMode.ARRIVED)
 
+    def waiting(self, robot: RobotId) -> bool:
+        """Whether ``robot`` stands held (at a hold point, or behind a trail's leader) now."""
+        return self._robot(robot, "waiting").waiting_since is not None
+
     def join(self, robot: RobotId, path: Path | Any, *,
              check: Callable[[Any], str | None] | None = None) -> JoinResult:
         """Give parked ``robot`` a new ``path`` from where it stands, joining the running

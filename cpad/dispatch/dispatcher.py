@@ -83,6 +83,9 @@ class _Agent:
     distance: float = 0.0
     extra: list = field(default_factory=list)   # errands before the task's (a charge, aside)
     aside: bool = False                          # extra[0] is a step aside
+    tries: int = 0                               # the same refusal in a row
+    leg_key: Any = None                          # what the cached leg was planned for
+    leg: Any = None
 
 
 class Dispatcher:
@@ -153,6 +156,7 @@ class Dispatcher:
         self._alloc_due = 0.0
         self._dirty = True
         self.events: list[dict] = []
+        self._static: dict = {}
 
     # -- tasks in --------------------------------------------------------------------------
     def submit(self, task: Any, t: float | None = None) -> str:
@@ -230,7 +234,7 @@ class Dispatcher:
                 self.energy.drain(a, dt, (moved or {}).get(a.id, 0.0), t)
             rec = self.records.get(a.task.id) if a.task is not None else None
             if a.phase == "drive":
-                if rec is not None and arbiter.state(a.id).waiting_since is not None:
+                if rec is not None and arbiter.waiting(a.id):
                     rec.waiting += dt
                 if arbiter.parked(a.id):
                     self._arrive(a, t)
@@ -280,7 +284,7 @@ class Dispatcher:
 
     def next_leg(self, a: _Agent, t: float) -> None:
         """Make robot ``a`` (parked) ask to join with the leg to its next errand."""
-        a.phase, a.next_try, a.join_since, a.why = "join", t, t, ""
+        a.phase, a.next_try, a.join_since, a.why, a.tries = "join", t, t, "", 0
         if self.energy is not None and not a.extra:
             self.energy.maybe_charge(a, t)
 
@@ -316,7 +320,11 @@ class Dispatcher:
         if not arbiter.parked(a.id):   # still settling at the end of its last path
             return False
         e = self._errand(a)
-        leg = self.paths.plan(a.position, e.point, self._parked_others(a))
+        avoid = self._parked_others(a)
+        key = (a.position, e.point, tuple(avoid))
+        if a.leg_key != key:   # the same places and parked robots: the same leg
+            a.leg_key, a.leg = key, self.paths.plan(a.position, e.point, avoid)
+        leg = a.leg
         if leg.status == "here":
             self._arrive(a, t)
             return False
@@ -346,16 +354,27 @@ class Dispatcher:
             why = f"the leg passes only through parked robots {blockers}"
             if t - a.join_since >= self.yield_after:
                 self._step_aside(a, e.point, blockers, t)
+        a.tries = a.tries + 1 if why == a.why else 0
         a.why = why
         if t - a.join_since > self.max_join_wait:
             self._give_up(a, t, f"could not join for {t - a.join_since:.0f} s: {why}")
-        else:
-            a.next_try = t + self.retry_every
+        else:   # the same refusal again: ask less often (at most 4 x retry_every)
+            a.next_try = t + self.retry_every * min(4.0, 1.5 ** a.tries)
         return False
+
+    def _static_leg(self, p, goal):
+        """The leg from ``p`` to ``goal`` ignoring robots (a bounded cache)."""
+        key = (tuple(p), tuple(goal))
+        leg = self._static.get(key)
+        if leg is None:
+            if len(self._static) > 8 * len(self.agents):
+                self._static.clear()
+            leg = self._static[key] = self.paths.plan(p, goal)
+        return leg
 
     def _blockers(self, a: _Agent, goal) -> list:
         """The parked robots in the way of ``a``'s leg to ``goal`` ignoring robots."""
-        leg = self.paths.plan(a.position, goal)
+        leg = self._static_leg(a.position, goal)
         if not leg.ok:
             return []
         out = []
@@ -373,7 +392,7 @@ class Dispatcher:
         the other's place (a swap of errands, a narrow aisle) would otherwise wait for ever."""
         from ..tasks import Errand
 
-        leg = self.paths.plan(a.position, goal)
+        leg = self._static_leg(a.position, goal)
         if not leg.ok:
             return
         s = np.arange(0.0, leg.path.length, 0.5)

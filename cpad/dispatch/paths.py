@@ -105,6 +105,23 @@ class MapPaths:
                 out[k] = d[ib]
         return out
 
+    def _weighted(self, blocked: np.ndarray):
+        """The 8-connected graph with every edge out of a ``blocked`` cell (flat bool) costing
+        ``_BLOCKED`` times its length: a path through a parked robot pays that at least once."""
+        from scipy.sparse import csr_matrix
+
+        T, perm, rr, cc, base = self.raster.graph8()
+        if getattr(self, "_w0", None) is None:
+            self._w0 = base[perm]
+        w = self._w0.copy()
+        rows = np.flatnonzero(blocked)
+        if len(rows):
+            lo, hi = T.indptr[rows], T.indptr[rows + 1]
+            n = hi - lo
+            pos = np.repeat(lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(n.sum())
+            w[pos] *= _BLOCKED
+        return csr_matrix((w, T.indices, T.indptr), shape=T.shape)
+
     def sampler(self, near: Iterable[Sequence[float]]):
         """``sample(rng) -> (x, y)``: a free cell's centre drawn uniformly among the cells free
         space connects to one of the points ``near`` (the robots' starts)."""
@@ -200,11 +217,12 @@ class MapPaths:
         flat[ia] = False
         if flat[ib]:
             return Leg("blocked")
-        T, perm, rr, cc, base = R.graph8()
-        w = np.where(flat[rr] | flat[cc], base * _BLOCKED, base)
-        G = T.copy()
-        G.data = w[perm]
-        dist, pred = dijkstra(G, directed=True, indices=ia, return_predecessors=True)
+        G = self._weighted(flat)
+        crow = float(np.hypot(*(g - s)))
+        dist, pred = dijkstra(G, directed=True, indices=ia, return_predecessors=True,
+                              limit=3.0 * crow + 10.0)   # most legs: a fraction of the map
+        if not np.isfinite(dist[ib]):
+            dist, pred = dijkstra(G, directed=True, indices=ia, return_predecessors=True)
         if not np.isfinite(dist[ib]) or dist[ib] >= _BLOCKED * R.resolution * 0.5:
             return Leg("blocked")
         ids = [ib]

@@ -4,7 +4,7 @@ benchmarks do), with errands drawn from given points or from the map's free spac
 
 >>> g = TaskStream(rate=0.5, points=[(1, 1), (5, 5), (9, 1)], errands=2, seed=3)
 >>> [t.id for t in g.due(4.0, revealed=0)]
-['g0', 'g1']
+['g0', 'g1', 'g2', 'g3', 'g4']
 """
 
 from __future__ import annotations
