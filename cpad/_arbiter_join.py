@@ -63,6 +63,7 @@ class JoinResult:
     ok: bool
     reason: str = ""
     retry: bool = False
+    robots: tuple = ()      # the robots in the way (retry: when they have moved)
 
     def __bool__(self) -> bool:
         return self.ok
@@ -104,13 +105,13 @@ class ArbiterJoin:
         undo = self._save()
         self.replace_path(robot, path)   # a refused update raises and changes nothing
         self._release_passed(robot)
-        why, retry = self._join_blocked(robot)
+        why, retry, who = self._join_blocked(robot)
         if not why and check is not None:
             why, retry = check(self.coord), False
         if why:
             undo()
             self.events.append(self._event(robot, "join_refused", why))
-            return JoinResult(False, why, retry)
+            return JoinResult(False, why, retry, tuple(who))
         secs = self._sections[robot]
         if secs and secs[0].span.lo <= _EPS:
             self._grant(r, secs[0])
@@ -118,31 +119,31 @@ class ArbiterJoin:
         return JoinResult(True)
 
     # -- the checks ------------------------------------------------------------------------
-    def _join_blocked(self, robot: RobotId) -> tuple[str, bool]:
-        """Why the layout just installed cannot take ``robot`` now ('' if it can), and whether
-        later may do (see the module)."""
+    def _join_blocked(self, robot: RobotId) -> tuple[str, bool, list]:
+        """Why the layout just installed cannot take ``robot`` now ('' if it can), whether
+        later may do, and the robots in the way (see the module)."""
         c = self.coord
         for rid, holders in self.owner.items():
             # a section that gained a region moved its hold point back past a robot waiting
             # at the old one: the layout would grant it a region another robot holds
             if len(holders) > 1 and not c.may_share(rid):
                 return (f"the new layout would give region {rid} to {sorted(map(str, holders))} "
-                        "at once"), True
+                        "at once"), True, sorted(holders - {robot}, key=str)
         for p in c.problems:
             if p.blocking and robot in p.robots and not self._stale_start(p, robot):
-                return f"{p.kind.value}: {p.message}", True
+                return f"{p.kind.value}: {p.message}", True, [w for w in p.robots if w != robot]
         secs = self._sections[robot]
         first = secs[0] if secs and secs[0].span.lo <= _EPS else None
         for rid in (first.regions if first else ()):
             reg = self._regions[rid]
             if reg.obstacle:
                 if self._obstacle_blocks(self._robots[robot], reg):
-                    return f"starts on obstacle {reg.other(robot)!r}'s band (region {rid})", True
+                    return f"starts on obstacle {reg.other(robot)!r}'s band (region {rid})", True, []
                 continue
             holders = self.owner.get(rid, set()) - {robot}
             if holders:
                 return (f"starts inside region {rid}, owned by {sorted(map(str, holders))}: "
-                        "waits until it can be granted"), True
+                        "waits until it can be granted"), True, sorted(holders, key=str)
         for reg in c.regions_of(robot):
             if reg.obstacle:
                 continue
@@ -152,14 +153,14 @@ class ArbiterJoin:
                 # x stands where the new path runs (e.g. at s = 0 of a leg it has not been
                 # granted yet) and holds nothing to keep the joining robot out
                 return (f"would pass where {x.id!r} stands (region {reg.id}, not granted to "
-                        "it)"), True
+                        "it)"), True, [x.id]
             if first and reg.id in first.regions:
                 continue
             parks = hi >= x.length - 1e-6
             if parks and (x.s >= lo - _EPS or reg.id in x.owned):
                 return (f"would wait in region {reg.id} for {x.id!r}, parked there "
-                        "(nothing says when it leaves)"), True
-        return "", False
+                        "(nothing says when it leaves)"), True, [x.id]
+        return "", False, []
 
     def _release_passed(self, robot: RobotId) -> None:
         """Release the regions others own but have passed (a layout change grants a committed

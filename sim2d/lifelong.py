@@ -182,13 +182,15 @@ class LifelongRun:
 
     def _hook(self, run) -> None:
         t, d = run.world.t, self.d
-        moved = {}
+        moved, free_working = {}, False
         for r, ctl in run.controllers.items():
             s = ctl.vehicle.status().progress or 0.0
             moved[r] = max(0.0, s - self._last_s[r])
-            if s > self._last_s[r] + 1e-3:
+            on_leg = d.agents[r].phase == "drive" and not ctl.paused(t)
+            if s > self._last_s[r] + 1e-3 and on_leg:
                 self._last_progress = t
             self._last_s[r] = max(self._last_s[r], s)
+            free_working = free_working or on_leg
         joined = d.tick(t, run.arbiter, self.scn.dt, moved)
         for r in joined:
             ctl = run.controllers[r]
@@ -196,9 +198,7 @@ class LifelongRun:
             self._last_s[r] = 0.0
             if ctl.paused(t):
                 ctl.vehicle.emergency_stop()
-        working = any(a.phase == "drive" for a in d.agents.values())
-        paused = any(c.paused(t) for c in run.controllers.values())
-        if not working or paused or joined:
+        if not free_working or joined:   # a deadlock: robots on legs, not paused, stuck
             self._last_progress = t
         if t - self._last_progress > self.scn.deadlock_timeout:
             self.deadlock = True

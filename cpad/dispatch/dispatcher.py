@@ -336,10 +336,10 @@ class Dispatcher:
             if self.coordinate:
                 check = (lambda c: certify_layout(c, self.map)) if self.certify else None
                 res = arbiter.join(a.id, leg.path, check=check)
-                ok, why, retry = res.ok, res.reason, res.retry
+                ok, why, retry, blockers = res.ok, res.reason, res.retry, list(res.robots)
             else:
                 arbiter.replace_path(a.id, leg.path)
-                ok, why, retry = True, "", False
+                ok, why, retry, blockers = True, "", False, []
             if ok:
                 a.phase, a.legs = "drive", a.legs + 1
                 a.distance += leg.path.length
@@ -352,8 +352,8 @@ class Dispatcher:
         else:
             blockers = self._blockers(a, e.point)
             why = f"the leg passes only through parked robots {blockers}"
-            if t - a.join_since >= self.yield_after:
-                self._step_aside(a, e.point, blockers, t)
+        if t - a.join_since >= self.yield_after:
+            self._step_aside(a, e.point, [b for b in blockers if b in self.agents], t)
         a.tries = a.tries + 1 if why == a.why else 0
         a.why = why
         if t - a.join_since > self.max_join_wait:
@@ -380,7 +380,7 @@ class Dispatcher:
         out = []
         for b in self.agents.values():
             if b.id != a.id and b.phase != "drive":
-                reach = self.radius + b.radius + self.paths.margin
+                reach = self.radius + b.radius + self.paths.keep
                 s = leg.path.project(b.position)
                 if math.dist(leg.path.point_at(s), b.position) < reach:
                     out.append(b.id)

@@ -53,6 +53,9 @@ class MapPaths:
         self.radius = float(radius)
         self.margin = float(margin)
         self.raster = Raster(map, self.radius, resolution=resolution)
+        #: [m] kept from parked robots beyond the two radii: the margin, plus two cells (paths
+        #: run between cell centres and are shortened between samples)
+        self.keep = self.margin + 2.0 * self.raster.resolution
         self._labels = None
 
     def _components(self) -> np.ndarray:
@@ -140,13 +143,13 @@ class MapPaths:
         return sample
 
     def blocked_cells(self, avoid: Iterable[tuple[float, float, float]]) -> np.ndarray:
-        """(H, W) bool: cells whose centre lies within ``radius + R + margin`` of a parked
-        robot ``(x, y, R)``."""
+        """(H, W) bool: cells whose centre lies within ``radius + R +`` :attr:`keep` of a
+        parked robot ``(x, y, R)``."""
         R = self.raster
         out = np.zeros((R.height, R.width), dtype=bool)
         x0, y0, res = R.bounds[0], R.bounds[1], R.resolution
         for x, y, rad in avoid:
-            reach = self.radius + float(rad) + self.margin
+            reach = self.radius + float(rad) + self.keep
             i0 = max(0, int(math.floor((x - reach - x0) / res)))
             i1 = min(R.width, int(math.ceil((x + reach - x0) / res)) + 1)
             j0 = max(0, int(math.floor((y - reach - y0) / res)))

@@ -91,7 +91,7 @@ class LifelongExecutor:
     seed : seeds cruise speeds and pauses
     speed_range : cruise speed as a fraction of the nominal one, drawn per robot
     pause_rate : [1/s] random pauses (delays) per robot; ``pause_duration`` (lo, hi) [s]
-    deadlock_timeout : [s] robots on legs none of which progresses (none paused) this long
+    deadlock_timeout : [s] robots on legs, not paused, none of them progressing this long
     policy : ``"cpad"``, or ``"none"`` (open loop: the dispatcher must not coordinate)
     """
 
@@ -157,12 +157,10 @@ class LifelongExecutor:
             ctl[r].start()
         t = 0.0
         while t <= horizon + 1e-9:
-            paused = False
             for r in self.robots:
                 if t >= pause_at[r]:
                     ctl[r].pause(t, float(self.rng.uniform(*self.pause_duration)))
                     pause_at[r] = self._next_pause(t)
-                paused = paused or ctl[r].paused(t)
                 ctl[r].report(t)
             decisions = arb.update(t)
             moved = {}
@@ -193,15 +191,17 @@ class LifelongExecutor:
             if len(arb.events) > 20_000:   # a long run: keep what the outcome reports
                 kept += [e for e in arb.events if e.kind in _KEPT]
                 arb.events.clear()
-            working = False
+            # a deadlock: robots on legs, none of them paused, none progressing
+            free_working = False
             for r in self.robots:
                 s = veh[r].progress
-                if s > last_s[r] + 1e-6:
+                on_leg = d.agents[r].phase == "drive" and not ctl[r].paused(t)
+                if s > last_s[r] + 1e-6 and on_leg:
                     last_progress = t
                 if r not in joined:
                     last_s[r] = max(last_s[r], s)
-                working = working or d.agents[r].phase == "drive"
-            if paused or not working:
+                free_working = free_working or on_leg
+            if not free_working:
                 last_progress = t
             if t - last_progress > self.deadlock_timeout:
                 deadlock = True
