@@ -222,3 +222,16 @@ def test_bad_lifelong_scenarios_name_the_key(tmp_path, change, key):
     p.write_text(change(TINY))
     with pytest.raises(ScenarioError, match=key.replace("[", r"\[").replace("]", r"\]")):
         make_dispatcher(load_scenario(p))
+
+
+@pytest.mark.slow
+def test_the_readme_block_runs_as_written():
+    import pathlib
+    import re
+
+    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("## Missions that never end", 1)[1].split("\n## ", 1)[0]
+    ns: dict = {}
+    exec(compile(re.search(r"```python\n(.*?)```", section, re.S).group(1), "README.md", "exec"), ns)
+    res = ns["res"]
+    assert res.collisions == 0 and not res.deadlock and res.tasks["finished"] >= 3

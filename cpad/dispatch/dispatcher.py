@@ -157,6 +157,7 @@ class Dispatcher:
         self._dirty = True
         self.events: list[dict] = []
         self._static: dict = {}
+        self.phase_time: dict[str, float] = {}     # [s] robot-seconds in each phase
 
     # -- tasks in --------------------------------------------------------------------------
     def submit(self, task: Any, t: float | None = None) -> str:
@@ -230,6 +231,7 @@ class Dispatcher:
             for task in s.due(t, self.revealed):
                 self.submit(task, t)
         for a in self.agents.values():
+            self.phase_time[a.phase] = self.phase_time.get(a.phase, 0.0) + dt
             if self.energy is not None:
                 self.energy.drain(a, dt, (moved or {}).get(a.id, 0.0), t)
             rec = self.records.get(a.task.id) if a.task is not None else None
@@ -453,6 +455,9 @@ class Dispatcher:
                "mean_waiting": round(sum(r.waiting for r in done) / len(done), 3) if done else None,
                "mean_completion": (round(sum(r.finish - r.release for r in done) / len(done), 3)
                                    if done else None)}
+        total = sum(self.phase_time.values())
+        if total > 0:
+            out["phase_share"] = {k: round(v / total, 4) for k, v in sorted(self.phase_time.items())}
         if held is not None:
             out["waiting_share"] = round(sum(held.values()) / (len(self.agents) * max(horizon, 1e-9)), 4)
         if self.energy is not None:

@@ -56,7 +56,7 @@ class LifelongResult:
     tasks: dict
     waiting: dict
     legs: dict
-    plan_cpu: list = field(default_factory=list)   # [s] per tick that planned (legs, joins)
+    plan_cpu: list = field(default_factory=list)   # ([s] CPU, joins) of each step that joined
     events: list = field(default_factory=list)
     seed: int = 0
     min_clearance: float = math.inf
@@ -170,7 +170,7 @@ class LifelongExecutor:
             c0 = time.process_time()
             joined = set(d.tick(t, arb, dt, moved))
             if joined:
-                plan_cpu.append(time.process_time() - c0)
+                plan_cpu.append((time.process_time() - c0, len(joined)))
             for r in self.robots:
                 if r in joined:
                     ctl[r].restart()
