@@ -101,7 +101,8 @@ def one(mp, starts, args, *, coordinate: bool, delays: bool, seed: int = 0) -> d
     s = res.tasks
     return {"robots": len(starts), "finished": s["finished"], "refused": s["refused"],
             "errands_per_hour": s["errands_per_hour"], "throughput_per_hour": s["throughput_per_hour"],
-            "waiting_share": s.get("waiting_share"), "collisions": res.collisions,
+            "waiting_share": s.get("waiting_share"), "phase_share": s.get("phase_share"),
+            "collisions": res.collisions,
             "deadlock": res.deadlock, "region_violations": res.region_violations,
             "joins": sum(n for _, n in res.plan_cpu),
             "plan_cpu_per_join_median": round(statistics.median(per_join), 4) if per_join else None,

@@ -158,6 +158,7 @@ class Dispatcher:
         self.events: list[dict] = []
         self._static: dict = {}
         self.phase_time: dict[str, float] = {}     # [s] robot-seconds in each phase
+        self._arbiter: Any = None
 
     # -- tasks in --------------------------------------------------------------------------
     def submit(self, task: Any, t: float | None = None) -> str:
@@ -225,6 +226,7 @@ class Dispatcher:
         tasks released and allocated, legs joined. Returns the robots whose new leg joined
         (their controllers restart). ``moved``: metres each robot drove since the last tick."""
         self.t = t
+        self._arbiter = arbiter
         while self.future and self.future[0].release <= t + 1e-9:
             self._release(self.future.pop(0), t)
         for s in self.streams:
@@ -315,8 +317,21 @@ class Dispatcher:
                 del self.queue[tid]
 
     def _parked_others(self, a: _Agent) -> list[tuple[float, float, float]]:
-        return [(*b.position, b.radius) for b in self.agents.values()
-                if b.id != a.id and b.phase != "drive"]
+        """Where the other robots stand or will stand (``(x, y, radius)``): parked ones, and
+        for those on a leg its end (they park there) and, before they have moved off, its
+        start: a leg planned through these would only be refused at the join."""
+        out = []
+        arb = self._arbiter
+        for b in self.agents.values():
+            if b.id == a.id:
+                continue
+            if b.phase != "drive":
+                out.append((*b.position, b.radius))
+                continue
+            out.append((*self._errand(b).point, b.radius))
+            if arb is not None and arb.progress(b.id) < 0.05:
+                out.append((*b.position, b.radius))
+        return out
 
     def _try_join(self, a: _Agent, t: float, arbiter: Any) -> bool:
         if not arbiter.parked(a.id):   # still settling at the end of its last path
