@@ -93,7 +93,8 @@ def one(mp, starts, args, *, coordinate: bool, delays: bool, seed: int = 0) -> d
                             service=(1.0, 3.0), seed=seed + 1))
     ex = LifelongExecutor(d, seed=seed, speed_range=(0.8, 1.0), policy="cpad" if coordinate else "none",
                           pause_rate=DELAY_RATE if delays else 0.0, pause_duration=DELAY,
-                          check_regions=coordinate)
+                          check_regions=coordinate, follow=args.follow,
+                          grant_horizon=args.grant_horizon)
     t0 = time.perf_counter()
     res = ex.run(args.horizon)
     wall = time.perf_counter() - t0
@@ -139,6 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--backlog", type=float, default=1.5, help="tasks revealed per robot")
     ap.add_argument("--allocation", default="greedy")
     ap.add_argument("--energy-hours", type=float, default=2.0)
+    ap.add_argument("--follow", action="store_true", help="following in same-direction regions")
+    ap.add_argument("--grant-horizon", type=float, default=1.0, help="[s] the arbiter's")
     args = ap.parse_args(argv)
     if args.quick:
         args.robots, args.horizon, args.energy_hours = [10, 20], 120.0, 0.25

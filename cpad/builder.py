@@ -553,6 +553,10 @@ def _check_cycles(coord: Coordination, problems: list, initial: dict, forced: li
     coord.forced = forced
     coord.initial_owner = initial
     coord.problems = problems
+    if coord.feasible:  # nothing is called feasible before the certificate has proven it
+        from .certificate import certify
+
+        problems += certify(coord).problems()  # whole: a change never hides an old gap
 
     # Checkpoints and mission plans.
     hard_after = {}

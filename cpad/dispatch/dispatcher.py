@@ -351,7 +351,8 @@ class Dispatcher:
             return False
         if leg.ok:
             if self.coordinate:
-                check = (lambda c: certify_layout(c, self.map)) if self.certify else None
+                check = ((lambda c: certify_layout(c, self.map, robots=[a.id]))
+                         if self.certify else None)
                 res = arbiter.join(a.id, leg.path, check=check)
                 ok, why, retry, blockers = res.ok, res.reason, res.retry, list(res.robots)
             else:

@@ -43,17 +43,12 @@ def _nearest_first(robots, tasks):
     return out, {}
 
 
-def certify_layout(coord: Any, map: Any = None) -> str | None:
+def certify_layout(coord: Any, map: Any = None, robots: Any = None) -> str | None:
     """Why the layout ``coord`` is not certified (None: it is): the one call site of the
-    certificate for every layout a lifelong run makes (a join is refused on a reason)."""
-    from .. import verify
+    certificate (:func:`cpad.verify.certify`) for every layout a lifelong run makes (a join
+    is refused on a reason). ``robots``: the robots whose paths just changed (the conflicts
+    checked are theirs; liveness is checked for all)."""
+    from ..verify import certify
 
-    certify = getattr(verify, "certify", None)
-    if certify is None:
-        return None   # TODO(cert): cpad.verify.certify not merged yet: layouts go uncertified
-    try:
-        cert = certify(coord, map=map)
-    except Exception as e:  # noqa: BLE001 - the certificate's refusal, whatever its type
-        return f"certificate: {e}"
-    ok = getattr(cert, "ok", cert)
-    return None if ok else f"certificate: {cert}"
+    cert = certify(coord, map=map, robots=robots)
+    return None if cert.ok else f"certificate: {cert.why()}"

@@ -93,13 +93,16 @@ class LifelongExecutor:
     pause_rate : [1/s] random pauses (delays) per robot; ``pause_duration`` (lo, hi) [s]
     deadlock_timeout : [s] robots on legs, not paused, none of them progressing this long
     policy : ``"cpad"``, or ``"none"`` (open loop: the dispatcher must not coordinate)
+    follow : same-direction regions shared behind the robot inside (:func:`cpad.build`)
+    grant_horizon : [s] the arbiter's (a robot is granted this far ahead of a hold point)
     """
 
     def __init__(self, dispatcher: Dispatcher, *, dt: float = 0.1, seed: int = 0,
                  speed_range: tuple[float, float] = (1.0, 1.0), pause_rate: float = 0.0,
                  pause_duration: tuple[float, float] = (1.0, 4.0), deadlock_timeout: float = 60.0,
                  accel: float = 1.0, decel: float = 2.0, stopping_distance: float = 0.5,
-                 margin: float | None = None, policy: str = "cpad", check_regions: bool = True):
+                 margin: float | None = None, policy: str = "cpad", check_regions: bool = True,
+                 follow: bool = False, grant_horizon: float = 1.0):
         check_range(dt, "dt", MIN_DT)
         check_range(pause_rate, "pause_rate", 0.0, 10.0)
         lo, hi = (check_range(v, "speed_range", 0.0, lo_open=True) for v in speed_range)
@@ -117,7 +120,7 @@ class LifelongExecutor:
         self.robots = robots
         margin = dispatcher.paths.margin if margin is None else margin
         coord = build(stand_paths(dispatcher), dispatcher.radius, margin=margin,
-                      stopping_distance=stopping_distance, speeds=dispatcher.speed)
+                      stopping_distance=stopping_distance, speeds=dispatcher.speed, follow=follow)
         bad = [p for p in coord.problems if p.blocking]
         if bad:
             raise DispatchError(f"robots start too close together: {bad[0].message}")
@@ -125,7 +128,7 @@ class LifelongExecutor:
         if why:
             raise DispatchError(f"the starting layout is not certified: {why}")
         self.coord = coord
-        self.arbiter = Arbiter(coord, policy=policy)
+        self.arbiter = Arbiter(coord, policy=policy, grant_horizon=grant_horizon)
         self.vehicles, self.controllers, self.cruise = {}, {}, {}
         for r in robots:
             v = dispatcher.speed * float(self.rng.uniform(lo, hi))
