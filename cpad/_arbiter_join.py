@@ -108,8 +108,8 @@ class ArbiterJoin:
         self.replace_path(robot, path)   # a refused update raises and changes nothing
         self._release_passed(robot)
         why, retry, who = self._join_blocked(robot)
-        if not why and check is not None:
-            why, retry = check(self.coord), False
+        if not why and check is not None:   # refused now, it may pass once others moved on
+            why, retry = check(self.coord), True
         if why:
             undo()
             self.events.append(self._event(robot, "join_refused", why))
@@ -132,6 +132,8 @@ class ArbiterJoin:
                 return (f"the new layout would give region {rid} to {sorted(map(str, holders))} "
                         "at once"), True, sorted(holders - {robot}, key=str)
         for p in c.problems:
+            if p.kind.value == "uncertified":
+                continue   # the certificate's own verdict: the caller's check (see join)
             if p.blocking and robot in p.robots and not self._stale_start(p, robot):
                 return f"{p.kind.value}: {p.message}", True, [w for w in p.robots if w != robot]
         secs = self._sections[robot]

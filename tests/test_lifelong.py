@@ -79,6 +79,7 @@ def test_a_robot_starting_inside_a_region_someone_holds_waits_to_be_granted():
 
 # -- a lifelong run ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for_every_task():
     starts = {"a": (2, 2), "b": (2, 8), "c": (18, 2), "d": (18, 8)}
     d = Dispatcher(starts, map=ROOM, radius=0.4, resolution=0.25)

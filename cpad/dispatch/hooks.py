@@ -47,8 +47,13 @@ def certify_layout(coord: Any, map: Any = None, robots: Any = None) -> str | Non
     """Why the layout ``coord`` is not certified (None: it is): the one call site of the
     certificate (:func:`cpad.verify.certify`) for every layout a lifelong run makes (a join
     is refused on a reason). ``robots``: the robots whose paths just changed (the conflicts
-    checked are theirs; liveness is checked for all)."""
+    checked are theirs; liveness is checked for all). The starting layout is certified whole
+    (``robots=None``, every rule)."""
     from ..verify import certify
 
-    cert = certify(coord, map=map, robots=robots)
+    # "starts" is the rule for t = 0 (every path read from s = 0): at run time the robots are
+    # elsewhere, and Arbiter.join checks the run-time form itself (the joining robot's start
+    # regions granted at the join, nobody standing unprotected where the new path runs)
+    skip = frozenset() if robots is None else frozenset({"starts"})
+    cert = certify(coord, map=map, robots=robots, skip=skip)
     return None if cert.ok else f"certificate: {cert.why()}"
