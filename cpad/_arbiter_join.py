@@ -24,8 +24,9 @@ steps, what :func:`cpad.build` makes; DESIGN.md §3, §10):
 * **No region to two robots.** A section of another robot that gains a region may move its
   hold point back past where that robot waits; the arbiter then grants it the section whole
   (it can no longer stop before it), which must not hand it a region someone else holds.
-  (Taking that grant back instead, the robot waiting where it stands, was tried: safe, but
-  the fleet waited longer.)
+  (Taking that grant back instead, the robot waiting where it stands inside the new region,
+  was tried: safe, but at 50 robots the fleet held 41 % of the time instead of 22 % and did
+  16 % fewer errands.)
 * **No cycle of precedences** (the builder's check of forced and hard precedences with path
   order), and no blocking problem naming the joining robot.
 
