@@ -1,6 +1,7 @@
 """Batteries for a lifelong run: each robot drains per metre and per second; chargers are places
 on the map; before each leg a robot is sent to charge when, after the leg and the errand, it
-could no longer reach the nearest charger with a margin (the reserve: distance on the map to
+could no longer reach the nearest charger with a margin (the nearest one no other robot is
+bound for); a robot left waiting (for work, or to join) is sent as soon as it nears its reserve (the reserve: distance on the map to
 the nearest charger x drain + margin). A robot that has charged and has no task drives home, so
 that no charger stays occupied by an idle robot."""
 
@@ -93,8 +94,9 @@ class Energy:
         self.lowest = min(self.lowest, lv)
         if lv <= 0.0 and a.id not in {s["robot"] for s in self.stranded}:
             self.stranded.append({"robot": a.id, "t": round(t, 3)})
-        if a.phase == "idle" and lv < self.reserve(a.position) + self.per_second * 30.0:
-            self._send(a, t)
+        if (a.phase in ("idle", "join") and not any(e.kind == "charge" for e in a.extra)
+                and lv < self.reserve(a.position) + self.per_second * 30.0):
+            self._send(a, t)      # waiting (to join, or for work) ran it down: charge first
             self.d.next_leg(a, t)
 
     def maybe_charge(self, a: Any, t: float) -> None:
@@ -110,7 +112,11 @@ class Energy:
         from ..tasks import Errand
 
         dist = self.d.paths.distance(a.position, self.chargers)
-        k = int(np.argmin(dist))
+        taken = {k for k, c in enumerate(self.chargers) for b in self.d.agents.values()
+                 if b.id != a.id and b.extra and b.extra[0].kind == "charge"
+                 and math.dist(b.extra[0].point, c) < 1e-6}
+        free = [k for k in range(len(self.chargers)) if k not in taken and np.isfinite(dist[k])]
+        k = min(free, key=lambda k: dist[k]) if free else int(np.argmin(dist))
         arrive = self.level[a.id] - self.cost(float(dist[k]))
         a.extra.insert(0, Errand(self.chargers[k], max(1.0, (self.capacity - arrive) / self.charge_rate),
                                  "charge"))
