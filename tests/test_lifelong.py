@@ -104,6 +104,7 @@ def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for
     assert out["tasks"]["finished"] == tasks["finished"] and out["collisions"] == 0
 
 
+@pytest.mark.slow
 def test_a_robot_low_on_energy_charges_before_its_next_leg_and_none_runs_out():
     d = Dispatcher({"a": (2, 2), "b": (2, 8)}, map=ROOM, radius=0.4, resolution=0.25,
                    chargers=[(1, 5)], energy=Energy(capacity=12.0, per_metre=0.3, per_second=0.01,
