@@ -116,7 +116,7 @@ def energy_run(args) -> dict:
     starts = starts_on(mp, 10, 7)
     x0, y0, x1, y1 = mp.bounds
     chargers = [(1.5, 1.5), (x1 - 1.5, y1 - 1.5), (1.5, y1 - 1.5)]
-    energy = Energy(capacity=60.0, per_metre=0.05, per_second=0.005, margin=2.0, charge_rate=0.5)
+    energy = Energy(capacity=60.0, per_metre=0.05, per_second=0.005, margin=6.0, charge_rate=0.5)
     d = Dispatcher(starts, map=mp, radius=RADIUS, speed=SPEED, chargers=chargers, energy=energy,
                    allocation=args.allocation, seed=3)
     d.add_stream(TaskStream(backlog=15, sampler=d.paths.sampler(list(starts.values())),

@@ -328,7 +328,8 @@ class Dispatcher:
             if b.phase != "drive":
                 out.append((*b.position, b.radius))
                 continue
-            out.append((*self._errand(b).point, b.radius))
+            if not (a.extra and a.extra[0].kind == "charge"):   # a charge leg is not put off
+                out.append((*self._errand(b).point, b.radius))
             if arb is not None and arb.progress(b.id) < 0.05:
                 out.append((*b.position, b.radius))
         return out
