@@ -372,7 +372,11 @@ class Dispatcher:
             blockers = self._blockers(a, e.point)
             why = f"the leg passes only through parked robots {blockers}"
         if t - a.join_since >= self.yield_after:
-            self._step_aside(a, e.point, [b for b in blockers if b in self.agents], t)
+            blockers = [b for b in blockers if b in self.agents]
+            self._step_aside(a, e.point, blockers, t)
+            held = [b for b in blockers if self.agents[b].phase == "drive" and arbiter.waiting(b)]
+            if held and not a.aside:
+                self._aside_self(a, held, arbiter, t)
         a.tries = a.tries + 1 if why == a.why else 0
         a.why = why
         if t - a.join_since > self.max_join_wait:
@@ -431,6 +435,25 @@ class Dispatcher:
                 self.next_leg(b, t)
             else:
                 b.next_try = t
+
+    def _aside_self(self, a: _Agent, held: list, arbiter: Any, t: float) -> None:
+        """``a`` stands in the way of robots on legs that wait (for it, likely) and its own
+        next leg cannot join: it steps aside first, to a refuge clear of what they have still
+        to drive (else it and they would wait for each other for ever)."""
+        from ..tasks import Errand
+
+        way = []
+        for bid in held:
+            path, s0 = arbiter.coord.paths[bid], arbiter.progress(bid)
+            way += [tuple(path.point_at(x)) for x in np.arange(s0, path.length, 0.5)]
+            way.append(tuple(path.goal))
+        spot = self.paths.refuge(a.position, self._parked_others(a), way)
+        if spot is None:
+            return
+        a.extra.insert(0, Errand(spot, 0.0, "visit"))
+        a.aside, a.next_try, a.leg_key = True, t, None
+        self.events.append({"t": round(t, 3), "robot": a.id, "kind": "step_aside",
+                            "detail": f"out of the way of {held} to {[round(v, 2) for v in spot]}"})
 
     def _give_up(self, a: _Agent, t: float, why: str) -> None:
         if a.extra:
