@@ -159,6 +159,8 @@ class Dispatcher:
         self._static: dict = {}
         self.phase_time: dict[str, float] = {}     # [s] robot-seconds in each phase
         self._arbiter: Any = None
+        self._moving_at = 0.0
+        self.stall_after = 20.0     # [s] see _unstall
 
     # -- tasks in --------------------------------------------------------------------------
     def submit(self, task: Any, t: float | None = None) -> str:
@@ -246,6 +248,11 @@ class Dispatcher:
                 rec.waiting += dt
             if a.phase == "serve" and t >= a.until - 1e-9:
                 self._served(a, t)
+        if any(m > 1e-6 for r, m in (moved or {}).items() if self.agents[r].phase == "drive") \
+                or not any(a.phase == "drive" for a in self.agents.values()):
+            self._moving_at = t
+        elif t - self._moving_at > self.stall_after:
+            self._unstall(arbiter, t)
         if self.queue and t >= self._alloc_due and self._dirty:
             self._allocate(t)
         joined = []
@@ -454,6 +461,40 @@ class Dispatcher:
         a.aside, a.next_try, a.leg_key = True, t, None
         self.events.append({"t": round(t, 3), "robot": a.id, "kind": "step_aside",
                             "detail": f"out of the way of {held} to {[round(v, 2) for v in spot]}"})
+
+    def _unstall(self, arbiter: Any, t: float) -> None:
+        """No robot on a leg has moved for ``stall_after`` seconds: the parked robots (waiting
+        to join, or idle) that stand near what a waiting one has still to drive step aside,
+        clear of all of it (a gridlock among joins that the per-join rules did not break)."""
+        from ..tasks import Errand
+
+        self._moving_at = t
+        way = []
+        for b in self.agents.values():
+            if b.phase == "drive" and arbiter.waiting(b.id):
+                path, s0 = arbiter.coord.paths[b.id], arbiter.progress(b.id)
+                way += [tuple(path.point_at(x)) for x in np.arange(s0, path.length, 0.5)]
+        if not way:
+            return
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.asarray(way, float))
+        for a in self.agents.values():
+            if a.phase not in ("join", "idle") or a.aside:
+                continue
+            if tree.query(a.position)[0] > 2 * self.radius + self.paths.keep:
+                continue
+            spot = self.paths.refuge(a.position, self._parked_others(a), way, far=20.0)
+            if spot is None:
+                continue
+            a.extra.insert(0, Errand(spot, 0.0, "visit"))
+            a.aside, a.leg_key = True, None
+            self.events.append({"t": round(t, 3), "robot": a.id, "kind": "step_aside",
+                                "detail": f"unstall: to {[round(v, 2) for v in spot]}"})
+            if a.phase == "idle":
+                self.next_leg(a, t)
+            else:
+                a.next_try = t
 
     def _give_up(self, a: _Agent, t: float, why: str) -> None:
         if a.extra:
