@@ -54,8 +54,11 @@ class RegionMonitor:
     def _index(self, arb):
         # per robot: arrays of the (lo, hi) intervals of its robot-robot regions, and their ids
         regions = arb.regions
-        key = id(regions), len(regions)
-        if self._regions_key != key:
+        # the dict itself, held (an id alone may be reused by a new dict once the old is freed,
+        # as an arbiter's refused join that restores its regions makes one)
+        key = regions, len(regions)
+        if self._regions_key is None or self._regions_key[0] is not regions \
+                or self._regions_key[1] != len(regions):
             rows: dict = {}
             for reg in regions.values():
                 if reg.obstacle:
