@@ -94,7 +94,14 @@ class ArbiterChanges(ArbiterJoin):
 
     # -- replanning ------------------------------------------------------------------------
     def replace_path(self, robot: RobotId, path) -> None:
-        """Swap ``robot``'s path (it must be outside every region) and update incrementally."""
+        """Swap ``robot``'s path (it must be outside every region) and update incrementally;
+        :class:`ReplanRefused` (nothing changed) unless the new layout is safe from here."""
+        self._install_path(robot, path, strict=True)
+
+    def _install_path(self, robot: RobotId, path, *, strict: bool) -> None:
+        """:meth:`replace_path`; ``strict=False`` leaves out the checks of a replan on the way
+        (start where it is, start regions free, no new blocking problem, room to stop): a
+        parked robot's join makes its own (:meth:`join`, which knows whose starts are stale)."""
         r = self._robot(robot, "replace_path")
         for rid in list(r.owned):
             if self.inside(robot, rid):
@@ -103,7 +110,7 @@ class ArbiterChanges(ArbiterJoin):
         here = self.coord.paths[robot].point_at(r.s)
         far = float(np.hypot(*(np.asarray(path.start, dtype=float) - here)))
         tol = max(0.05, 0.5 * self.coord.footprints[robot].radius)
-        if far > tol:   # a path from elsewhere would move the robot's footprint unchecked
+        if strict and far > tol:   # a path from elsewhere would move the robot's footprint unchecked
             raise ReplanRefused(
                 f"replace_path[{robot!r}]: the new path starts {far:.3f} m from where the robot "
                 f"is (({here[0]:.3f}, {here[1]:.3f}) at s={r.s:.3f} m; at most {tol:.3f} m)")
@@ -129,7 +136,7 @@ class ArbiterChanges(ArbiterJoin):
         short = [sec for sec in c.sections_of(robot) if sec.hold_s < stop - _EPS
                  and not set(sec.regions) <= set(starts) | self._trailed]
         short = short[:1] if r.speed > 1e-3 and r.mode is not RobotMode.STOPPED else []
-        if taken or bad or short:
+        if strict and (taken or bad or short):
             undo()
             why = (f"it would start inside region(s) {sorted(taken)} that "
                    f"{sorted(map(str, set().union(*taken.values())))} hold" if taken else
@@ -148,6 +155,8 @@ class ArbiterChanges(ArbiterJoin):
         r.granted.clear()
         r.waiting_since = None
         self._restructure(skip=robot)
+        if not strict:
+            return   # the join takes its first section itself, once its checks have passed
         for rid in starts:
             self._take(robot, rid)
         secs = self._sections[robot]

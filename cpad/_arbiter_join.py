@@ -106,7 +106,8 @@ class ArbiterJoin:
             raise InputError(f"join: {robot!r}'s new path starts {gap:.3f} m from where it stands "
                              f"{np.round(here, 3).tolist()} (at most {JOIN_TOLERANCE} m)")
         undo = self._save()
-        self.replace_path(robot, path)   # a refused update raises and changes nothing
+        # a refused update raises and changes nothing; the join's own checks follow
+        self._install_path(robot, path, strict=False)
         self._release_passed(robot)
         why, retry, who = self._join_blocked(robot)
         if not why and check is not None:   # refused now, it may pass once others moved on
