@@ -4,6 +4,7 @@ waits as gates, and their least fixed point from the starts."""
 from __future__ import annotations
 
 import bisect
+import heapq
 import math
 
 TOL = 1e-6  # [m] as cpad.certificate's
@@ -76,36 +77,49 @@ def fixed_point(length: dict, tables: list[tuple]) -> dict:
     from every robot at its start. A table ``(robot, other, q, p, strict)`` holds ``robot`` at
     ``p[k]`` while ``other`` has not passed ``q[k]`` (``x[other] > q[k]`` when strict, a trail
     row as the runtime reads it, ``>=`` otherwise, each within 1e-9 m); ``p`` does not
-    decrease, so its first row not passed is its limit. The
-    constraints are monotone, so the iteration reaches the least fixed point in any order."""
+    decrease, so its first row not passed is its limit. The constraints are monotone, so the
+    iteration reaches the least fixed point in any order. Each robot's tables wait in a heap
+    keyed by the next row's ``q``, so a move looks only at the rows it passes, and a robot is
+    looked at again only when a table that held it (its limit was the robot's place) lets it
+    further."""
     mine: dict = {r: [] for r in length}
-    led: dict = {r: [] for r in length}
-    for k, t in enumerate(tables):
-        mine[t[0]].append(k)
-        led[t[1]].append(k)
     x = {r: 0.0 for r in length}
 
-    left, right = bisect.bisect_left, bisect.bisect_right
+    def row(t, n: int = 0) -> int:  # the first row of table t not passed (from row n)
+        v = x[t[1]]
+        return (bisect.bisect_left(t[2], v - 1e-9, n) if t[4] else
+                bisect.bisect_right(t[2], v + 1e-9, n))
 
-    def row(t) -> int:  # the first row of table t its other robot has not passed
-        return left(t[2], x[t[1]] - 1e-9) if t[4] else right(t[2], x[t[1]] + 1e-9)
-
-    lim = []
-    for t in tables:
-        k = row(t)
-        lim.append(t[3][k] if k < len(t[3]) else math.inf)
+    at = [row(t) for t in tables]
+    lim = [t[3][n] if n < len(t[3]) else math.inf for t, n in zip(tables, at)]
+    # other -> two heaps of (next q, table): the strict tables and the others
+    waiting: dict = {r: ([], []) for r in length}
+    for k, t in enumerate(tables):
+        mine[t[0]].append(k)
+        if at[k] < len(t[2]):
+            waiting[t[1]][0 if t[4] else 1].append((t[2][at[k]], k))
+    for hs in waiting.values():
+        for h in hs:
+            heapq.heapify(h)
     todo, queued = list(length), set(length)
     while todo:
         r = todo.pop()
         queued.discard(r)
-        new = max(x[r], min([length[r]] + [lim[k] for k in mine[r]]))
-        if new > x[r] + 1e-12:
-            x[r] = new
-            for k in led[r]:
+        new = min([length[r]] + [lim[k] for k in mine[r]])
+        if new <= x[r] + 1e-12:
+            continue
+        x[r] = new
+        strict, loose = waiting[r]
+        for h, reach in ((strict, new - 1e-9), (loose, new + 1e-9)):
+            while h and (h[0][0] < reach if h is strict else h[0][0] <= reach):
+                k = heapq.heappop(h)[1]   # r has passed its next row
                 t = tables[k]
-                n = row(t)
-                lim[k] = t[3][n] if n < len(t[3]) else math.inf
-                if t[0] not in queued:
-                    queued.add(t[0])
-                    todo.append(t[0])
+                at[k] = n = row(t, at[k])
+                old, lim[k] = lim[k], t[3][n] if n < len(t[3]) else math.inf
+                if n < len(t[2]):
+                    heapq.heappush(h, (t[2][n], k))
+                f = t[0]
+                if old <= x[f] + 1e-12 and f not in queued:   # it held f: f may go on
+                    queued.add(f)
+                    todo.append(f)
     return x
