@@ -25,7 +25,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Segments", "segment_table", "box_pairs", "candidate_pairs", "segment_distance",
-           "near_span",
+           "stretch_distance", "near_span",
            "point_at", "map_faults"]
 
 MAX_BROAD_ROWS = 50_000_000  # bound on the broad phase's (cell, box) and pair rows
@@ -160,6 +160,32 @@ def segment_distance(a0, a1, b0, b1) -> np.ndarray:
 
     cross = (side(a0, a1, b0) * side(a0, a1, b1) < 0) & (side(b0, b1, a0) * side(b0, b1, a1) < 0)
     return np.where(cross, 0.0, d)
+
+
+def stretch_distance(d, e, f, q, a0, a1, b0, b1) -> np.ndarray:
+    """Exact distance between the stretches ``{a e : a0 <= a <= a1}`` and ``{d + b f : b0 <=
+    b <= b1}`` of two lines (``e``, ``f`` unit or zero; ``d`` the second line's origin seen
+    from the first's), for rows ``q`` of the line pairs: 0 where they cross, else the least
+    of the four end-to-stretch distances (as :func:`segment_distance`, with the lines' own
+    quantities computed once per pair, not once per row)."""
+    ef = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+    turn = np.abs(ef) > 1e-9   # else parallel: no crossing (an end is then within 1e-9 L)
+    ef = np.where(turn, ef, 1.0)
+    ax = (d[:, 0] * f[:, 1] - d[:, 1] * f[:, 0]) / ef   # where they cross, on each line
+    bx = (d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0]) / ef
+    ex, ey, fx, fy, dx, dy, c, de, df = (np.take(v, q) for v in (
+        e[:, 0], e[:, 1], f[:, 0], f[:, 1], d[:, 0], d[:, 1], _dot(e, f), _dot(d, e), _dot(d, f)))
+
+    def gap2(a, b):   # |a e - (d + b f)|^2
+        x, y = a * ex - dx - b * fx, a * ey - dy - b * fy
+        return x * x + y * y
+
+    dist2 = np.minimum(
+        np.minimum(gap2(a0, np.clip(a0 * c - df, b0, b1)), gap2(a1, np.clip(a1 * c - df, b0, b1))),
+        np.minimum(gap2(np.clip(de + b0 * c, a0, a1), b0), gap2(np.clip(de + b1 * c, a0, a1), b1)))
+    ax, bx = np.take(ax, q), np.take(bx, q)
+    cross = np.take(turn, q) & (a0 <= ax) & (ax <= a1) & (b0 <= bx) & (bx <= b1)
+    return np.where(cross, 0.0, np.sqrt(dist2))
 
 
 def _dot(a, b):

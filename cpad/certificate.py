@@ -72,6 +72,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from itertools import chain
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
@@ -336,7 +337,7 @@ class _Kernel:
         skipped = [g.id for g in met if (g.id in self.trailed and "trails" in self.skip)
                    or (self.shared(g) and "follow" in self.skip)]
         cleared = set(p[np.isin(rid, skipped)].tolist())
-        cleared |= self._clear_of(p, rid, tables, i, j, box, R)
+        cleared |= set(self._clear_of(p, rid, tables, i, j, box, R).tolist())
         left = sorted(set(todo.tolist()) - cleared)
         self._report(left, i, j, box, loose)
 
@@ -363,76 +364,83 @@ class _Kernel:
                   & (reg[r, 3] <= box[p, 2] + TOL) & (box[p, 3] <= reg[r, 4] + TOL))
         return p[inside], reg[r[inside], 5].astype(np.int64)
 
-    def _clear_of(self, p, rid, tables, i, j, box, R) -> set:
+    def _clear_of(self, p, rid, tables, i, j, box, R) -> np.ndarray:
         """The pieces some table keeps clear: ``p`` (with their regions ``rid``) against every
         table of their region (leader, bounded robot, leader_s, bound, clearance or None,
         region). For each table row that meets a piece (the leader in ``(leader_s[k-1],
         leader_s[k]]``, the robot at most ``bound[k]``; a last free row), the exact distance
-        of the two sub-segments must be at least the clearance. Vectorised over every
-        (piece, table, row) at once."""
+        of the two sub-segments must be at least the clearance. The rows whose bound lets the
+        robot anywhere on its stretch are one check (the leader's sub-segments are consecutive
+        and the distance to their union is their least). Vectorised over every (piece, table,
+        row) at once."""
         seg, nt = self.seg, len(tables)
         ok_t = [k for k, x in enumerate(tables) if x[0] in self.index and x[1] in self.index]
         if not ok_t or not len(p):
-            return set()
+            return np.zeros(0, np.int64)
         T = np.array(ok_t)
         t_reg = np.array([tables[k][5] for k in ok_t])
         srt = np.argsort(t_reg, kind="stable")
         T, t_reg = T[srt], t_reg[srt]
         lo, hi = np.searchsorted(t_reg, rid, "left"), np.searchsorted(t_reg, rid, "right")
-        n = hi - lo
-        ps = np.repeat(p, n)
-        t = T[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+        ps, t = _expand_rows(p, lo, hi - lo, T)
         lead = np.array([self.index[x[0]] for x in tables] + [-1])[t]
         fol = np.array([self.index[x[1]] for x in tables] + [-1])[t]
         oi, oj = seg.owner[i[ps]], seg.owner[j[ps]]
         a_lead = oi == lead
         mine = np.where(a_lead, oj == fol, (oj == lead) & (oi == fol))
         ps, t, a_lead = ps[mine], t[mine], a_lead[mine]
-        tried = ps * (nt + 1) + t
         ulo = np.where(a_lead, box[ps, 0], box[ps, 2])
         uhi = np.where(a_lead, box[ps, 1], box[ps, 3])
         vlo = np.where(a_lead, box[ps, 2], box[ps, 0])
         vhi = np.where(a_lead, box[ps, 3], box[ps, 1])
-        # every table's rows, flat: leader_s (with -inf before and +inf after), bound (>= 0,
-        # +inf for the free row past the last)
-        ls_of = [np.asarray(x[2], dtype=float) for x in tables]
-        m = np.array([len(x) for x in ls_of])
-        edges = np.concatenate([np.concatenate([[-np.inf], x, [np.inf]]) for x in ls_of])
-        e_off = np.concatenate([[0], np.cumsum(m + 2)])[:-1]
-        bnd = np.concatenate([np.concatenate([np.maximum(np.asarray(x[3], dtype=float), 0.0),
-                                              [np.inf]]) for x in tables])
-        b_off = np.concatenate([[0], np.cumsum(m + 1)])[:-1]
-        t_of_row = np.repeat(np.arange(nt), m)
-        ls_flat = np.concatenate(ls_of)
-        # the rows that meet the piece: the leader's (prev, cur] meets its stretch (the
-        # runtime reads a row up to 1e-9 past its leader_s) and the bound reaches the robot's
-        # stretch (bounds do not decrease; a bound is kept exactly, and footprints exactly R
-        # apart do not conflict: safe tables may be tight)
-        k01 = _grouped_searchsorted(t_of_row, ls_flat, np.concatenate([t, t]),
-                                    np.concatenate([ulo - 2e-9, uhi + 2e-9]))
-        k0 = np.maximum(k01[:len(t)],
-                        _grouped_searchsorted(np.repeat(np.arange(nt), m + 1), bnd, t, vlo))
-        k1 = k01[len(t):]
-        n = np.maximum(k1 - k0 + 1, 0)
-        q = np.repeat(np.arange(len(ps)), n)
-        k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-        ps, a_lead, t = ps[q], a_lead[q], t[q]
-        e0, e1, bk = edges[e_off[t] + k], edges[e_off[t] + k + 1], bnd[b_off[t] + k]
-        clear = np.array([np.nan if x[4] is None else x[4] for x in tables])[t]
-        li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
-        u0, u1 = np.maximum(ulo[q], e0 - 2e-9), np.minimum(uhi[q], e1 + 2e-9)
+        # every table's rows, flat (bounds below 0 as 0: the robot is never behind its start)
+        m = np.fromiter((len(x[2]) for x in tables), np.int64, nt)
+        off = np.concatenate([[0], np.cumsum(m)])
+        ls = np.fromiter(chain.from_iterable(x[2] for x in tables), float, int(off[-1]))
+        bd = np.maximum(np.fromiter(chain.from_iterable(x[3] for x in tables), float,
+                                    int(off[-1])), 0.0)
+        of_row = np.repeat(np.arange(nt), m)
+
+        ls_keys, bd_keys = _keys(of_row, ls), _keys(of_row, bd)
+
+        def first(keys, v):  # per (piece, table): its table's first row whose value >= v
+            return np.searchsorted(keys, _keys(t, v), "left") - off[t]
+
+        def edge(tt, k):  # leader_s[k] of tables tt, -inf before the first row, inf past the last
+            x = ls[np.clip(off[tt] + k, 0, len(ls) - 1)]
+            return np.where(k < 0, -np.inf, np.where(k >= m[tt], np.inf, x))
+
+        # the rows that meet the piece: the leader's (prev, cur] meets its stretch (the runtime
+        # reads a row up to 1e-9 past its leader_s) and the bound reaches the robot's stretch
+        # (bounds do not decrease; a bound is kept exactly, and footprints exactly R apart do
+        # not conflict: safe tables may be tight): rows k0..k1, and from kf on the bound lets
+        # the robot anywhere on its stretch
+        k0 = np.maximum(first(ls_keys, ulo - 2e-9), first(bd_keys, vlo))
+        k1 = first(ls_keys, uhi + 2e-9)
+        kf = np.maximum(first(bd_keys, vhi), k0)
+        # each row from k0 to kf - 1 on its own, rows kf..k1 as one (the robot's whole stretch)
+        q, k = _expand_rows(np.arange(len(ps)), k0, np.maximum(np.minimum(k1 + 1, kf) - k0, 0))
+        full = np.flatnonzero(kf <= k1)
+        tq = t[np.concatenate([q, full])]
+        u0 = edge(tq, np.concatenate([k, kf[full]]) - 1)
+        u1 = edge(tq, np.concatenate([k, k1[full]]))
+        bk = np.concatenate([bd[off[t[q]] + k], np.full(len(full), np.inf)])
+        q = np.concatenate([q, full])
+        u0, u1 = np.maximum(ulo[q], u0 - 2e-9), np.minimum(uhi[q], u1 + 2e-9)
         v0, v1 = vlo[q], np.minimum(vhi[q], bk)
-
-        def at(s_idx, s):
-            x = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
-            return seg.p0[s_idx] + seg.unit[s_idx] * x[:, None]
-
-        dist = G.segment_distance(at(li, u0), at(li, u1), at(fi, v0), at(fi, v1))
-        need = np.where(np.isnan(clear), R[ps], clear)
+        li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
+        sl, sf = seg.s0[li][q], seg.s0[fi][q]
+        dist = G.stretch_distance(seg.p0[fi] - seg.p0[li], seg.unit[li], seg.unit[fi], q,
+                                  u0 - sl, u1 - sl, v0 - sf, v1 - sf)
+        clear = np.array([np.nan if x[4] is None else x[4] for x in tables])[t]
+        need = np.where(np.isnan(clear), R[ps], clear)[q]
         hit = (u0 <= u1) & (v0 <= v1) & (dist < need - TOL)
-        bad = set((ps * (nt + 1) + t)[hit].tolist())
+        bad = np.zeros(len(ps), dtype=bool)
+        bad[q[hit]] = True
         # a piece is cleared by a table none of whose rows it hits
-        return {int(x) // (nt + 1) for x in np.unique(tried).tolist() if x not in bad}
+        cleared = np.zeros(len(box), dtype=bool)
+        cleared[ps[~bad]] = True
+        return np.flatnonzero(cleared)
 
     def _follow_tables(self, g) -> list:
         """The follow rule of a shared region as trail tables, one per (leader, follower)
@@ -582,18 +590,18 @@ class _Kernel:
                       f"({at[0]:.3f}, {at[1]:.3f})")
 
 
-def _grouped_searchsorted(g_rows, v_rows, g_q, v_q) -> np.ndarray:
-    """``np.searchsorted(rows of group g, v, "left")`` for every query (group ``g_q``, value
-    ``v_q``) at once; the rows are grouped by ascending ``g_rows`` and sorted within a group."""
-    keys_v = np.concatenate([v_rows, v_q])
-    _, rank = np.unique(keys_v, return_inverse=True)   # values as exact integer ranks
-    is_row = np.concatenate([np.ones(len(v_rows), bool), np.zeros(len(v_q), bool)])
-    key = (np.concatenate([g_rows, g_q]).astype(np.int64) * (len(keys_v) + 1)
-           + rank.reshape(-1)) * 2 + is_row            # a query before rows of equal value
-    order = np.argsort(key, kind="stable")
-    before = np.cumsum(is_row[order]) - is_row[order]  # rows before each position
-    out = np.empty(len(v_q), dtype=np.int64)
-    qpos = ~is_row[order]
-    start = np.searchsorted(g_rows, g_q, "left")       # rows of the groups before
-    out[order[qpos] - len(v_rows)] = before[qpos]
-    return out - start
+def _expand_rows(tag, first, n, values=None):
+    """For every q, the rows ``first[q] .. first[q] + n[q] - 1`` (or ``values`` at them), each
+    with ``tag[q]``: (tags, rows)."""
+    total = int(n.sum())
+    rows = np.repeat(first, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
+    return np.repeat(tag, n), rows if values is None else values[rows]
+
+
+def _keys(group, value) -> np.ndarray:
+    """(group, value) as complex numbers, which numpy sorts and searches lexicographically
+    (real part first): rows grouped by ascending group and sorted within one are one sorted
+    array, and a search in it is a search within a group."""
+    z = np.empty(len(group), dtype=complex)
+    z.real, z.imag = group, value
+    return z

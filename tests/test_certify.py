@@ -242,3 +242,26 @@ def test_a_run_time_change_is_certified_whole():
                for p in c.problems)
     c.add_obstacles({"o": cpad.ObstaclePath([(-5, 30), (15, 30)], 0.5)})
     assert not c.feasible
+
+
+def test_the_stretch_distance_is_the_segment_distance():
+    # the trail rule's per-row distance (line quantities once per pair) against the plain one,
+    # on lattice points with axis and diagonal directions, zero-length and parallel stretches
+    import numpy as np
+
+    from cpad import _certify_geometry as G
+
+    rng = np.random.default_rng(0)
+    n = 20000
+    p0, q0 = rng.integers(-3, 4, (n, 2)).astype(float), rng.integers(-3, 4, (n, 2)).astype(float)
+    e, f = (np.stack([np.cos(a), np.sin(a)], axis=1) for a in rng.integers(0, 8, (2, n)) * np.pi / 4)
+    e[rng.random(n) < 0.1] = 0.0
+    f[rng.random(n) < 0.1] = 0.0
+    a0, b0 = rng.uniform(-2, 2, n), rng.uniform(-2, 2, n)
+    a1, b1 = a0 + rng.uniform(0, 3, n) * (rng.random(n) < 0.9), b0 + rng.uniform(0, 3, n)
+    want = G.segment_distance(p0 + a0[:, None] * e, p0 + a1[:, None] * e,
+                              q0 + b0[:, None] * f, q0 + b1[:, None] * f)
+    got = G.stretch_distance(q0 - p0, e, f, np.arange(n), a0, a1, b0, b1)
+    # segment_distance's orientation test may call two collinear stretches 1e-16 off the line
+    # crossing (distance 0): conservative, and the only place they may differ
+    assert np.all((np.abs(want - got) < 1e-9) | (want == 0.0))
