@@ -83,7 +83,8 @@ from ._certify_liveness import check_liveness
 from .errors import InputError
 from .types import Problem, ProblemKind, RegionKind
 
-__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError", "check_on_map"]
+__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError", "check_on_map",
+           "map_conflicts"]
 
 RULES = frozenset({"conflicts", "sections", "holds", "starts", "trails", "follow", "map",
                    "liveness"})
@@ -176,17 +177,14 @@ def check_on_map(map: Any, paths: dict, radii: dict, what: str = "paths") -> Non
     """Raise :class:`CertificateError` naming the first robot whose path's footprint (radius
     ``radii[r]``) touches an obstacle of ``map`` (the ``map`` rule alone, for paths given by a
     user before anything is built)."""
-    seg = G.segment_table([np.asarray(paths[r], dtype=float) for r in paths],
-                          [float(radii[r]) for r in paths])
-    bad = np.flatnonzero(G.map_faults(map, seg.p0, seg.p1, seg.radius))
-    if bad.size:
-        k = int(bad[0])
-        r = list(paths)[int(seg.owner[k])]
-        at = (seg.p0[k] + seg.p1[k]) / 2
+    bad = map_conflicts(map, paths, radii)
+    if bad:
+        x = bad[0]
+        (r,), (s,) = x.robots, x.intervals
         raise CertificateError(
-            f"{what}[{r!r}]: the footprint (radius {seg.radius[k]:g} m) on [{seg.s0[k]:.3f}, "
-            f"{seg.s0[k] + seg.length[k]:.3f}] m of the path touches an obstacle of the map near "
-            f"({at[0]:.3f}, {at[1]:.3f})")
+            f"{what}[{r!r}]: the footprint (radius {float(radii[r]):g} m) on [{s[0]:.3f}, "
+            f"{s[1]:.3f}] m of the path touches an obstacle of the map near "
+            f"({x.where[0]:.3f}, {x.where[1]:.3f})")
 
 
 class _Kernel:
@@ -573,21 +571,28 @@ class _Kernel:
 
     # -- the map ---------------------------------------------------------------------------
     def check_map(self, m: Any) -> None:
-        seg = G.segment_table([self.c.paths[r].points for r in self.robots],
-                              [self.c.footprints[r].radius for r in self.robots])
-        bad = G.map_faults(m, seg.p0, seg.p1, seg.radius)
-        seen = set()
-        for k in np.flatnonzero(bad).tolist():
-            r = self.robots[seg.owner[k]]
-            if r in seen:
-                continue
-            seen.add(r)
-            s = (float(seg.s0[k]), float(seg.s0[k] + seg.length[k]))
-            at = tuple(float(x) for x in (seg.p0[k] + seg.p1[k]) / 2)
-            self.flag("map", (r,), (s,), at,
-                      f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
-                      f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
-                      f"({at[0]:.3f}, {at[1]:.3f})")
+        self.out += map_conflicts(m, {r: self.c.paths[r].points for r in self.robots},
+                                  {r: self.c.footprints[r].radius for r in self.robots})
+
+
+def map_conflicts(m: Any, paths: dict, radii: dict) -> list[Conflict]:
+    """The ``map`` rule alone: one conflict per robot whose path's footprint (radius
+    ``radii[r]``) touches an obstacle of ``m`` (its first such segment)."""
+    seg = G.segment_table([np.asarray(paths[r], dtype=float) for r in paths],
+                          [float(radii[r]) for r in paths])
+    names, out, seen = list(paths), [], set()
+    for k in np.flatnonzero(G.map_faults(m, seg.p0, seg.p1, seg.radius)).tolist():
+        r = names[seg.owner[k]]
+        if r in seen:
+            continue
+        seen.add(r)
+        s = (float(seg.s0[k]), float(seg.s0[k] + seg.length[k]))
+        at = tuple(float(x) for x in (seg.p0[k] + seg.p1[k]) / 2)
+        out.append(Conflict("map", (r,), (s,), at,
+                            f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
+                            f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
+                            f"({at[0]:.3f}, {at[1]:.3f})"))
+    return out
 
 
 def _expand_rows(tag, first, n, values=None):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 import cpad
@@ -265,3 +266,19 @@ def test_the_stretch_distance_is_the_segment_distance():
     # segment_distance's orientation test may call two collinear stretches 1e-16 off the line
     # crossing (distance 0): conservative, and the only place they may differ
     assert np.all((np.abs(want - got) < 1e-9) | (want == 0.0))
+
+
+def test_plan_fleet_certifies_its_own_paths_against_the_map(monkeypatch):
+    # a planner that cut straight through the obstacle (the map rule used to look only at
+    # paths a user gave): the plan is not feasible, and the problem names the map
+    from cpad.planning import cells
+
+    space = FreeSpace((0, 0, 20, 12), [[(8, 4), (12, 4), (12, 8), (8, 8)]])
+    monkeypatch.setattr(cells.Raster8, "route",
+                        lambda self, s, g, radius, extra: cpad.Path(np.vstack([s, g])))
+    fp = plan_fleet(space, {"a": (1, 6)}, {"a": (19, 6)}, 0.5, time_limit=2.0)
+    assert not fp
+    assert any(p.kind is ProblemKind.UNCERTIFIED and "obstacle of the map" in p.message
+               and p.robots == ("a",) for p in fp.problems)
+    monkeypatch.undo()
+    assert plan_fleet(space, {"a": (1, 6)}, {"a": (19, 6)}, 0.5, time_limit=2.0)

@@ -21,6 +21,7 @@ from ..errors import InputError
 from ..types import RobotId
 from ._fleet_settings import SIMULATE_UP_TO, Budget, FleetSettings
 from .cells import Space
+from .maps import FreeSpace
 from .fleet import (FleetPlan, FleetStatus, departure_order, endpoint_cells, endpoint_prices,
                     movable, movers_first, n_blocking, ordered_prices, repair_movers, route_all)
 
@@ -80,6 +81,17 @@ class Fleet:
         return self.coord.feasible
 
     def finish(self, c, how: str, timed_out: bool = False) -> FleetPlan:
+        # the certificate's map rule on the paths planned too, not only on those given, where
+        # it is exact: grids and polygon free space (another is_free map, as sim2d's planning
+        # map, may answer with a planner's clearance band, which is not an obstacle)
+        exact = self.cm if self.cm is not None else (
+            self.map if isinstance(self.map, FreeSpace) else None)
+        if c.feasible and exact is not None:
+            from ..certificate import map_conflicts
+
+            bad = map_conflicts(exact, {r: c.paths[r].points for r in c.paths},
+                                {r: c.footprints[r].radius for r in c.paths})
+            c.problems = [*c.problems, *(x.to_problem() for x in bad)]
         changed = {}
         for r in self.robots:
             pr = c.paths.get(r)

@@ -476,7 +476,7 @@ def _prepare(map, starts, goals, footprints, paths, s: FleetSettings, budget: Bu
     if paths is not None:  # a user's paths must clear the map (the certificate's map rule)
         from ..certificate import check_on_map
 
-        check_on_map(map, {r: first[r] for r in robots if r in paths},
+        check_on_map(cm if cm is not None else map, {r: first[r] for r in robots if r in paths},
                      {r: F[r].radius for r in robots}, "paths")
     # one space prices every robot's cells (the grid, or the raster of the largest footprint)
     price_space = grid if cm is not None else space_of(max(robots, key=lambda r: F[r].radius))
