@@ -7,6 +7,8 @@ and written for it alone (it shares no code with the builder's :mod:`cpad._confl
 * :func:`segment_distance`: the exact distance between two segments (0 when they cross; else
   the least of the four endpoint-to-segment distances, where the minimum of two segments that do
   not cross is always attained);
+* :func:`stretch_distance`: the same for stretches of line pairs, the lines' quantities
+  computed once per pair (the trail rule's rows, many per pair);
 * :func:`near_span`: the exact interval of ``t`` in ``[0, L]`` where the point ``o + t e`` lies
   closer than ``R`` to a segment (the union of two discs and a slab, which is an interval
   because the distance to a segment is convex along a line);
@@ -25,7 +27,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Segments", "segment_table", "box_pairs", "candidate_pairs", "segment_distance",
-           "stretch_distance", "near_span",
+           "stretch_distance", "near_span", "expand_rows", "group_keys",
            "point_at", "map_faults"]
 
 MAX_BROAD_ROWS = 50_000_000  # bound on the broad phase's (cell, box) and pair rows
@@ -319,3 +321,21 @@ def map_faults(m: Any, p0: np.ndarray, p1: np.ndarray, r: np.ndarray) -> np.ndar
     bad = np.zeros(len(p0), dtype=bool)
     bad[np.unique(seg[~ok])] = True
     return bad
+
+
+# -- flat tables --------------------------------------------------------------------------
+def expand_rows(tag, first, n, values=None):
+    """For every q, the rows ``first[q] .. first[q] + n[q] - 1`` (or ``values`` at them), each
+    with ``tag[q]``: (tags, rows)."""
+    total = int(n.sum())
+    rows = np.repeat(first, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
+    return np.repeat(tag, n), rows if values is None else values[rows]
+
+
+def group_keys(group, value) -> np.ndarray:
+    """(group, value) as complex numbers, which numpy sorts and searches lexicographically
+    (real part first): rows grouped by ascending group and sorted within one are one sorted
+    array, and a search in it is a search within a group."""
+    z = np.empty(len(group), dtype=complex)
+    z.real, z.imag = group, value
+    return z

@@ -64,12 +64,44 @@ def check_liveness(k) -> None:
                     k.flag("step", (r,), (), k.where(r, sec.hold_s),
                           f"{r!r} waits at s={sec.hold_s:.3f} m (plan-ordered step "
                           f"{sec.id}) owning region {rid}, which no precedence orders")
+    waits_while_owning(k, ordered)
     x = fixed_point(L, [gt for gt in gates if gt[0] in L and gt[1] in L])
     for r in k.robots:
         if x[r] < L[r] - TOL:
             k.flag("stuck", (r,), ((x[r], x[r]),), k.where(r, x[r]),
                       f"{r!r} gets no further than s={x[r]:.3f} m of {L[r]:.3f} m whatever "
                       f"the timing: its waits (precedences, trails, starts) form a cycle")
+
+
+def waits_while_owning(k, ordered: dict) -> None:
+    """A trail that holds its robot A inside a section A owns: A, stopped by a row's bound
+    past the hold point and inside the span of an exclusive section S, owns S's regions while
+    it waits for its leader B. When B, to pass that row, must first get a region of S at its
+    own hold point (the row it waits in there), and no precedence sends B through it first,
+    neither moves: a cycle (``"stuck"``, naming both)."""
+    mine: dict = {}   # (robot, other) -> (section, region) for the exclusive regions of both
+    for a, secs in k.sections.items():
+        for sec in secs:
+            for rid in sec.regions:
+                g = k.regions.get(rid)
+                if (g is None or g.obstacle or rid in k.trailed or k.shared(g)
+                        or a not in (g.a, g.b)):
+                    continue
+                mine.setdefault((a, g.other(a)), []).append((sec, g))
+    for t in k.c.trails:
+        a, b = t.robot, t.leader
+        for sec, g in mine.get((a, b), ()):
+            theirs = k.sec_of.get((g.id, b))
+            if theirs is None or (b, a) in ordered.get(g.id, ()):
+                continue   # no section of b (the sections rule names it), or b goes first
+            n = bisect.bisect_left(t.leader_s, theirs.hold_s - 1e-9)   # b waits in row n
+            if n < len(t.bound) and sec.hold_s + TOL < t.bound[n] < sec.span.hi - TOL:
+                s = t.bound[n]
+                k.flag("stuck", (a, b), ((s, s), (theirs.hold_s, theirs.hold_s)), k.where(a, s),
+                       f"{a!r} may wait at s={s:.3f} m inside its section {sec.id}, owning "
+                       f"region {g.id}, for {b!r} to pass s={t.leader_s[n]:.3f} m (trail of "
+                       f"region {t.region}), which {b!r} cannot before it gets region {g.id} "
+                       f"at its hold point s={theirs.hold_s:.3f} m: neither moves")
 
 
 def fixed_point(length: dict, tables: list[tuple]) -> dict:

@@ -53,7 +53,9 @@ The rules, each with its name (the ``skip`` switch names them; only the tests us
     fixed point from the starts: every robot must reach its goal (kind ``"stuck"``; this is the
     event graph's cycle check with exact positions). A goal parked inside an exclusive region
     needs the other robot ordered before it there (``"goal"``); a plan-ordered step, whose robot
-    waits owning regions, needs every region it owns while waiting ordered (``"step"``). Not
+    waits owning regions, needs every region it owns while waiting ordered (``"step"``); a
+    trail whose bound holds its robot inside an exclusive section it owns, while the leader
+    must get a region of that section before passing the row, is a cycle (``"stuck"``). Not
     modelled (the arbiter's own design keeps them live): soft-priority grants, where a waiting
     robot owns nothing.
 
@@ -380,7 +382,7 @@ class _Kernel:
         srt = np.argsort(t_reg, kind="stable")
         T, t_reg = T[srt], t_reg[srt]
         lo, hi = np.searchsorted(t_reg, rid, "left"), np.searchsorted(t_reg, rid, "right")
-        ps, t = _expand_rows(p, lo, hi - lo, T)
+        ps, t = G.expand_rows(p, lo, hi - lo, T)
         lead = np.array([self.index[x[0]] for x in tables] + [-1])[t]
         fol = np.array([self.index[x[1]] for x in tables] + [-1])[t]
         oi, oj = seg.owner[i[ps]], seg.owner[j[ps]]
@@ -399,10 +401,10 @@ class _Kernel:
                                     int(off[-1])), 0.0)
         of_row = np.repeat(np.arange(nt), m)
 
-        ls_keys, bd_keys = _keys(of_row, ls), _keys(of_row, bd)
+        ls_keys, bd_keys = G.group_keys(of_row, ls), G.group_keys(of_row, bd)
 
         def first(keys, v):  # per (piece, table): its table's first row whose value >= v
-            return np.searchsorted(keys, _keys(t, v), "left") - off[t]
+            return np.searchsorted(keys, G.group_keys(t, v), "left") - off[t]
 
         def edge(tt, k):  # leader_s[k] of tables tt, -inf before the first row, inf past the last
             x = ls[np.clip(off[tt] + k, 0, len(ls) - 1)]
@@ -417,7 +419,7 @@ class _Kernel:
         k1 = first(ls_keys, uhi + 2e-9)
         kf = np.maximum(first(bd_keys, vhi), k0)
         # each row from k0 to kf - 1 on its own, rows kf..k1 as one (the robot's whole stretch)
-        q, k = _expand_rows(np.arange(len(ps)), k0, np.maximum(np.minimum(k1 + 1, kf) - k0, 0))
+        q, k = G.expand_rows(np.arange(len(ps)), k0, np.maximum(np.minimum(k1 + 1, kf) - k0, 0))
         full = np.flatnonzero(kf <= k1)
         tq = t[np.concatenate([q, full])]
         u0 = edge(tq, np.concatenate([k, kf[full]]) - 1)
@@ -593,20 +595,3 @@ def map_conflicts(m: Any, paths: dict, radii: dict) -> list[Conflict]:
                             f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
                             f"({at[0]:.3f}, {at[1]:.3f})"))
     return out
-
-
-def _expand_rows(tag, first, n, values=None):
-    """For every q, the rows ``first[q] .. first[q] + n[q] - 1`` (or ``values`` at them), each
-    with ``tag[q]``: (tags, rows)."""
-    total = int(n.sum())
-    rows = np.repeat(first, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
-    return np.repeat(tag, n), rows if values is None else values[rows]
-
-
-def _keys(group, value) -> np.ndarray:
-    """(group, value) as complex numbers, which numpy sorts and searches lexicographically
-    (real part first): rows grouped by ascending group and sorted within one are one sorted
-    array, and a search in it is a search within a group."""
-    z = np.empty(len(group), dtype=complex)
-    z.real, z.imag = group, value
-    return z

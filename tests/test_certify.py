@@ -255,7 +255,8 @@ def test_the_stretch_distance_is_the_segment_distance():
     rng = np.random.default_rng(0)
     n = 20000
     p0, q0 = rng.integers(-3, 4, (n, 2)).astype(float), rng.integers(-3, 4, (n, 2)).astype(float)
-    e, f = (np.stack([np.cos(a), np.sin(a)], axis=1) for a in rng.integers(0, 8, (2, n)) * np.pi / 4)
+    turns = rng.integers(0, 8, (2, n)) * np.pi / 4
+    e, f = (np.stack([np.cos(a), np.sin(a)], axis=1) for a in turns)
     e[rng.random(n) < 0.1] = 0.0
     f[rng.random(n) < 0.1] = 0.0
     a0, b0 = rng.uniform(-2, 2, n), rng.uniform(-2, 2, n)
@@ -282,3 +283,25 @@ def test_plan_fleet_certifies_its_own_paths_against_the_map(monkeypatch):
                and p.robots == ("a",) for p in fp.problems)
     monkeypatch.undo()
     assert plan_fleet(space, {"a": (1, 6)}, {"a": (19, 6)}, 0.5, time_limit=2.0)
+
+
+def _trail_inside_owned_section(bound_past_hold: bool):
+    """A behind B in their second crossing (a trail), held by its bound inside its section of
+    their first crossing, which B must get before it can pass the row."""
+    c = cpad.build({"A": [(0, 0), (20, 0)], "B": [(10, 10), (10, -3), (16, -3), (16, 3)]}, 0.5)
+    first, second = sorted(c.regions, key=lambda g: g.on_a.lo)
+    sec = c.sections["A"][0]
+    assert sec.regions == (first.id,)
+    bound = (sec.span.lo + sec.span.hi) / 2 if bound_past_hold else sec.hold_s - 0.1
+    c.trails = [cpad.Trail("A", "B", second.id, (second.on_b.hi + 0.3,), (bound,))]
+    c.priority = {first.id: "B", second.id: "B"}   # B need not wait for a waiting A
+    c.forget_lookups()
+    return c
+
+
+def test_a_trail_that_holds_its_robot_inside_a_section_it_owns_is_a_cycle():
+    # A owns the first crossing while it waits for B; B waits for the first crossing
+    cert = certify(_trail_inside_owned_section(True))
+    assert [(x.kind, x.robots) for x in cert.conflicts] == [("stuck", ("A", "B"))], cert.why()
+    assert "neither moves" in cert.conflicts[0].message
+    assert certify(_trail_inside_owned_section(False)).ok   # held before its hold point
