@@ -324,22 +324,25 @@ class _Kernel:
         # the rest: pieces in trailed or shared regions, each checked against the tables
         p, rid = self._match(pair[todo], box[todo], self._region_rows(exclusive=False))
         p = todo[p]
-        loose = set(todo.tolist()) - set(p.tolist())
+        in_region = np.zeros(len(i), dtype=bool)
+        in_region[p] = True
         order = np.argsort(rid, kind="stable")
         p, rid = p[order], rid[order]
         tables = []
         for t in self.c.trails if "trails" not in self.skip else ():
             tables.append((t.leader, t.robot, t.leader_s, t.bound, None, t.region))
-        met = [self.regions[x] for x in sorted(set(rid.tolist()))]
+        met = [self.regions[x] for x in np.unique(rid).tolist()]
         for g in met:
             if "follow" not in self.skip and self.shared(g):
                 tables += [(*x, g.id) for x in self._follow_tables(g)]
         skipped = [g.id for g in met if (g.id in self.trailed and "trails" in self.skip)
                    or (self.shared(g) and "follow" in self.skip)]
-        cleared = set(p[np.isin(rid, skipped)].tolist())
-        cleared |= set(self._clear_of(p, rid, tables, i, j, box, R).tolist())
-        left = sorted(set(todo.tolist()) - cleared)
-        self._report(left, i, j, box, loose)
+        cleared = np.zeros(len(i), dtype=bool)
+        cleared[p[np.isin(rid, skipped)]] = True
+        cleared[self._clear_of(p, rid, tables, i, j, box, R)] = True
+        left = todo[~cleared[todo]]
+        if len(left):
+            self._report(left.tolist(), i, j, box, set(todo[~in_region[todo]].tolist()))
 
     def _region_rows(self, exclusive: bool) -> np.ndarray:
         """The pair rows of the exclusive regions, or of the others (trailed, shared)."""
