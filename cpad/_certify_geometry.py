@@ -95,9 +95,11 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = np.repeat(np.arange(total), later)
     b = a + 1 + (np.arange(m) - np.repeat(np.cumsum(later) - later, later))
     bi, bj = box[a], box[b]
-    ov = np.all((lo[bi] <= hi[bj]) & (lo[bj] <= hi[bi]), axis=1)
-    corner = np.floor((np.maximum(lo[bi], lo[bj]) - base) / cell).astype(np.int64)
-    keep = ov & (corner[:, 0] == cx[a]) & (corner[:, 1] == cy[a])
+    x0, y0, x1, y1 = (np.ascontiguousarray(v) for v in (lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    ov = (x0[bi] <= x1[bj]) & (x0[bj] <= x1[bi]) & (y0[bi] <= y1[bj]) & (y0[bj] <= y1[bi])
+    bi, bj, a = bi[ov], bj[ov], a[ov]
+    keep = ((np.floor((np.maximum(x0[bi], x0[bj]) - base[0]) / cell) == cx[a])
+            & (np.floor((np.maximum(y0[bi], y0[bj]) - base[1]) / cell) == cy[a]))
     bi, bj = bi[keep], bj[keep]
     return np.minimum(bi, bj), np.maximum(bi, bj)
 
@@ -119,12 +121,13 @@ def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: in
     ci, cj = box_pairs(clo, chi)
     other = owner[start[ci]] != owner[start[cj]]
     ci, cj = ci[other], cj[other]
-    x0, y0, x1, y1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+    x0, y0, x1, y1 = (np.ascontiguousarray(v) for v in (lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
     # each segment of the first chunk against the second chunk's box, then the survivors
     # against each segment of the second chunk
     i, c2 = _expand(start[ci], size[ci], cj)
-    ov = (x0[i] <= chi[c2, 0]) & (clo[c2, 0] <= x1[i]) & (y0[i] <= chi[c2, 1]) & \
-        (clo[c2, 1] <= y1[i])
+    cx0, cy0, cx1, cy1 = (np.ascontiguousarray(v) for v in (clo[:, 0], clo[:, 1], chi[:, 0],
+                                                             chi[:, 1]))
+    ov = (x0[i] <= cx1[c2]) & (cx0[c2] <= x1[i]) & (y0[i] <= cy1[c2]) & (cy0[c2] <= y1[i])
     j, i = _expand(start[c2[ov]], size[c2[ov]], i[ov])
     ov = (x0[i] <= x1[j]) & (x0[j] <= x1[i]) & (y0[i] <= y1[j]) & (y0[j] <= y1[i])
     return i[ov].astype(np.int64), j[ov].astype(np.int64)

@@ -79,6 +79,8 @@ def waits_while_owning(k, ordered: dict) -> None:
     it waits for its leader B. When B, to pass that row, must first get a region of S at its
     own hold point (the row it waits in there), and no precedence sends B through it first,
     neither moves: a cycle (``"stuck"``, naming both)."""
+    if not k.c.trails:
+        return
     mine: dict = {}   # (robot, other) -> (section, region) for the exclusive regions of both
     for a, secs in k.sections.items():
         for sec in secs:
