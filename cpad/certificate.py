@@ -252,13 +252,17 @@ class _Kernel:
             sec[found] = S[at[found]][:, 2:6]
         sd = np.array([c.stopping_distance[r] for r in self.robots] + [0.0])[side_r]
         self.side_rows = np.column_stack([side_r, side_iv, sd, sec, rid[side_g]])
-        self.side_of = [(regs[g], self.robots[r]) for g, r in zip(side_g.tolist(),
-                                                                   side_r.tolist())]
+        self._sides = (regs, side_g, side_r)
         self.starts: dict = {}
         obstacle = np.array([g.obstacle for g in regs], dtype=bool)
         for k in np.flatnonzero((side_iv[:, 0] <= TOL) & ~obstacle[side_g]).tolist():
-            g, r = self.side_of[k]
+            g, r = self.side_of(k)
             self.starts.setdefault(g.id, []).append(r)
+
+    def side_of(self, k: int) -> tuple:
+        """Side row ``k``'s region and robot."""
+        regs, g, r = self._sides
+        return regs[int(g[k])], self.robots[int(r[k])]
 
     def flag(self, kind: str, robots: tuple, intervals: tuple, where, message: str) -> None:
         self.out.append(Conflict(kind, tuple(robots), tuple(intervals), where, message))
@@ -519,7 +523,7 @@ class _Kernel:
                 outside = ~missing & ~((slo <= lo + TOL) & (hi <= shi + TOL))
                 short = ~missing & (hold > TOL) & (hold > slo - d + TOL)
             for k in np.flatnonzero(missing | outside | short).tolist():
-                (g, r), iv = self.side_of[k], (lo[k], hi[k])
+                (g, r), iv = self.side_of(k), (lo[k], hi[k])
                 sec = self.sec_of.get((g.id, r))
                 if missing[k]:
                     self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv[0]),
