@@ -259,10 +259,8 @@ class _Kernel:
             g, r = self.side_of(k)
             self.starts.setdefault(g.id, []).append(r)
 
-    def side_of(self, k: int) -> tuple:
-        """Side row ``k``'s region and robot."""
-        regs, g, r = self._sides
-        return regs[int(g[k])], self.robots[int(r[k])]
+    def side_of(self, k: int) -> tuple:  # side row k's region and robot
+        return self._sides[0][int(self._sides[1][k])], self.robots[int(self._sides[2][k])]
 
     def flag(self, kind: str, robots: tuple, intervals: tuple, where, message: str) -> None:
         self.out.append(Conflict(kind, tuple(robots), tuple(intervals), where, message))
