@@ -382,10 +382,9 @@ class _Kernel:
         ok_t = [k for k, x in enumerate(tables) if x[0] in self.index and x[1] in self.index]
         if not ok_t or not len(p):
             return np.zeros(0, np.int64)
-        T = np.array(ok_t)
         t_reg = np.array([tables[k][5] for k in ok_t])
         srt = np.argsort(t_reg, kind="stable")
-        T, t_reg = T[srt], t_reg[srt]
+        T, t_reg = np.array(ok_t)[srt], t_reg[srt]
         lo, hi = np.searchsorted(t_reg, rid, "left"), np.searchsorted(t_reg, rid, "right")
         ps, t = G.expand_rows(p, lo, hi - lo, T)
         lead = np.array([self.index[x[0]] for x in tables] + [-1])[t]
@@ -402,8 +401,7 @@ class _Kernel:
         m = np.fromiter((len(x[2]) for x in tables), np.int64, nt)
         off = np.concatenate([[0], np.cumsum(m)])
         ls = np.fromiter(chain.from_iterable(x[2] for x in tables), float, int(off[-1]))
-        bd = np.maximum(np.fromiter(chain.from_iterable(x[3] for x in tables), float,
-                                    int(off[-1])), 0.0)
+        bd = np.maximum(np.fromiter(chain.from_iterable(x[3] for x in tables), float), 0.0)
         of_row = np.repeat(np.arange(nt), m)
 
         ls_keys, bd_keys = G.group_keys(of_row, ls), G.group_keys(of_row, bd)
