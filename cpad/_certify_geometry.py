@@ -7,6 +7,8 @@ and written for it alone (it shares no code with the builder's :mod:`cpad._confl
 * :func:`segment_distance`: the exact distance between two segments (0 when they cross; else
   the least of the four endpoint-to-segment distances, where the minimum of two segments that do
   not cross is always attained);
+* :func:`stretch_distance`: the same for stretches of line pairs, the lines' quantities
+  computed once per pair (the trail rule's rows, many per pair);
 * :func:`near_span`: the exact interval of ``t`` in ``[0, L]`` where the point ``o + t e`` lies
   closer than ``R`` to a segment (the union of two discs and a slab, which is an interval
   because the distance to a segment is convex along a line);
@@ -25,7 +27,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Segments", "segment_table", "box_pairs", "candidate_pairs", "segment_distance",
-           "near_span",
+           "stretch_distance", "near_span", "expand_rows", "group_keys",
            "point_at", "map_faults"]
 
 MAX_BROAD_ROWS = 50_000_000  # bound on the broad phase's (cell, box) and pair rows
@@ -93,9 +95,11 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a = np.repeat(np.arange(total), later)
     b = a + 1 + (np.arange(m) - np.repeat(np.cumsum(later) - later, later))
     bi, bj = box[a], box[b]
-    ov = np.all((lo[bi] <= hi[bj]) & (lo[bj] <= hi[bi]), axis=1)
-    corner = np.floor((np.maximum(lo[bi], lo[bj]) - base) / cell).astype(np.int64)
-    keep = ov & (corner[:, 0] == cx[a]) & (corner[:, 1] == cy[a])
+    x0, y0, x1, y1 = (np.ascontiguousarray(v) for v in (lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    ov = (x0[bi] <= x1[bj]) & (x0[bj] <= x1[bi]) & (y0[bi] <= y1[bj]) & (y0[bj] <= y1[bi])
+    bi, bj, a = bi[ov], bj[ov], a[ov]
+    keep = ((np.floor((np.maximum(x0[bi], x0[bj]) - base[0]) / cell) == cx[a])
+            & (np.floor((np.maximum(y0[bi], y0[bj]) - base[1]) / cell) == cy[a]))
     bi, bj = bi[keep], bj[keep]
     return np.minimum(bi, bj), np.maximum(bi, bj)
 
@@ -117,12 +121,13 @@ def candidate_pairs(owner: np.ndarray, lo: np.ndarray, hi: np.ndarray, chunk: in
     ci, cj = box_pairs(clo, chi)
     other = owner[start[ci]] != owner[start[cj]]
     ci, cj = ci[other], cj[other]
-    x0, y0, x1, y1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+    x0, y0, x1, y1 = (np.ascontiguousarray(v) for v in (lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
     # each segment of the first chunk against the second chunk's box, then the survivors
     # against each segment of the second chunk
     i, c2 = _expand(start[ci], size[ci], cj)
-    ov = (x0[i] <= chi[c2, 0]) & (clo[c2, 0] <= x1[i]) & (y0[i] <= chi[c2, 1]) & \
-        (clo[c2, 1] <= y1[i])
+    cx0, cy0, cx1, cy1 = (np.ascontiguousarray(v) for v in (clo[:, 0], clo[:, 1], chi[:, 0],
+                                                             chi[:, 1]))
+    ov = (x0[i] <= cx1[c2]) & (cx0[c2] <= x1[i]) & (y0[i] <= cy1[c2]) & (cy0[c2] <= y1[i])
     j, i = _expand(start[c2[ov]], size[c2[ov]], i[ov])
     ov = (x0[i] <= x1[j]) & (x0[j] <= x1[i]) & (y0[i] <= y1[j]) & (y0[j] <= y1[i])
     return i[ov].astype(np.int64), j[ov].astype(np.int64)
@@ -160,6 +165,32 @@ def segment_distance(a0, a1, b0, b1) -> np.ndarray:
 
     cross = (side(a0, a1, b0) * side(a0, a1, b1) < 0) & (side(b0, b1, a0) * side(b0, b1, a1) < 0)
     return np.where(cross, 0.0, d)
+
+
+def stretch_distance(d, e, f, q, a0, a1, b0, b1) -> np.ndarray:
+    """Exact distance between the stretches ``{a e : a0 <= a <= a1}`` and ``{d + b f : b0 <=
+    b <= b1}`` of two lines (``e``, ``f`` unit or zero; ``d`` the second line's origin seen
+    from the first's), for rows ``q`` of the line pairs: 0 where they cross, else the least
+    of the four end-to-stretch distances (as :func:`segment_distance`, with the lines' own
+    quantities computed once per pair, not once per row)."""
+    ef = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+    turn = np.abs(ef) > 1e-9   # else parallel: no crossing (an end is then within 1e-9 L)
+    ef = np.where(turn, ef, 1.0)
+    ax = (d[:, 0] * f[:, 1] - d[:, 1] * f[:, 0]) / ef   # where they cross, on each line
+    bx = (d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0]) / ef
+    ex, ey, fx, fy, dx, dy, c, de, df = (np.take(v, q) for v in (
+        e[:, 0], e[:, 1], f[:, 0], f[:, 1], d[:, 0], d[:, 1], _dot(e, f), _dot(d, e), _dot(d, f)))
+
+    def gap2(a, b):   # |a e - (d + b f)|^2
+        x, y = a * ex - dx - b * fx, a * ey - dy - b * fy
+        return x * x + y * y
+
+    dist2 = np.minimum(
+        np.minimum(gap2(a0, np.clip(a0 * c - df, b0, b1)), gap2(a1, np.clip(a1 * c - df, b0, b1))),
+        np.minimum(gap2(np.clip(de + b0 * c, a0, a1), b0), gap2(np.clip(de + b1 * c, a0, a1), b1)))
+    ax, bx = np.take(ax, q), np.take(bx, q)
+    cross = np.take(turn, q) & (a0 <= ax) & (ax <= a1) & (b0 <= bx) & (bx <= b1)
+    return np.where(cross, 0.0, np.sqrt(dist2))
 
 
 def _dot(a, b):
@@ -293,3 +324,21 @@ def map_faults(m: Any, p0: np.ndarray, p1: np.ndarray, r: np.ndarray) -> np.ndar
     bad = np.zeros(len(p0), dtype=bool)
     bad[np.unique(seg[~ok])] = True
     return bad
+
+
+# -- flat tables --------------------------------------------------------------------------
+def expand_rows(tag, first, n, values=None):
+    """For every q, the rows ``first[q] .. first[q] + n[q] - 1`` (or ``values`` at them), each
+    with ``tag[q]``: (tags, rows)."""
+    total = int(n.sum())
+    rows = np.repeat(first, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
+    return np.repeat(tag, n), rows if values is None else values[rows]
+
+
+def group_keys(group, value) -> np.ndarray:
+    """(group, value) as complex numbers, which numpy sorts and searches lexicographically
+    (real part first): rows grouped by ascending group and sorted within one are one sorted
+    array, and a search in it is a search within a group."""
+    z = np.empty(len(group), dtype=complex)
+    z.real, z.imag = group, value
+    return z

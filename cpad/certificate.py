@@ -53,7 +53,9 @@ The rules, each with its name (the ``skip`` switch names them; only the tests us
     fixed point from the starts: every robot must reach its goal (kind ``"stuck"``; this is the
     event graph's cycle check with exact positions). A goal parked inside an exclusive region
     needs the other robot ordered before it there (``"goal"``); a plan-ordered step, whose robot
-    waits owning regions, needs every region it owns while waiting ordered (``"step"``). Not
+    waits owning regions, needs every region it owns while waiting ordered (``"step"``); a
+    trail whose bound holds its robot inside an exclusive section it owns, while the leader
+    must get a region of that section before passing the row, is a cycle (``"stuck"``). Not
     modelled (the arbiter's own design keeps them live): soft-priority grants, where a waiting
     robot owns nothing.
 
@@ -72,6 +74,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from itertools import chain
 from dataclasses import dataclass, field
 from typing import Any, Iterable
 
@@ -82,7 +85,8 @@ from ._certify_liveness import check_liveness
 from .errors import InputError
 from .types import Problem, ProblemKind, RegionKind
 
-__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError", "check_on_map"]
+__all__ = ["certify", "Certificate", "Conflict", "RULES", "CertificateError", "check_on_map",
+           "map_conflicts"]
 
 RULES = frozenset({"conflicts", "sections", "holds", "starts", "trails", "follow", "map",
                    "liveness"})
@@ -175,17 +179,14 @@ def check_on_map(map: Any, paths: dict, radii: dict, what: str = "paths") -> Non
     """Raise :class:`CertificateError` naming the first robot whose path's footprint (radius
     ``radii[r]``) touches an obstacle of ``map`` (the ``map`` rule alone, for paths given by a
     user before anything is built)."""
-    seg = G.segment_table([np.asarray(paths[r], dtype=float) for r in paths],
-                          [float(radii[r]) for r in paths])
-    bad = np.flatnonzero(G.map_faults(map, seg.p0, seg.p1, seg.radius))
-    if bad.size:
-        k = int(bad[0])
-        r = list(paths)[int(seg.owner[k])]
-        at = (seg.p0[k] + seg.p1[k]) / 2
+    bad = map_conflicts(map, paths, radii)
+    if bad:
+        x = bad[0]
+        (r,), (s,) = x.robots, x.intervals
         raise CertificateError(
-            f"{what}[{r!r}]: the footprint (radius {seg.radius[k]:g} m) on [{seg.s0[k]:.3f}, "
-            f"{seg.s0[k] + seg.length[k]:.3f}] m of the path touches an obstacle of the map near "
-            f"({at[0]:.3f}, {at[1]:.3f})")
+            f"{what}[{r!r}]: the footprint (radius {float(radii[r]):g} m) on [{s[0]:.3f}, "
+            f"{s[1]:.3f}] m of the path touches an obstacle of the map near "
+            f"({x.where[0]:.3f}, {x.where[1]:.3f})")
 
 
 class _Kernel:
@@ -251,13 +252,15 @@ class _Kernel:
             sec[found] = S[at[found]][:, 2:6]
         sd = np.array([c.stopping_distance[r] for r in self.robots] + [0.0])[side_r]
         self.side_rows = np.column_stack([side_r, side_iv, sd, sec, rid[side_g]])
-        self.side_of = [(regs[g], self.robots[r]) for g, r in zip(side_g.tolist(),
-                                                                   side_r.tolist())]
+        self._sides = (regs, side_g, side_r)
         self.starts: dict = {}
         obstacle = np.array([g.obstacle for g in regs], dtype=bool)
         for k in np.flatnonzero((side_iv[:, 0] <= TOL) & ~obstacle[side_g]).tolist():
-            g, r = self.side_of[k]
+            g, r = self.side_of(k)
             self.starts.setdefault(g.id, []).append(r)
+
+    def side_of(self, k: int) -> tuple:  # side row k's region and robot
+        return self._sides[0][int(self._sides[1][k])], self.robots[int(self._sides[2][k])]
 
     def flag(self, kind: str, robots: tuple, intervals: tuple, where, message: str) -> None:
         self.out.append(Conflict(kind, tuple(robots), tuple(intervals), where, message))
@@ -323,22 +326,25 @@ class _Kernel:
         # the rest: pieces in trailed or shared regions, each checked against the tables
         p, rid = self._match(pair[todo], box[todo], self._region_rows(exclusive=False))
         p = todo[p]
-        loose = set(todo.tolist()) - set(p.tolist())
+        in_region = np.zeros(len(i), dtype=bool)
+        in_region[p] = True
         order = np.argsort(rid, kind="stable")
         p, rid = p[order], rid[order]
         tables = []
         for t in self.c.trails if "trails" not in self.skip else ():
             tables.append((t.leader, t.robot, t.leader_s, t.bound, None, t.region))
-        met = [self.regions[x] for x in sorted(set(rid.tolist()))]
+        met = [self.regions[x] for x in np.unique(rid).tolist()]
         for g in met:
             if "follow" not in self.skip and self.shared(g):
                 tables += [(*x, g.id) for x in self._follow_tables(g)]
         skipped = [g.id for g in met if (g.id in self.trailed and "trails" in self.skip)
                    or (self.shared(g) and "follow" in self.skip)]
-        cleared = set(p[np.isin(rid, skipped)].tolist())
-        cleared |= self._clear_of(p, rid, tables, i, j, box, R)
-        left = sorted(set(todo.tolist()) - cleared)
-        self._report(left, i, j, box, loose)
+        cleared = np.zeros(len(i), dtype=bool)
+        cleared[p[np.isin(rid, skipped)]] = True
+        cleared[self._clear_of(p, rid, tables, i, j, box, R)] = True
+        left = todo[~cleared[todo]]
+        if len(left):
+            self._report(left.tolist(), i, j, box, set(todo[~in_region[todo]].tolist()))
 
     def _region_rows(self, exclusive: bool) -> np.ndarray:
         """The pair rows of the exclusive regions, or of the others (trailed, shared)."""
@@ -363,76 +369,81 @@ class _Kernel:
                   & (reg[r, 3] <= box[p, 2] + TOL) & (box[p, 3] <= reg[r, 4] + TOL))
         return p[inside], reg[r[inside], 5].astype(np.int64)
 
-    def _clear_of(self, p, rid, tables, i, j, box, R) -> set:
+    def _clear_of(self, p, rid, tables, i, j, box, R) -> np.ndarray:
         """The pieces some table keeps clear: ``p`` (with their regions ``rid``) against every
         table of their region (leader, bounded robot, leader_s, bound, clearance or None,
         region). For each table row that meets a piece (the leader in ``(leader_s[k-1],
         leader_s[k]]``, the robot at most ``bound[k]``; a last free row), the exact distance
-        of the two sub-segments must be at least the clearance. Vectorised over every
-        (piece, table, row) at once."""
+        of the two sub-segments must be at least the clearance. The rows whose bound lets the
+        robot anywhere on its stretch are one check (the leader's sub-segments are consecutive
+        and the distance to their union is their least). Vectorised over every (piece, table,
+        row) at once."""
         seg, nt = self.seg, len(tables)
         ok_t = [k for k, x in enumerate(tables) if x[0] in self.index and x[1] in self.index]
         if not ok_t or not len(p):
-            return set()
-        T = np.array(ok_t)
+            return np.zeros(0, np.int64)
         t_reg = np.array([tables[k][5] for k in ok_t])
         srt = np.argsort(t_reg, kind="stable")
-        T, t_reg = T[srt], t_reg[srt]
+        T, t_reg = np.array(ok_t)[srt], t_reg[srt]
         lo, hi = np.searchsorted(t_reg, rid, "left"), np.searchsorted(t_reg, rid, "right")
-        n = hi - lo
-        ps = np.repeat(p, n)
-        t = T[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+        ps, t = G.expand_rows(p, lo, hi - lo, T)
         lead = np.array([self.index[x[0]] for x in tables] + [-1])[t]
         fol = np.array([self.index[x[1]] for x in tables] + [-1])[t]
         oi, oj = seg.owner[i[ps]], seg.owner[j[ps]]
         a_lead = oi == lead
         mine = np.where(a_lead, oj == fol, (oj == lead) & (oi == fol))
         ps, t, a_lead = ps[mine], t[mine], a_lead[mine]
-        tried = ps * (nt + 1) + t
         ulo = np.where(a_lead, box[ps, 0], box[ps, 2])
         uhi = np.where(a_lead, box[ps, 1], box[ps, 3])
         vlo = np.where(a_lead, box[ps, 2], box[ps, 0])
         vhi = np.where(a_lead, box[ps, 3], box[ps, 1])
-        # every table's rows, flat: leader_s (with -inf before and +inf after), bound (>= 0,
-        # +inf for the free row past the last)
-        ls_of = [np.asarray(x[2], dtype=float) for x in tables]
-        m = np.array([len(x) for x in ls_of])
-        edges = np.concatenate([np.concatenate([[-np.inf], x, [np.inf]]) for x in ls_of])
-        e_off = np.concatenate([[0], np.cumsum(m + 2)])[:-1]
-        bnd = np.concatenate([np.concatenate([np.maximum(np.asarray(x[3], dtype=float), 0.0),
-                                              [np.inf]]) for x in tables])
-        b_off = np.concatenate([[0], np.cumsum(m + 1)])[:-1]
-        t_of_row = np.repeat(np.arange(nt), m)
-        ls_flat = np.concatenate(ls_of)
-        # the rows that meet the piece: the leader's (prev, cur] meets its stretch (the
-        # runtime reads a row up to 1e-9 past its leader_s) and the bound reaches the robot's
-        # stretch (bounds do not decrease; a bound is kept exactly, and footprints exactly R
-        # apart do not conflict: safe tables may be tight)
-        k01 = _grouped_searchsorted(t_of_row, ls_flat, np.concatenate([t, t]),
-                                    np.concatenate([ulo - 2e-9, uhi + 2e-9]))
-        k0 = np.maximum(k01[:len(t)],
-                        _grouped_searchsorted(np.repeat(np.arange(nt), m + 1), bnd, t, vlo))
-        k1 = k01[len(t):]
-        n = np.maximum(k1 - k0 + 1, 0)
-        q = np.repeat(np.arange(len(ps)), n)
-        k = np.repeat(k0, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-        ps, a_lead, t = ps[q], a_lead[q], t[q]
-        e0, e1, bk = edges[e_off[t] + k], edges[e_off[t] + k + 1], bnd[b_off[t] + k]
-        clear = np.array([np.nan if x[4] is None else x[4] for x in tables])[t]
-        li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
-        u0, u1 = np.maximum(ulo[q], e0 - 2e-9), np.minimum(uhi[q], e1 + 2e-9)
+        # every table's rows, flat (bounds below 0 as 0: the robot is never behind its start)
+        m = np.fromiter((len(x[2]) for x in tables), np.int64, nt)
+        off = np.concatenate([[0], np.cumsum(m)])
+        ls = np.fromiter(chain.from_iterable(x[2] for x in tables), float, int(off[-1]))
+        bd = np.maximum(np.fromiter(chain.from_iterable(x[3] for x in tables), float), 0.0)
+        of_row = np.repeat(np.arange(nt), m)
+
+        ls_keys, bd_keys = G.group_keys(of_row, ls), G.group_keys(of_row, bd)
+
+        def first(keys, v):  # per (piece, table): its table's first row whose value >= v
+            return np.searchsorted(keys, G.group_keys(t, v), "left") - off[t]
+
+        def edge(tt, k):  # leader_s[k] of tables tt, -inf before the first row, inf past the last
+            x = ls[np.clip(off[tt] + k, 0, len(ls) - 1)]
+            return np.where(k < 0, -np.inf, np.where(k >= m[tt], np.inf, x))
+
+        # the rows that meet the piece: the leader's (prev, cur] meets its stretch (the runtime
+        # reads a row up to 1e-9 past its leader_s) and the bound reaches the robot's stretch
+        # (bounds do not decrease; a bound is kept exactly, and footprints exactly R apart do
+        # not conflict: safe tables may be tight): rows k0..k1, and from kf on the bound lets
+        # the robot anywhere on its stretch
+        k0 = np.maximum(first(ls_keys, ulo - 2e-9), first(bd_keys, vlo))
+        k1 = first(ls_keys, uhi + 2e-9)
+        kf = np.maximum(first(bd_keys, vhi), k0)
+        # each row from k0 to kf - 1 on its own, rows kf..k1 as one (the robot's whole stretch)
+        q, k = G.expand_rows(np.arange(len(ps)), k0, np.maximum(np.minimum(k1 + 1, kf) - k0, 0))
+        full = np.flatnonzero(kf <= k1)
+        tq = t[np.concatenate([q, full])]
+        u0 = edge(tq, np.concatenate([k, kf[full]]) - 1)
+        u1 = edge(tq, np.concatenate([k, k1[full]]))
+        bk = np.concatenate([bd[off[t[q]] + k], np.full(len(full), np.inf)])
+        q = np.concatenate([q, full])
+        u0, u1 = np.maximum(ulo[q], u0 - 2e-9), np.minimum(uhi[q], u1 + 2e-9)
         v0, v1 = vlo[q], np.minimum(vhi[q], bk)
-
-        def at(s_idx, s):
-            x = np.clip(s - seg.s0[s_idx], 0.0, seg.length[s_idx])
-            return seg.p0[s_idx] + seg.unit[s_idx] * x[:, None]
-
-        dist = G.segment_distance(at(li, u0), at(li, u1), at(fi, v0), at(fi, v1))
-        need = np.where(np.isnan(clear), R[ps], clear)
+        li, fi = np.where(a_lead, i[ps], j[ps]), np.where(a_lead, j[ps], i[ps])
+        sl, sf = seg.s0[li][q], seg.s0[fi][q]
+        dist = G.stretch_distance(seg.p0[fi] - seg.p0[li], seg.unit[li], seg.unit[fi], q,
+                                  u0 - sl, u1 - sl, v0 - sf, v1 - sf)
+        clear = np.array([np.nan if x[4] is None else x[4] for x in tables])[t]
+        need = np.where(np.isnan(clear), R[ps], clear)[q]
         hit = (u0 <= u1) & (v0 <= v1) & (dist < need - TOL)
-        bad = set((ps * (nt + 1) + t)[hit].tolist())
+        bad = np.zeros(len(ps), dtype=bool)
+        bad[q[hit]] = True
         # a piece is cleared by a table none of whose rows it hits
-        return {int(x) // (nt + 1) for x in np.unique(tried).tolist() if x not in bad}
+        cleared = np.zeros(len(box), dtype=bool)
+        cleared[ps[~bad]] = True
+        return np.flatnonzero(cleared)
 
     def _follow_tables(self, g) -> list:
         """The follow rule of a shared region as trail tables, one per (leader, follower)
@@ -508,7 +519,7 @@ class _Kernel:
                 outside = ~missing & ~((slo <= lo + TOL) & (hi <= shi + TOL))
                 short = ~missing & (hold > TOL) & (hold > slo - d + TOL)
             for k in np.flatnonzero(missing | outside | short).tolist():
-                (g, r), iv = self.side_of[k], (lo[k], hi[k])
+                (g, r), iv = self.side_of(k), (lo[k], hi[k])
                 sec = self.sec_of.get((g.id, r))
                 if missing[k]:
                     self.flag("section", (r, g.other(r)), (iv,), self.where(r, iv[0]),
@@ -565,35 +576,25 @@ class _Kernel:
 
     # -- the map ---------------------------------------------------------------------------
     def check_map(self, m: Any) -> None:
-        seg = G.segment_table([self.c.paths[r].points for r in self.robots],
-                              [self.c.footprints[r].radius for r in self.robots])
-        bad = G.map_faults(m, seg.p0, seg.p1, seg.radius)
-        seen = set()
-        for k in np.flatnonzero(bad).tolist():
-            r = self.robots[seg.owner[k]]
-            if r in seen:
-                continue
-            seen.add(r)
-            s = (float(seg.s0[k]), float(seg.s0[k] + seg.length[k]))
-            at = tuple(float(x) for x in (seg.p0[k] + seg.p1[k]) / 2)
-            self.flag("map", (r,), (s,), at,
-                      f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
-                      f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
-                      f"({at[0]:.3f}, {at[1]:.3f})")
+        self.out += map_conflicts(m, {r: self.c.paths[r].points for r in self.robots},
+                                  {r: self.c.footprints[r].radius for r in self.robots})
 
 
-def _grouped_searchsorted(g_rows, v_rows, g_q, v_q) -> np.ndarray:
-    """``np.searchsorted(rows of group g, v, "left")`` for every query (group ``g_q``, value
-    ``v_q``) at once; the rows are grouped by ascending ``g_rows`` and sorted within a group."""
-    keys_v = np.concatenate([v_rows, v_q])
-    _, rank = np.unique(keys_v, return_inverse=True)   # values as exact integer ranks
-    is_row = np.concatenate([np.ones(len(v_rows), bool), np.zeros(len(v_q), bool)])
-    key = (np.concatenate([g_rows, g_q]).astype(np.int64) * (len(keys_v) + 1)
-           + rank.reshape(-1)) * 2 + is_row            # a query before rows of equal value
-    order = np.argsort(key, kind="stable")
-    before = np.cumsum(is_row[order]) - is_row[order]  # rows before each position
-    out = np.empty(len(v_q), dtype=np.int64)
-    qpos = ~is_row[order]
-    start = np.searchsorted(g_rows, g_q, "left")       # rows of the groups before
-    out[order[qpos] - len(v_rows)] = before[qpos]
-    return out - start
+def map_conflicts(m: Any, paths: dict, radii: dict) -> list[Conflict]:
+    """The ``map`` rule alone: one conflict per robot whose path's footprint (radius
+    ``radii[r]``) touches an obstacle of ``m`` (its first such segment)."""
+    seg = G.segment_table([np.asarray(paths[r], dtype=float) for r in paths],
+                          [float(radii[r]) for r in paths])
+    names, out, seen = list(paths), [], set()
+    for k in np.flatnonzero(G.map_faults(m, seg.p0, seg.p1, seg.radius)).tolist():
+        r = names[seg.owner[k]]
+        if r in seen:
+            continue
+        seen.add(r)
+        s = (float(seg.s0[k]), float(seg.s0[k] + seg.length[k]))
+        at = tuple(float(x) for x in (seg.p0[k] + seg.p1[k]) / 2)
+        out.append(Conflict("map", (r,), (s,), at,
+                            f"{r!r}'s footprint (radius {seg.radius[k]:g} m) on [{s[0]:.3f}, "
+                            f"{s[1]:.3f}] m of its path touches an obstacle of the map near "
+                            f"({at[0]:.3f}, {at[1]:.3f})"))
+    return out
