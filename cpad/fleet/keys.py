@@ -5,6 +5,10 @@ key                                    what                                     
 =====================================  ==============================================  =========
 ``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
+``arbiter/push/<robot>``               a decision another robot's report made possible  publish
+``arbiter/shard/<i>/req/<robot>``      as ``arbiter/req``, to arbiter shard i           request
+``arbiter/shard/<i>/ctl``              as ``arbiter/ctl``, of shard i                   request
+``arbiter/shard/<i>/alive/<id>``       shard i's serving arbiter                        liveliness
 ``vehicle/<robot>/tick``               lockstep clock -> vehicle node                   request
 ``state/<robot>``                      progress and mode, for anybody listening         publish
 ``observations/<source>``              :class:`~cpad.types.Observation` batches         publish
@@ -43,6 +47,23 @@ class FleetKeys:
     @property
     def arbiter_all(self) -> str:
         return f"{self.root}/arbiter/req/*"
+
+    def shard_arbiter(self, shard: int, robot: RobotId) -> str:
+        """Where ``robot`` asks arbiter shard ``shard`` (:mod:`cpad.fleet.shards`)."""
+        return f"{self.root}/arbiter/shard/{int(shard)}/req/{robot}"
+
+    def shard_arbiter_all(self, shard: int) -> str:
+        return f"{self.root}/arbiter/shard/{int(shard)}/req/*"
+
+    def shard_control(self, shard: int) -> str:
+        return f"{self.root}/arbiter/shard/{int(shard)}/ctl"
+
+    def shard_alive(self, shard: int) -> str:
+        """The liveliness token of shard ``shard``'s serving arbiter (its standby waits)."""
+        return f"{self.root}/arbiter/shard/{int(shard)}/alive"
+
+    def push(self, robot: RobotId) -> str:
+        return f"{self.root}/arbiter/push/{robot}"
 
     @property
     def control(self) -> str:
