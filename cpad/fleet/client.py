@@ -107,9 +107,11 @@ class RemoteController:
         self.layout: str | None = None   # None: the coordination it was given (version 0)
         self.stale = False               # the last decision is of a layout it could not take
         self.path_id = path_id(coord.paths[robot])   # the path its reports measure
+        self.path_length = coord.paths[robot].length  # ... and its length [m]
         self._replanning: Any = None                  # the path of a replan under way
         self._n = ("", 0)       # (epoch, Decision.n) of the decision held: older ones are not taken
         self.pushed = 0         # pushed decisions taken
+        self.joins = 0          # new paths the arbiter joined (a dispatcher's legs) taken
         self.mission = MissionController(robot, vehicle, _ArbiterLink(self), speed=speed)
         self._sections = {s.id: s for s in coord.sections_of(robot)}
 
@@ -187,7 +189,8 @@ class RemoteController:
     def sync(self) -> None:
         """Fetch the arbiter's current layout and take it: the sections of the new layout
         replace the old ones, and grants of sections that changed are dropped (the arbiter
-        offers the new ones)."""
+        offers the new ones). A new path for this robot is taken only at the end of its path
+        (parked: a leg the arbiter joined) or as the replan under way."""
         msg = self._call("sync", wait=max(self.timeout, 1.0), t=float(self.t))
         try:
             coord = Coordination.from_dict(msg["coord"])
@@ -195,10 +198,16 @@ class RemoteController:
             raise MessageError(f"{self.robot}: malformed layout {msg['layout']}: {e}") from None
         mine = coord.paths.get(self.robot)
         want = self._replanning if self._replanning is not None else self.coord.paths[self.robot]
-        if set(coord.paths) != set(self.coord.paths) or mine is None or \
-                mine.to_list() != want.to_list():
-            raise MessageError(f"{self.robot}: layout {msg['layout']} has other robots or "
-                               "another path for this robot")
+        if set(coord.paths) != set(self.coord.paths) or mine is None:
+            raise MessageError(f"{self.robot}: layout {msg['layout']} has other robots")
+        # (the path its reports measure, not its copy of the coordination: in one process
+        # that copy may be the arbiter's own)
+        joined = self._replanning is None and path_id(mine) != self.path_id
+        if (self._replanning is not None and mine.to_list() != want.to_list()) or \
+                (joined and not self.parked()):
+            raise MessageError(f"{self.robot}: layout {msg['layout']} has another path for this "
+                               "robot" + ("" if self._replanning is not None else
+                                          f", which is not parked (s={self.s:.3f})"))
         old = self._sections
         self.coord = coord
         self._sections = {x.id: x for x in coord.sections_of(self.robot)}
@@ -210,11 +219,22 @@ class RemoteController:
         self.expired = {sid: self._sections[sid].hold_s for sid in self.expired
                         if sid in self._sections}
         self.layout = msg["layout"]
-        if self._replanning is not None:
+        if self._replanning is not None or joined:
             self.held.clear()
             self.expired.clear()
             self.path_id, self._replanning, self.s = path_id(mine), None, 0.0
+            self.path_length = mine.length
+        if joined:
+            # the arbiter joined this parked robot's next leg (a dispatcher's,
+            # cpad.fleet.join_service): drive it from its start, as after Arbiter.join
+            self.joins += 1
+            self.mission.restart()
         log.info("%s: took layout %s", self.robot, self.layout)
+
+    def parked(self) -> bool:
+        """Whether the robot stands at the end of its path (a new leg may join there)."""
+        st = self.vehicle.status()
+        return self.s >= self.path_length - 0.05 and st.speed < 1e-3
 
     def replace_path(self, path: Any) -> None:
         """Swap this robot's path at the arbiter (``MissionController.replan`` calls it once

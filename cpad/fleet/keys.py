@@ -6,6 +6,8 @@ key                                    what                                     
 ``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
 ``arbiter/push/<robot>``               a decision another robot's report made possible  publish
+``arbiter/dispatch``                   the dispatcher: robots' states, joins of legs     request
+``tasks/submit``                       a task for the dispatcher node                   request
 ``arbiter/shard/<i>/req/<robot>``      as ``arbiter/req``, to arbiter shard i           request
 ``arbiter/shard/<i>/ctl``              as ``arbiter/ctl``, of shard i                   request
 ``arbiter/shard/<i>/alive/<id>``       shard i's serving arbiter                        liveliness
@@ -61,6 +63,16 @@ class FleetKeys:
     def shard_alive(self, shard: int) -> str:
         """The liveliness token of shard ``shard``'s serving arbiter (its standby waits)."""
         return f"{self.root}/arbiter/shard/{int(shard)}/alive"
+
+    @property
+    def dispatch(self) -> str:
+        """Where the dispatcher asks the arbiter (:mod:`cpad.fleet.dispatch_node`)."""
+        return f"{self.root}/arbiter/dispatch"
+
+    @property
+    def submit(self) -> str:
+        """Where tasks are submitted to the dispatcher node."""
+        return f"{self.root}/tasks/submit"
 
     def push(self, robot: RobotId) -> str:
         return f"{self.root}/arbiter/push/{robot}"

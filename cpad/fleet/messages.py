@@ -258,8 +258,64 @@ class State(_Msg, tag="state"):
     counters: Union[NodeCounters, None] = None
 
 
+# -- the dispatcher (cpad.fleet.dispatch_node): on ``arbiter/dispatch`` and ``tasks/submit`` --
+class Join(_Msg, tag="join"):
+    """From the dispatcher: parked ``robot``'s next leg, to join the running coordination."""
+    robot: str
+    seq: int
+    path: str                          # path_id of the points
+    points: list[tuple[Num, Num]]
+
+
+class Joined(_Msg, tag="joined"):
+    """The arbiter's answer to a ``join``: ``status`` accepted, retry (later may do: the
+    robots in the way) or refused, with the reason; the layout and path it made."""
+    robot: str
+    seq: int
+    status: str
+    reason: str = ""
+    robots: list[str] = []
+    layout: str = ""
+    path: str = ""
+
+
+class Robots(_Msg, tag="robots"):
+    """From the dispatcher: where every robot stands now."""
+    seq: int
+
+
+class RobotNow(msgspec.Struct):
+    s: Num
+    length: Num
+    parked: bool
+    waiting: bool
+    path: str
+
+
+class Fleet(_Msg, tag="fleet"):
+    """The arbiter's answer to ``robots``."""
+    seq: int
+    epoch: str
+    recovering: bool
+    robots: dict[str, RobotNow]
+
+
+class Submit(_Msg, tag="submit"):
+    """A task for the dispatcher, as a scenario's ``[[tasks]]`` entry
+    (:meth:`cpad.tasks.Task.from_dict`)."""
+    task: dict[str, Any]
+
+
+class Submitted(_Msg, tag="submitted"):
+    """The dispatcher's answer to ``submit``: ``status`` accepted or refused, and why."""
+    status: str
+    id: str = ""
+    why: str = ""
+
+
 _TYPES = (Report, Ack, Poll, Sync, Replan, Decide, Status, Obstacles, Decision, Layout, Confirm, Decided,
-          Refused, Tick, VStatus, Observations, VirtualPaths, State)
+          Refused, Tick, VStatus, Observations, VirtualPaths, State, Join, Joined, Robots, Fleet,
+          Submit, Submitted)
 #: message type name -> its schema (a msgspec Struct)
 MESSAGE_TYPES: dict[str, type] = {t.__struct_config__.tag: t for t in _TYPES}
 

@@ -50,6 +50,7 @@ from ..geometry import Path
 from ..runtime import Arbiter, Decision, ObstacleState, RobotMode, RobotReport
 from ..transport import Subscription, Transport
 from ..types import ObstaclePath, RobotId
+from .join_service import JoinService
 from .keys import FleetKeys, robot_ids
 from .push import Pusher
 from . import messages as m
@@ -104,9 +105,10 @@ def certified(coord: Coordination) -> None:
         raise CertificateError(f"arbiter: the layout is not proven safe: {cert.why()}")
 
 
-class ArbiterService:
+class ArbiterService(JoinService):
     """The :class:`~cpad.runtime.Arbiter` behind a transport: serves controllers' requests on
-    ``arbiter/req/<robot>`` and the clock on ``arbiter/ctl``.
+    ``arbiter/req/<robot>`` and the clock on ``arbiter/ctl``; the dispatcher's robots and
+    joins on ``arbiter/dispatch`` (:class:`~cpad.fleet.join_service.JoinService`).
 
     Reports are buffered and fed to the arbiter in robot order at each :meth:`tick`, so the
     outcome does not depend on the order messages arrived in. In a lockstep fleet the clock
@@ -207,6 +209,8 @@ class ArbiterService:
             else:
                 self._subs.append(serve(req, self.handle))
             self._subs.append(serve(ctl, self.handle_control))
+            if serve_keys is None:   # the dispatcher's requests (cpad.fleet.join_service)
+                self._subs.append(serve(self.keys.dispatch, self.handle_dispatch))
 
     # -- requests from controllers -----------------------------------------------------------
     def handle(self, key: str, payload: bytes) -> bytes | None:
