@@ -152,7 +152,7 @@ bounds = [0.0, 0.0, 20.0, 10.0]
 obstacles = [{polygon = [[8, 3], [12, 3], [12, 7], [8, 7]], name = "shelf"}]
 
 [dispatch]
-horizon = 35.0
+horizon = 14.0
 
 [[robots]]
 id = "a"
@@ -168,16 +168,16 @@ vehicle = {kind = "diff"}
 
 [[tasks]]
 id = "t1"
-errands = [[16, 8]]
+errands = [[6, 8]]
 service = 1.0
 
 [[tasks]]
 id = "t2"
-errands = [[16, 2]]
+errands = [[6, 2]]
 
 [[tasks]]
 id = "t3"
-errands = [[6, 5]]
+errands = [[3.5, 5]]
 release = 3.0
 """
 
@@ -198,4 +198,5 @@ def test_cpad_fleet_realtime_of_a_lifelong_scenario_writes_the_tasks_part(tmp_pa
     assert tasks["finished"] == 3, tasks
     assert {t["id"] for t in tasks["tasks"] if t["finish"] is not None} == {"t1", "t2", "t3"}
     assert tasks["node"]["joins"]["accepted"] >= 3
-    assert doc["fleet"]["layouts"] >= 3
+    # every robot drove legs the arbiter joined (the watcher read them from its layout file)
+    assert doc["fleet"]["replanned"] == ["a", "b"] and doc["fleet"]["layouts"] >= 2

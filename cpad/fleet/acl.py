@@ -12,7 +12,8 @@ __all__ = ["fleet_access_control"]
 
 def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
                          arbiter_user: str = "arbiter", clock_user: str = "clock",
-                         observers: Sequence[str] = ()) -> dict[str, Any]:
+                         observers: Sequence[str] = (), dispatcher_user: str = "dispatcher",
+                         submitters: Sequence[str] = ("operator",)) -> dict[str, Any]:
     """Zenoh ``access_control`` for a fleet's router: everything is denied unless allowed.
 
     * user ``<robot>`` may ask the arbiter only on ``arbiter/req/<robot>``, serve only its own
@@ -20,7 +21,9 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
     * user ``<robot>`` may also listen to the decisions pushed to it, ``arbiter/push/<robot>``;
     * user ``arbiter_user`` serves ``arbiter/**`` and pushes decisions on ``arbiter/push/*``;
     * user ``clock_user`` may tick vehicles and ask ``arbiter/ctl``;
-    * ``observers`` may only subscribe to state, observations and virtual paths.
+    * ``observers`` may only subscribe to state, observations and virtual paths;
+    * user ``dispatcher_user`` asks ``arbiter/dispatch`` (robots' states, joins of legs) and
+      serves ``tasks/submit``; ``submitters`` may only submit tasks there.
 
     So a robot's credentials cannot claim a region for another robot or move another robot,
     and a node without credentials cannot open a session at all (``dictionary_file``).
@@ -63,6 +66,11 @@ def fleet_access_control(robots: Iterable[RobotId], *, fleet: str = "default",
     add(clock_user, [(q, [f"{root}/vehicle/*/tick", f"{root}/arbiter/ctl"]), listen, listen_in])
     for o in observers:
         add(o, [listen, listen_in])
+    keys = FleetKeys(fleet)
+    add(dispatcher_user, [(q, [keys.dispatch]), (["declare_queryable", *q], [keys.submit]),
+                          listen, listen_in])
+    for o in submitters:
+        add(o, [(q, [keys.submit])])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

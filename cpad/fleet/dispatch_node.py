@@ -43,8 +43,9 @@ class RemoteArbiter:
     robots' states of the latest :meth:`refresh`, and :meth:`join` asked of the service."""
 
     def __init__(self, transport: Any, robots: Mapping[str, RobotId], *, fleet: str = "default",
-                 timeout: float = 1.0):
+                 timeout: float = 1.0, join_timeout: float = 5.0):
         self.transport, self.keys, self.timeout = transport, FleetKeys(fleet), float(timeout)
+        self.join_timeout = float(join_timeout)   # a join rebuilds and certifies the layout
         self.ids = dict(robots)
         self.now: dict[RobotId, dict] = {}
         self.epoch: str | None = None
@@ -53,10 +54,10 @@ class RemoteArbiter:
         self.joins = {"accepted": 0, "retry": 0, "refused": 0, "unanswered": 0}
         self.failed_refreshes = 0
 
-    def _ask(self, kind: str, reply: str, **fields: Any) -> dict:
+    def _ask(self, kind: str, reply: str, *, timeout: float | None = None, **fields: Any) -> dict:
         self._seq += 1
         raw = self.transport.request(self.keys.dispatch, encode(kind, seq=self._seq, **fields),
-                                     timeout=self.timeout)
+                                     timeout=timeout or self.timeout)
         msg = decode(raw, reply, "refused")
         if msg["type"] == "refused":
             raise PermissionError(f"arbiter refused the dispatcher: {msg['why']}")
@@ -101,7 +102,8 @@ class RemoteArbiter:
 
         pts = path.to_list()
         try:
-            msg = self._ask("join", "joined", robot=str(robot), path=path_id(pts), points=pts)
+            msg = self._ask("join", "joined", timeout=self.join_timeout, robot=str(robot),
+                            path=path_id(pts), points=pts)
         except (TimeoutError, RuntimeError, MessageError, PermissionError) as e:
             self.joins["unanswered"] += 1
             return JoinResult(False, f"the arbiter did not answer the join ({e})", True)
@@ -130,11 +132,14 @@ class DispatcherNode:
     period : [s] a dispatcher cycle (a ``robots`` request and :meth:`Dispatcher.tick`)
     serve_tasks : take tasks on ``tasks/submit``
     max_tasks : tasks accepted in all, beyond which a submission is refused
+    deadlock_timeout : [s] robots on legs, none of them progressing this long: a deadlock (the
+        lifelong rule of :class:`cpad.dispatch.LifelongExecutor`); :meth:`run` ends there
     """
 
     def __init__(self, dispatcher: Any, transport: Any, *, fleet: str = "default",
                  period: float = 0.2, timeout: float = 1.0, serve_tasks: bool = True,
-                 max_tasks: int = MAX_TASKS, clock: Callable[[], float] = time.monotonic):
+                 max_tasks: int = MAX_TASKS, deadlock_timeout: float = 60.0,
+                 clock: Callable[[], float] = time.monotonic):
         if dispatcher.coordinate is False:
             raise InputError("dispatcher node: coordinate=False is not for a fleet")
         self.d = dispatcher
@@ -149,6 +154,10 @@ class DispatcherNode:
         self.refused: dict[str, int] = {}      # submissions refused, by why (its first word)
         self.accepted = 0
         self.cycles = 0
+        self.deadlock_timeout = check_range(deadlock_timeout, "deadlock_timeout", 0.0,
+                                            lo_open=True)
+        self.deadlock: float | None = None     # [s] when the deadlock rule fired
+        self._last_progress = 0.0
         self._lock = threading.Lock()          # a submission and a cycle never interleave
         self._last_s: dict[RobotId, float] = {}
         self._sub = transport.serve(self.keys.submit, self.handle_submit) if serve_tasks else None
@@ -167,14 +176,14 @@ class DispatcherNode:
 
     def submit(self, task: Mapping[str, Any]) -> bytes:
         """Take one ``[[tasks]]`` entry now (under the node's lock); the ``submitted`` reply."""
-        from ..tasks import Task, TaskError
+        from ..tasks import Task
 
         if len(self.d.records) >= self.max_tasks:
             return self._refuse("full", f"the dispatcher holds {self.max_tasks} tasks already")
         try:
             t = Task.from_dict({"release": self.t, **task}, map=self.d.map)
             tid = self.d.submit(t, self.t)
-        except TaskError as e:
+        except InputError as e:   # a TaskError, or a task the dispatcher cannot take
             return self._refuse("task", str(e))
         rec = self.d.records[tid]
         if rec.refused:
@@ -209,6 +218,13 @@ class DispatcherNode:
             joined = self.d.tick(t, arb, dt, moved)
         for r in joined:
             self._last_s[r] = 0.0
+        on_legs = [r for r, a in self.d.agents.items() if a.phase == "drive"]
+        if joined or not on_legs or any(moved[r] > 1e-3 for r in on_legs):
+            self._last_progress = t
+        elif t - self._last_progress > self.deadlock_timeout and self.deadlock is None:
+            self.deadlock = t
+            log.error("dispatcher: robots %s on legs made no progress for %.0f s: deadlock",
+                      on_legs, t - self._last_progress)
         self.cycles += 1
         return joined
 
@@ -218,7 +234,8 @@ class DispatcherNode:
         if self.t0 is None:
             self.start()
         nxt = self.clock()
-        while not stop.is_set() and (horizon is None or self.t < horizon):
+        while not stop.is_set() and (horizon is None or self.t < horizon) \
+                and self.deadlock is None:
             try:
                 self.cycle()
             except Exception:   # noqa: BLE001 - a failing cycle is logged, the node goes on
@@ -232,7 +249,8 @@ class DispatcherNode:
             out = self.d.summary(max(self.t, 1e-9))
         out["node"] = {"submissions_accepted": self.accepted, "submissions_refused":
                        dict(self.refused), "joins": dict(self.arbiter.joins),
-                       "cycles": self.cycles, "failed_refreshes": self.arbiter.failed_refreshes}
+                       "cycles": self.cycles, "failed_refreshes": self.arbiter.failed_refreshes,
+                       "deadlock": self.deadlock}
         return out
 
     def close(self) -> None:

@@ -6,8 +6,8 @@ key                                    what                                     
 ``arbiter/req/<robot>``                a controller's report, ack, poll, layout sync   request
 ``arbiter/ctl``                        the clock: decide at step k; recovery status     request
 ``arbiter/push/<robot>``               a decision another robot's report made possible  publish
-``arbiter/dispatch``                   the dispatcher: robots' states, joins of legs     request
-``tasks/submit``                       a task for the dispatcher node                   request
+``arbiter/dispatch``                   the dispatcher: robots' states, joins of legs   request
+``tasks/submit``                       a task for the dispatcher node                  request
 ``arbiter/shard/<i>/req/<robot>``      as ``arbiter/req``, to arbiter shard i           request
 ``arbiter/shard/<i>/ctl``              as ``arbiter/ctl``, of shard i                   request
 ``arbiter/shard/<i>/alive/<id>``       shard i's serving arbiter                        liveliness

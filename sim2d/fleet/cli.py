@@ -2,7 +2,8 @@
 
 ``add_parser(subparsers)`` and ``run(args) -> int`` for the ``cpad`` command tree; ``main(argv)``
 runs it alone. The JSON written (``--json``) is the outcome of ``cpad run --json`` plus a
-``fleet`` part (what the network did; ``compare`` with ``--compare``). Exit 0 for a safe,
+``fleet`` part (what the network did; ``compare`` with ``--compare``); a lifelong scenario
+(``[dispatch]``, with ``--realtime``) also a ``tasks`` part, from its dispatcher node. Exit 0 for a safe,
 complete run (and equal with ``--compare``), 1 otherwise, 2 for bad input.
 """
 
@@ -178,7 +179,9 @@ def _run_realtime(a: argparse.Namespace) -> int:
     scn = load_scenario(a.scenario)
     out = run_scenario_free(scn, seed=a.seed, emulate=not a.no_emulate, loss=a.loss,
                             delay=a.delay, auth=not a.no_auth,
-                            wall_timeout=min(a.wall_timeout, scn.duration + 30.0))
+                            wall_timeout=min(a.wall_timeout, 30.0 + (
+                                float(scn.dispatch.get("horizon", 600.0)) if scn.lifelong
+                                else scn.duration)))
     f = out.parts["fleet"]
     f["procs"] = True
     ok = out.ok and not f["timed_out"]

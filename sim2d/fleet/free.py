@@ -248,7 +248,8 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                    freeze_at_s: Mapping[RobotId, float] | None = None,
                    restart_arbiter_at_s: Mapping[RobotId, float] | None = None,
                    deadlock_timeout: float | None = 30.0,
-                   watcher: str | None = None, log_level: str = "WARNING") -> Outcome:
+                   watcher: str | None = None, dispatcher: str | None = None,
+                   log_level: str = "WARNING") -> Outcome:
     """Run ``coord`` free-running, one process per robot (see the module docstring).
 
     ``kill``: robot -> wall time [s] its process is killed (SIGKILL); ``kill_at_s``: robot ->
@@ -266,7 +267,11 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
     ``mavlink`` and ``can-dbw`` robots drive their public test
     doubles (:mod:`sim2d.fleet.emulate`). ``watcher``: a scenario file whose motion-structure loop
     runs in a watcher node (:mod:`sim2d.fleet.watcher`; if it dies the fleet goes on, and the
-    ``fleet`` part says so). ``setup(hub)`` runs once every node is up (tests inject there). Returns
+    ``fleet`` part says so). ``dispatcher``: a lifelong scenario file whose dispatcher runs in
+    a ``cpad node dispatcher`` process: the run ends when it has run to its horizon (not when
+    the robots arrive: their paths are the stand paths of :func:`cpad.dispatch.stand_paths`,
+    and each leg the arbiter joins), and the outcome gains its ``tasks`` part. ``setup(hub)``
+    runs once every node is up (tests inject there). Returns
     an :class:`~cpad.outcome.Outcome` (arrival times are wall times) whose ``fleet`` part says
     what happened.
     """
@@ -310,6 +315,10 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                                   str(hub.dir / "watcher.json")]
                       + (["--via-world"] if in_world else []), "watcher", seed + 2000)
         arbiter()
+        tasks_file = hub.dir / "tasks.json"
+        if dispatcher:
+            hub.spawn("dispatcher", ["dispatcher", "--scenario", str(dispatcher), "--result",
+                                     str(tasks_file)], "dispatcher", seed + 3000)
         result = hub.dir / "world.json"
         if in_world:
             hub.spawn("world", ["world", "--scenario", str(world[0]), "--robots",
@@ -371,12 +380,17 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                             "checkpoints; the fleet goes on", w.returncode, now)
             for n, p in hub.procs_by_name.items():
                 if p.poll() not in (None, -9) and n.removeprefix("vehicle-") not in dead \
-                        and n != "watcher":    # the fleet goes on without its watcher
+                        and n != "watcher" \
+                        and not (n == "dispatcher" and p.returncode == 0):
+                    # the fleet goes on without its watcher; a dispatcher ends at its horizon
                     raise RuntimeError(f"{n} exited with {p.returncode}")
+            if dispatcher and hub.procs_by_name["dispatcher"].poll() == 0:
+                break
             with watch.lock:
                 watch.reload()
                 live = [r for r in coord.paths if str(r) not in dead]
-                if all(r in watch.arrival for r in live) and not kill and not kill_at_s:
+                if all(r in watch.arrival for r in live) and not kill and not kill_at_s \
+                        and not dispatcher:
                     break
                 stall = watch.stall(dead)
             if stall is not None:
@@ -414,6 +428,16 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
         except (OSError, ValueError) as e:
             log.warning("no arbiter stats in %s: %s", f.name, e)
     watched = _watcher_part(hub, watcher_died) if watcher else None
+    tasks = None
+    if dispatcher:
+        try:
+            tasks = json.loads(tasks_file.read_text())
+        except (OSError, ValueError) as e:
+            log.warning("no tasks from the dispatcher node: %s", e)
+            tasks = {"finished": 0, "tasks": [], "error": f"no result from the dispatcher: {e}"}
+        if (tasks.get("node") or {}).get("deadlock") is not None and stall is None:
+            stall = {"t": tasks["node"]["deadlock"], "summary": "the dispatcher's robots on "
+                     "legs made no progress (its deadlock rule)"}
     hub.cleanup()
     robots = {str(r): RobotOutcome(r in watch.arrival, watch.arrival.get(r),
                                    replans=int(replans.get(str(r), 0))) for r in coord.paths}
@@ -444,7 +468,8 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                                     "counters": nodes["counters"], "totals": nodes["totals"],
                                     "last": nodes["last"],
                                     "modes": {str(r): m for r, m in watch.mode.items()},
-                                    **({"watcher": watched} if watched else {})}})
+                                    **({"watcher": watched} if watched else {})},
+                          **({"tasks": tasks} if tasks is not None else {})})
 
 
 def _watcher_part(hub: Hub, died: float | None) -> dict:
@@ -469,6 +494,9 @@ def run_scenario_free(scenario: Any, *, seed: int | None = None, emulate: bool =
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if scn.policy not in (None, "cpad"):
         raise ValueError(f"{scn.name}: policy {scn.policy!r}: only 'cpad' runs as a fleet")
+    if scn.lifelong:
+        return _run_lifelong_free(scn, seed=seed, emulate=emulate, wall_timeout=wall_timeout,
+                                  **kw)
     coord = build_coordination(scn)
     drivers = {r.id: RobotDriver(r.driver, dict(r.driver_options)) for r in scn.robots}
     sim = [r.id for r in scn.robots if r.driver == "sim"]
@@ -481,3 +509,30 @@ def run_scenario_free(scenario: Any, *, seed: int | None = None, emulate: bool =
                           seed=scn.seed if seed is None else int(seed), emulate=emulate,
                           wall_timeout=wall_timeout or scn.duration + 30.0,
                           **{"deadlock_timeout": scn.deadlock_timeout, **kw})
+
+
+def _run_lifelong_free(scn: Any, *, seed: int | None, emulate: bool,
+                       wall_timeout: float | None, **kw: Any) -> Outcome:
+    """A lifelong scenario free-running: the robots parked at their starts, a dispatcher node
+    (``cpad node dispatcher``) handing them legs through the arbiter to the horizon. Every
+    robot runs in a vehicle process (``sim`` robots as kinematic vehicles: the world process
+    does not follow joined paths yet)."""
+    from ..lifelong import make_dispatcher
+    from .dispatch_cli import lifelong_coordination
+
+    if scn.path is None:
+        raise ValueError(f"{scn.name}: a lifelong fleet run needs the scenario's file")
+    coord = lifelong_coordination(scn, make_dispatcher(scn, seed=seed))
+    drivers = {r.id: RobotDriver("kinematic" if r.driver == "sim" else r.driver,
+                                 {} if r.driver == "sim" else dict(r.driver_options))
+               for r in scn.robots}
+    horizon = float(scn.dispatch.get("horizon", 600.0))
+    out = run_free_fleet(coord, name=scn.name, drivers=drivers, dispatcher=str(scn.path),
+                         seed=scn.seed if seed is None else int(seed), emulate=emulate,
+                         wall_timeout=wall_timeout or horizon + 30.0,
+                         **{"deadlock_timeout": None, **kw})
+    tasks = out.parts.get("tasks") or {}
+    stranded = {str(x["robot"]) for x in (tasks.get("energy") or {}).get("stranded", ())}
+    for r, ro in out.robots.items():   # no final goal: arrived unless it ran out of energy
+        ro.arrived = r not in stranded
+    return out

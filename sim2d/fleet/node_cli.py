@@ -1,4 +1,4 @@
-"""``cpad node arbiter|vehicle|watcher ...``: one node of a Zenoh fleet.
+"""``cpad node arbiter|vehicle|watcher|world|dispatcher|submit ...``: one node of a Zenoh fleet.
 
 * ``arbiter``: the :class:`cpad.fleet.ArbiterService`; with ``--period`` it decides on its own
   timer (free-running), else when the lockstep clock asks. ``--persist FILE``: the layout is
@@ -19,6 +19,8 @@
   published poses. ``--result FILE``: its contacts, written at the end. ``--watcher SOURCE``:
   the scenario's motion-structure loop runs in that watcher node; the world publishes what its
   robots see and forwards the watcher's virtual paths.
+* ``dispatcher`` (``--scenario`` of a lifelong scenario) and ``submit --task JSON``:
+  :mod:`sim2d.fleet.dispatch_cli`.
 
 ``add_parser(subparsers)`` and ``run(args) -> int`` for the ``cpad`` tree; bad arguments, a
 missing or truncated coordination file and an unreachable router give one line and exit 2.
@@ -37,7 +39,7 @@ from typing import Any, Sequence
 
 __all__ = ["add_parser", "run", "main"]
 
-_HELP = "run one node of a Zenoh fleet (arbiter, vehicle or watcher)"
+_HELP = "run one node of a Zenoh fleet (arbiter, vehicle, watcher, world, dispatcher; submit a task)"
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -47,8 +49,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("role", choices=("arbiter", "vehicle", "watcher", "world"))
-    ap.add_argument("--coord", required=True, help="Coordination JSON file")
+    ap.add_argument("role", choices=("arbiter", "vehicle", "watcher", "world", "dispatcher",
+                                     "submit"))
+    ap.add_argument("--coord", help="Coordination JSON file (every role but submit)")
     ap.add_argument("--connect", required=True, action="append", help="zenoh endpoint")
     ap.add_argument("--fleet", default="default")
     ap.add_argument("--user")
@@ -100,6 +103,9 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
                     help="watcher --watch: publish the virtual paths for the world to forward")
     ap.add_argument("--watcher", metavar="SOURCE",
                     help="world: the motion-structure loop runs in the watcher node SOURCE")
+    ap.add_argument("--horizon", type=float,
+                    help="dispatcher: [s] run to here (default: the scenario's [dispatch])")
+    ap.add_argument("--task", help="submit: a [[tasks]] entry as a JSON object")
     ap.add_argument("--log", default="WARNING")
 
 
@@ -160,6 +166,12 @@ def _check(a: argparse.Namespace) -> None:
             raise InputError(f"--cut {a.cut!r}: must be AT,FOR [s]")
         for x in parts:
             check_range(x, "--cut", 0.0, 3600.0)
+    if a.role != "submit" and not a.coord:
+        raise InputError(f"{a.role}: --coord is required")
+    if a.role == "submit" and not a.task:
+        raise InputError("submit: --task JSON is required")
+    if a.role == "dispatcher" and not a.scenario:
+        raise InputError("dispatcher: --scenario is required")
     if a.role == "world" and not (a.scenario and a.robots):
         raise InputError("world: --scenario and --robots are required")
     if a.role == "watcher" and a.watch and not a.scenario:
@@ -190,8 +202,15 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         _check(args)
-        coord = read_coordination(args.coord)
+        coord = read_coordination(args.coord) if args.coord else None
         tr = _connect(args) if args.role != "world" else None
+        if args.role == "submit":
+            from .dispatch_cli import submit
+
+            try:
+                return submit(args, tr)
+            finally:
+                tr.close()
     except (Error, ValueError, OSError) as e:
         print(f"cpad node {args.role}: {e}".splitlines()[0], file=sys.stderr)
         return 2
@@ -303,6 +322,10 @@ def _node(a: argparse.Namespace, coord: Any, tr: Any, stop: threading.Event):
                     "reports": node.reports, "cpu_s": time.process_time(),
                     "confirm_latency_s": list(node.confirm_latency)}))
         return node, loop
+    if a.role == "dispatcher":
+        from .dispatch_cli import dispatcher_node
+
+        return dispatcher_node(a, tr, stop)
     if a.role == "watcher" and a.watch:
         from ..scenario import load_scenario
         from .watcher import FleetWatcher

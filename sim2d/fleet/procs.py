@@ -83,7 +83,8 @@ class Hub:
         self.plan_file.write_text(json.dumps(self.plan))
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.passwords = {u: secrets.token_hex(12)
-                          for u in [*map(str, self.robots), "arbiter", "clock", "watcher"]}
+                          for u in [*map(str, self.robots), "arbiter", "clock", "watcher",
+                                    "dispatcher", "operator"]}
         kw: dict[str, Any] = {}
         if self.auth:
             creds = self.dir / "credentials.txt"
