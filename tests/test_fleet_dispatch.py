@@ -137,7 +137,14 @@ def test_bad_submissions_and_bad_join_requests_are_refused_and_counted():
     ans = submit_task(f.tr, {"id": "q2", "errands": [[16, 2]]})   # the queue holds one
     assert ans["status"] == "refused" and "queue full" in ans["why"]
     assert submit_task(f.tr, {"id": "q1", "errands": [[16, 8]]})["status"] == "refused"
-    f.run(20.0)   # the node goes on
+    f.run(3.0)
+    r = f.d.records["q1"].robot   # on its leg: a join for it must wait
+    here = [(float(x), float(y)) for x in [f.veh[r].pose().x] for y in [f.veh[r].pose().y]]
+    leg = here + [(here[0][0] + 1.0, here[0][1])]
+    ans = decode(f.tr.request(k.dispatch, encode("join", robot=r, seq=4, path=path_id(leg),
+                                                 points=leg)), "joined")
+    assert ans["status"] == "retry" and "not parked" in ans["reason"]
+    f.run(17.0)   # the node goes on
     assert f.node.summary()["finished"] == 1
 
 

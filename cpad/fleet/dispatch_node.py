@@ -10,7 +10,7 @@ allocation, legs planned on the map, retries, step-asides, energy) whose arbiter
 * :class:`DispatcherNode` runs the dispatcher on its own clock and takes tasks on
   ``tasks/submit`` (a ``submit`` message carrying a ``[[tasks]]`` entry), answering
   ``submitted`` accepted or refused with the reason (the field, the errand off the map, the
-  queue full). Bad messages are refused and counted (:attr:`DispatcherNode.refused`), never
+  id used, the queue full), checked at once; the next cycle hands it to the dispatcher. Bad messages are refused and counted (:attr:`DispatcherNode.refused`), never
   raised; the tasks it holds are bounded (``max_tasks``) as the dispatcher's queue is.
 
 >>> from cpad.fleet.dispatch_node import submit_task
@@ -158,41 +158,69 @@ class DispatcherNode:
                                             lo_open=True)
         self.deadlock: float | None = None     # [s] when the deadlock rule fired
         self._last_progress = 0.0
-        self._lock = threading.Lock()          # a submission and a cycle never interleave
+        self._lock = threading.Lock()          # a cycle and a summary never interleave
+        self._inbox_lock = threading.RLock()   # _refuse counts under it too
+        self._inbox: list = []                 # tasks checked, for the next cycle
+        self._inbox_ids: set = set()
         self._last_s: dict[RobotId, float] = {}
         self._sub = transport.serve(self.keys.submit, self.handle_submit) if serve_tasks else None
         self._stop = threading.Event()
 
     # -- tasks in ------------------------------------------------------------------------------
     def handle_submit(self, key: str, payload: bytes) -> bytes:
-        """A ``submit`` request: the task checked (its fields, its errands on the map) and
-        taken, or refused naming why; never raises."""
+        """A ``submit`` request: the task checked at once (its fields, its errands on the map,
+        its id new, room in the queue) and put in the inbox, which the next cycle hands to the
+        dispatcher (a cycle planning legs does not hold the answer up); or refused naming why.
+        Never raises. What the dispatcher refuses later (no robot reaches it, the queue filled
+        meanwhile) is recorded in its task row."""
         try:
             msg = decode(payload, "submit")
         except MessageError as e:
             return self._refuse("malformed", str(e))
-        with self._lock:
-            return self.submit(msg["task"])
+        return self.submit(msg["task"])
 
     def submit(self, task: Mapping[str, Any]) -> bytes:
-        """Take one ``[[tasks]]`` entry now (under the node's lock); the ``submitted`` reply."""
+        """Check one ``[[tasks]]`` entry and put it in the inbox; the ``submitted`` reply."""
         from ..tasks import Task
 
-        if len(self.d.records) >= self.max_tasks:
-            return self._refuse("full", f"the dispatcher holds {self.max_tasks} tasks already")
+        d = self.d
         try:
-            t = Task.from_dict({"release": self.t, **task}, map=self.d.map)
-            tid = self.d.submit(t, self.t)
-        except InputError as e:   # a TaskError, or a task the dispatcher cannot take
+            t = Task.from_dict({"release": self.t, **task}, map=d.map)
+        except InputError as e:   # a TaskError naming the field
             return self._refuse("task", str(e))
-        rec = self.d.records[tid]
-        if rec.refused:
-            return self._refuse("task", f"task {tid!r}: {rec.refused}", tid)
+        for i, e in enumerate(t.errands):
+            w = d.paths.where(e.point)
+            if w != "ok":
+                return self._refuse("task", f"task {t.id!r}: errands[{i}] {list(e.point)} is "
+                                    + ("off the map" if w == "off_map" else
+                                       "blocked (not free for a robot's footprint)"), t.id)
+        with self._inbox_lock:
+            if t.id in d.records or t.id in self._inbox_ids:
+                return self._refuse("task", f"task {t.id!r}: id already used", t.id)
+            if len(d.records) + len(self._inbox) >= self.max_tasks:
+                return self._refuse("full", f"the dispatcher holds {self.max_tasks} tasks")
+            if t.release <= self.t + 1e-9 and \
+                    len(d.queue) + len(self._inbox) >= d.queue_limit:
+                return self._refuse("full", f"task {t.id!r}: queue full ({d.queue_limit} tasks "
+                                    "waiting for a robot)", t.id)
+            self._inbox.append(t)
+            self._inbox_ids.add(t.id)
         self.accepted += 1
-        return encode("submitted", status="accepted", id=str(tid))
+        return encode("submitted", status="accepted", id=str(t.id))
+
+    def _take_inbox(self, t: float) -> None:
+        with self._inbox_lock:
+            tasks, self._inbox = self._inbox, []
+            self._inbox_ids.clear()
+        for task in tasks:
+            try:
+                self.d.submit(task, t)
+            except InputError as e:   # checked already; the map or the ids changed meanwhile
+                self._refuse("task", str(e), task.id)
 
     def _refuse(self, kind: str, why: str, tid: str = "") -> bytes:
-        self.refused[kind] = self.refused.get(kind, 0) + 1
+        with self._inbox_lock:
+            self.refused[kind] = self.refused.get(kind, 0) + 1
         log.warning("dispatcher: task refused (%s): %s", kind, why)
         return encode("submitted", status="refused", id=tid, why=why[:500])
 
@@ -215,6 +243,7 @@ class DispatcherNode:
             moved[r] = max(0.0, s - self._last_s.get(r, 0.0))
             self._last_s[r] = s
         with self._lock:
+            self._take_inbox(t)
             joined = self.d.tick(t, arb, dt, moved)
         for r in joined:
             self._last_s[r] = 0.0
