@@ -207,3 +207,16 @@ def test_cpad_fleet_realtime_of_a_lifelong_scenario_writes_the_tasks_part(tmp_pa
     assert tasks["node"]["joins"]["accepted"] >= 3
     # every robot drove legs the arbiter joined (the watcher read them from its layout file)
     assert doc["fleet"]["replanned"] == ["a", "b"] and doc["fleet"]["layouts"] >= 2
+
+
+@pytest.mark.parametrize("args, why", [
+    (["submit", "--connect", "tcp/127.0.0.1:1"], "--task JSON is required"),
+    (["dispatcher", "--connect", "tcp/127.0.0.1:1"], "--coord is required"),
+    (["dispatcher", "--connect", "tcp/127.0.0.1:1", "--coord", "c.json"], "--scenario is required"),
+])
+def test_cpad_node_dispatcher_and_submit_bad_arguments_exit_2_with_one_line(args, why, capsys):
+    from sim2d.fleet.node_cli import main
+
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert why in err and len(err.splitlines()) == 1
