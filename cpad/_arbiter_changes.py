@@ -87,6 +87,50 @@ class ArbiterChanges:
         for reg in self.coord.regions_of(robot):
             self._take(robot, reg.id)
 
+    # -- an operator's pause ---------------------------------------------------------------
+    def pause(self, robot: RobotId) -> None:
+        """An operator's pause: ``robot`` is granted nothing more and stops at the first point
+        at least its stopping distance ahead that lies outside every region of its path and
+        every section granted to it (it drives out of what it is in), or at its next hold
+        point if that comes first. Sections granted to it that lie wholly beyond that stop are
+        taken back (:meth:`revoke`). So it never stands in a region, nor holds one it is not
+        in, while others wait: the arbiter sees it as a robot held at a hold point. Pausing a
+        paused robot changes nothing; :meth:`resume` lets it go on."""
+        self._robot(robot, "pause")
+        if robot not in self._paused:
+            self._paused[robot] = None   # its stop is fixed at its next decision
+            self.events.append(RuntimeEvent(self.t, robot, "pause"))
+
+    def resume(self, robot: RobotId) -> None:
+        """End an operator's pause (:meth:`pause`); a robot not paused is left as it is."""
+        self._robot(robot, "resume")
+        if self._paused.pop(robot, False) is not False:
+            self.events.append(RuntimeEvent(self.t, robot, "resume"))
+
+    @property
+    def paused(self) -> frozenset:
+        """The robots under an operator's pause."""
+        return frozenset(self._paused)
+
+    def _pause_limit(self, r, limit: float, held, reason: str) -> tuple:
+        """(limit, section held, reason) of a paused robot whose other limit is ``limit``."""
+        stop = self._paused.get(r.id)
+        if stop is None:
+            x = r.s + float(self.coord.stopping_distance.get(r.id, 0.0))
+            spans = [self._iv[(reg.id, r.id)] for reg in self.coord.regions_of(r.id)]
+            spans += [(sec.span.lo, sec.span.hi) for sec in self._sections[r.id]
+                      if sec.id in r.granted]
+            for lo, hi in sorted(spans):   # by start: x only grows, one pass is enough
+                if lo - _EPS < x < hi + _EPS:
+                    x = hi
+            stop = self._paused[r.id] = min(x, r.length)
+            for sec in self._sections[r.id]:
+                if sec.id in r.granted and sec.span.lo > stop + _EPS:
+                    self.revoke(r.id, sec.id)
+        if stop < limit - _EPS:
+            return max(stop, r.s), held, "paused"
+        return limit, held, reason
+
     # -- replanning ------------------------------------------------------------------------
     def replace_path(self, robot: RobotId, path) -> None:
         """Swap ``robot``'s path (it must be outside every region) and update incrementally."""
@@ -103,6 +147,8 @@ class ArbiterChanges:
         r.next_sec = 0
         r.granted.clear()
         r.waiting_since = None
+        if robot in self._paused:
+            self._paused[robot] = None   # its stop, found again on the new path
         self._restructure(skip=robot)
         self.events.append(RuntimeEvent(self.t, robot, "replan"))
 

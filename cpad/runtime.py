@@ -135,6 +135,7 @@ class Arbiter(ArbiterChanges):
         for rid, who in coord.initial_owner.items():
             self._take(who, rid)
         self._leader: dict[tuple[int, RobotId], RobotId] = {}  # (region, follower) -> leader
+        self._paused: dict[RobotId, float | None] = {}  # operator's pauses -> where it stops
         for rid, who in coord.initial_convoy.items():
             (leader,) = self.owner.get(rid, set()) - {who} or {None}
             self._take(who, rid)
@@ -455,6 +456,9 @@ class Arbiter(ArbiterChanges):
             if sec.hold_s - r.s > lookahead:
                 limit, held, reason = sec.hold_s, sec.id, "approaching"
                 break
+            if r.id in self._paused:  # an operator's pause: granted nothing, as if denied
+                limit, held, reason = max(sec.hold_s, min(r.s, sec.span.lo)), sec.id, "paused"
+                break
             ok, why, rep = self._can_enter(r, sec)
             if ok:
                 self._grant(r, sec)
@@ -462,6 +466,8 @@ class Arbiter(ArbiterChanges):
                 continue
             limit, held, reason, replan = max(sec.hold_s, min(r.s, sec.span.lo)), sec.id, why, rep
             break
+        if r.id in self._paused:
+            limit, held, reason = self._pause_limit(r, limit, held, reason)
         limit = self._convoy_limit(r, limit)
         trail = self._trail_limit(r, limit) if r.id in self._trails else None
         if trail is not None:

@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import pathlib
-from typing import Any, Hashable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Hashable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -45,7 +45,7 @@ from .frames import Frame, LidarScan, WorldStatic
 from .recording_read import Recording, read_recording
 
 __all__ = ["Recorder", "Recording", "read_recording", "FOXGLOVE_SCHEMAS", "foxglove_layout",
-           "layout_path"]
+           "layout_path", "schema_of"]
 
 # -- JSON schemas ------------------------------------------------------------------------------
 _NUM = {"type": "number"}
@@ -142,6 +142,11 @@ _CPAD_SCHEMAS: dict[str, dict[str, Any]] = {
             "velocity": {"type": ["array", "null"], "items": _NUM}}))}),
 }
 
+def schema_of(name: str) -> dict[str, Any]:
+    """The JSON schema a recording's channels of schema ``name`` carry."""
+    return FOXGLOVE_SCHEMAS.get(name) or _CPAD_SCHEMAS[name]
+
+
 _STATE_COLORS = {
     "moving": (0.15, 0.45, 0.85), "holding": (0.95, 0.55, 0.05), "stopped": (0.85, 0.1, 0.1),
     "arrived": (0.2, 0.65, 0.25), "idle": (0.5, 0.5, 0.5), "fault": (0.6, 0.0, 0.6),
@@ -202,11 +207,22 @@ class Recorder:
     summary). ``foxglove=False`` skips the Foxglove visual channels (smaller, faster files);
     ``scene_period`` [s] is the least sim time between two Foxglove scenes (0: every frame;
     the JSON encoding of a 50-robot scene costs several milliseconds). A context manager;
-    :meth:`close` is idempotent.
+    :meth:`close` is idempotent. With ``sink``, no file: each message goes to
+    ``sink(topic, schema name, log time [ns], message)`` (the live Foxglove server) and
+    ``path`` is None.
     """
 
-    def __init__(self, path: str | pathlib.Path, *, foxglove: bool = True,
-                 scene_period: float = 0.1, compression: str = "zstd"):
+    def __init__(self, path: str | pathlib.Path | None, *, foxglove: bool = True,
+                 scene_period: float = 0.1, compression: str = "zstd",
+                 sink: Callable[[str, str, int, Any], None] | None = None):
+        if isinstance(scene_period, bool) or not isinstance(scene_period, (int, float)) or not (
+                math.isfinite(scene_period) and scene_period >= 0):
+            raise ValueError(f"scene_period must be a non-negative number [s], got {scene_period!r}")
+        self._sink = sink
+        self._init_state(foxglove, scene_period)
+        if sink is not None:  # the messages go to ``sink`` (a live server), no file
+            self.path, self._file, self._w = None, None, None
+            return
         require("mcap", "log")
         from mcap.writer import CompressionType, Writer
 
@@ -219,13 +235,12 @@ class Recorder:
         except ImportError:
             if comp is CompressionType.ZSTD:
                 comp = CompressionType.NONE
-        if isinstance(scene_period, bool) or not isinstance(scene_period, (int, float)) or not (
-                math.isfinite(scene_period) and scene_period >= 0):
-            raise ValueError(f"scene_period must be a non-negative number [s], got {scene_period!r}")
         self.path = pathlib.Path(path)
         self._file = open(self.path, "wb")
         self._w = Writer(self._file, compression=comp, chunk_size=CHUNK_BYTES)
         self._w.start(profile="", library="cpad.sim2d")
+
+    def _init_state(self, foxglove: bool, scene_period: float) -> None:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._foxglove = foxglove
@@ -239,6 +254,11 @@ class Recorder:
         self._closed = False
         self._pending_coord: tuple[float, Mapping[str, Any]] | None = None
         self.layout_path: pathlib.Path | None = None  # the Foxglove layout, once closed
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        """The topics written so far."""
+        return tuple(self._channels)
 
     # -- low level ----------------------------------------------------------------------
     def _channel(self, topic: str, schema: str) -> int:
@@ -260,6 +280,10 @@ class Recorder:
         ns = _ns(t)
         self._seq += 1
         self._last_t = max(self._last_t, t)
+        if self._sink is not None:
+            self._channels.setdefault(topic, len(self._channels))
+            self._sink(topic, schema, ns, message)
+            return
         self._w.add_message(channel_id=self._channel(topic, schema), log_time=ns,
                             data=_dumps(message), publish_time=ns, sequence=self._seq)
 
@@ -410,6 +434,8 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
+        if self._sink is not None:
+            return
         try:
             self._w.finish()
         finally:

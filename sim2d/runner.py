@@ -456,13 +456,16 @@ def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = 
                  keep_frames: float | None = None, progress: Callable[[float, float], None] | None = None,
                  coordination: Coordination | None = None,
                  setup: Callable[[Run], None] | None = None,
-                 motion_structure: bool | None = None) -> RunOutcome:
+                 motion_structure: bool | None = None,
+                 observe: Callable[[Run], None] | None = None) -> RunOutcome:
     """Run ``scenario`` to completion, deadlock or its duration.
 
     ``record``: write an MCAP log there. ``keep_frames``: keep a snapshot every this many
     seconds (for pictures). ``progress(t, duration)`` is called about once a simulated second.
     ``setup(run)`` may add hooks before the first step. ``motion_structure`` switches the
-    scenario's ``[motion_structure]`` loop on or off (None: as the file says).
+    scenario's ``[motion_structure]`` loop on or off (None: as the file says). ``observe(run)``
+    is called between steps, in the run's thread (a live view: it may pace the run to wall
+    time and apply an operator's commands there).
     """
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     run = Run(scn, seed=seed, policy=policy, coordination=coordination)
@@ -498,6 +501,8 @@ def run_scenario(scenario: Scenario | str | pathlib.Path, *, seed: int | None = 
             if progress is not None and run.world.t >= next_tick:
                 progress(run.world.t, scn.duration)
                 next_tick += 1.0
+            if observe is not None:
+                observe(run)
         wall = time.perf_counter() - t0
         outcome = run.outcome()
         if every is not None:

@@ -1,0 +1,293 @@
+// cpad live: the map on a canvas, fed by the WebSocket at /ws (sim2d/live/state.py documents
+// the two messages: "static" once per layout, "frame" at the page's rate), and the operator's
+// controls over the HTTP API (/openapi.json). No build step, no dependency.
+//
+// window.__cpad_state mirrors what is drawn (robots with their canvas positions, the sim time,
+// the frame rate, the errors shown), for tests and for anyone debugging the page.
+
+const MODES = ["idle", "moving", "holding", "inside", "paused", "failed", "arrived"];
+const MODE_COLOR = { idle: "#888888", moving: "#3b7dd8", holding: "#f08c00", inside: "#0b8a6f",
+                     paused: "#d62728", failed: "#6a0dad", arrived: "#2b8a3e" };
+const $ = (id) => document.getElementById(id);
+const canvas = $("map");
+const ctx = canvas.getContext("2d");
+
+const state = window.__cpad_state = {
+  connected: false, t: null, seq: null, frames: 0, fps: 0, source: null, staticVersion: null,
+  robots: [], errors: [], lastError: null, scale: null,
+};
+let S = null;          // the static document
+let F = null;          // the last frame
+let cum = [];          // cumulative arc length of each robot's path
+let dirty = false;
+let sliding = false;
+const frameTimes = [];
+
+// -- the operator's token: from the page's #token=..., kept for the session ------------------
+const fromHash = new URLSearchParams(location.hash.slice(1)).get("token");
+if (fromHash) { sessionStorage.setItem("cpad-token", fromHash); history.replaceState(null, "", location.pathname); }
+$("token").value = sessionStorage.getItem("cpad-token") || "";
+$("token").addEventListener("change", () => sessionStorage.setItem("cpad-token", $("token").value.trim()));
+const token = () => $("token").value.trim();
+
+function showError(text) {
+  const el = $("error");
+  if (text) {
+    el.textContent = text; el.hidden = false;
+    state.lastError = text; state.errors.push(text);
+    if (state.errors.length > 20) state.errors.shift();
+  } else {
+    el.hidden = true; el.textContent = "";
+  }
+}
+
+async function api(method, path, body) {
+  const headers = { "Accept": "application/json" };
+  if (token()) headers["Authorization"] = "Bearer " + token();
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  let res;
+  try {
+    res = await fetch(path, { method, headers, body: body === undefined ? undefined :
+                              (typeof body === "string" ? body : JSON.stringify(body)) });
+  } catch (e) {
+    showError(`${method} ${path}: ${e}`);
+    return null;
+  }
+  let doc = null;
+  try { doc = await res.json(); } catch (e) { doc = { error: `HTTP ${res.status}` }; }
+  if (!res.ok) {
+    showError(`${res.status} ${method} ${path}: ${doc.error || JSON.stringify(doc)}` +
+              (doc.field ? ` [${doc.field}]` : ""));
+    return null;
+  }
+  showError(null);
+  return doc;
+}
+
+// -- geometry ----------------------------------------------------------------------------
+let view = { scale: 1, ox: 0, oy: 0, x0: 0, y1: 0, dpr: 1 };
+function fit() {
+  const w = canvas.clientWidth, h = canvas.clientHeight, dpr = window.devicePixelRatio || 1;
+  if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
+    canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr);
+  }
+  if (!S) return;
+  const [x0, y0, x1, y1] = S.bounds, m = 16;
+  const scale = Math.min((w - 2 * m) / Math.max(x1 - x0, 1e-6), (h - 2 * m) / Math.max(y1 - y0, 1e-6));
+  view = { scale, x0, y1, dpr, ox: (w - scale * (x1 - x0)) / 2, oy: (h - scale * (y1 - y0)) / 2 };
+  state.scale = scale;
+}
+const px = (x) => view.ox + (x - view.x0) * view.scale;
+const py = (y) => view.oy + (view.y1 - y) * view.scale;
+
+function polyline(pts, close) {
+  ctx.beginPath();
+  pts.forEach((p, i) => (i ? ctx.lineTo(px(p[0]), py(p[1])) : ctx.moveTo(px(p[0]), py(p[1]))));
+  if (close) ctx.closePath();
+}
+
+function cumulative(pts) {
+  const c = [0];
+  for (let i = 1; i < pts.length; i++) c.push(c[i - 1] + Math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]));
+  return c;
+}
+
+function ahead(k, s) {   // robot k's path from arc length s on
+  const pts = S.paths[k], c = cum[k];
+  if (!pts || pts.length < 2) return [];
+  let lo = 0, hi = c.length - 1;
+  while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (c[mid] <= s) lo = mid; else hi = mid; }
+  const seg = c[hi] - c[lo], u = seg > 0 ? Math.min(Math.max((s - c[lo]) / seg, 0), 1) : 0;
+  const first = [pts[lo][0] + u * (pts[hi][0] - pts[lo][0]), pts[lo][1] + u * (pts[hi][1] - pts[lo][1])];
+  return [first, ...pts.slice(hi)];
+}
+
+function hexAlpha(hex, a) {
+  const n = parseInt(hex.slice(1), 16);
+  return `rgba(${n >> 16},${(n >> 8) & 255},${n & 255},${a})`;
+}
+
+// -- drawing -----------------------------------------------------------------------------
+function draw() {
+  dirty = false;
+  fit();
+  ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (!S) return;
+  const [x0, y0, x1, y1] = S.bounds, sc = view.scale;
+  ctx.lineJoin = ctx.lineCap = "round";
+  ctx.strokeStyle = "#bbb"; ctx.lineWidth = 1;
+  ctx.strokeRect(px(x0), py(y1), (x1 - x0) * sc, (y1 - y0) * sc);
+  ctx.fillStyle = "#9a9a9a";
+  for (const poly of S.obstacles) { polyline(poly, true); ctx.fill(); }
+  for (const v of S.virtual) {       // people's virtual paths (learned or given)
+    ctx.strokeStyle = "rgba(231,41,138,0.18)"; ctx.lineWidth = Math.max(2, 2 * v.radius * sc);
+    polyline(v.points); ctx.stroke();
+  }
+  const owners = F ? F.owners : {};
+  for (const g of S.regions) {        // regions: grey when free, the owner's colour when owned
+    const o = owners[String(g.id)];
+    ctx.strokeStyle = o === undefined ? "rgba(110,110,110,0.22)" : hexAlpha(S.robots[o].color, 0.3);
+    ctx.lineWidth = Math.max(3, 0.6 * sc);
+    for (const st of g.stretches) { polyline(st.length > 1 ? st : [st[0], st[0]]); ctx.stroke(); }
+  }
+  if (F) {
+    ctx.lineWidth = 1.2;
+    S.robots.forEach((r, k) => {       // each robot's path ahead
+      if (MODES[F.mode[k]] === "arrived") return;
+      ctx.strokeStyle = hexAlpha(r.color, 0.55);
+      polyline(ahead(k, F.s[k])); ctx.stroke();
+    });
+  }
+  ctx.fillStyle = "#f08c00";           // hold points
+  const hs = Math.max(2, Math.min(5, 0.25 * sc));
+  for (const h of S.holds) ctx.fillRect(px(h[0]) - hs / 2, py(h[1]) - hs / 2, hs, hs);
+  if (!F) return;
+  ctx.fillStyle = "#e7298a";           // people
+  for (let i = 0; i < F.people.length; i += 3) {
+    ctx.beginPath(); ctx.arc(px(F.people[i]), py(F.people[i + 1]), Math.max(2, F.people[i + 2] * sc), 0, 2 * Math.PI); ctx.fill();
+  }
+  const labels = S.robots.length <= 60 || sc > 12;
+  ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "center";
+  const out = [];
+  S.robots.forEach((r, k) => {
+    const x = px(F.x[k]), y = py(F.y[k]), yaw = F.yaw[k], mode = MODES[F.mode[k]];
+    const rad = Math.max(4, r.radius * sc);
+    ctx.fillStyle = r.color;
+    if (r.polygon) {
+      const c = Math.cos(yaw), s = Math.sin(yaw);
+      ctx.beginPath();
+      r.polygon.forEach(([a, b], i) => {
+        const X = px(F.x[k] + c * a - s * b), Y = py(F.y[k] + s * a + c * b);
+        i ? ctx.lineTo(X, Y) : ctx.moveTo(X, Y);
+      });
+      ctx.closePath(); ctx.fill();
+    } else {
+      ctx.beginPath(); ctx.arc(x, y, rad, 0, 2 * Math.PI); ctx.fill();
+    }
+    ctx.strokeStyle = MODE_COLOR[mode]; ctx.lineWidth = 3;
+    ctx.beginPath(); ctx.arc(x, y, rad + 2, 0, 2 * Math.PI); ctx.stroke();
+    ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5;       // heading
+    ctx.beginPath(); ctx.moveTo(x + 0.4 * rad * Math.cos(yaw), y - 0.4 * rad * Math.sin(yaw));
+    ctx.lineTo(x + rad * Math.cos(yaw), y - rad * Math.sin(yaw)); ctx.stroke();
+    if (labels) { ctx.fillStyle = "#222"; ctx.fillText(`${r.id} ${mode}`, x, y - rad - 6); }
+    out.push({ id: r.id, x: F.x[k], y: F.y[k], yaw, mode, s: F.s[k], px: x, py: y, radius_px: rad,
+               color: r.color });
+  });
+  state.robots = out;
+}
+
+function schedule() {
+  if (!dirty) { dirty = true; requestAnimationFrame(draw); setTimeout(() => dirty && draw(), 100); }
+}
+window.addEventListener("resize", schedule);
+
+// -- the side panel ------------------------------------------------------------------------
+let lastTable = 0;
+function table(force) {
+  const now = performance.now();
+  if (!S || !F || (!force && now - lastTable < 250)) return;
+  lastTable = now;
+  const paused = new Set(F.paused);
+  const counts = {};
+  const rows = S.robots.map((r, k) => {
+    const mode = MODES[F.mode[k]];
+    counts[mode] = (counts[mode] || 0) + 1;
+    const task = F.tasks[String(k)];
+    const btn = paused.has(k) ? `<button data-act="resume" data-robot="${r.id}">resume</button>`
+                              : `<button data-act="pause" data-robot="${r.id}">pause</button>`;
+    return `<tr data-robot="${r.id}"><td><span class="chip" style="background:${r.color}">${r.id}</span></td>` +
+           `<td><span class="chip ${mode}">${mode}</span></td><td>${F.s[k].toFixed(1)}</td>` +
+           `<td>${task == null ? "" : task}</td><td>${S.source === "run" || S.source === "fleet" ? btn : ""}</td></tr>`;
+  });
+  $("robots").innerHTML = rows.join("");
+  $("counts").textContent = Object.entries(counts).map(([m, n]) => `${n} ${m}`).join(", ");
+}
+
+$("robots").addEventListener("click", async (ev) => {
+  const b = ev.target.closest("button[data-act]");
+  if (!b) return;
+  const doc = await api("POST", `/api/robots/${encodeURIComponent(b.dataset.robot)}/${b.dataset.act}`);
+  if (doc) table(true);
+});
+$("stop").addEventListener("click", () => api("POST", "/api/stop"));
+$("resume-all").addEventListener("click", () => api("POST", "/api/resume"));
+$("task-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const doc = await api("POST", "/api/tasks", $("task").value);
+  $("task-result").textContent = doc ? `accepted ${doc.id}` : "refused";
+  if (doc) pollTasks();
+});
+
+async function pollTasks() {
+  const res = await fetch("/api/tasks", { headers: token() ? { "Authorization": "Bearer " + token() } : {} });
+  if (!res.ok) return;
+  const doc = await res.json();
+  $("controls").querySelector("#task-form").hidden = !doc.accepts_tasks;
+  $("queue").innerHTML = (doc.queue || []).map((q) => `<li>${q.id || JSON.stringify(q)}` +
+    `${q.robot ? " → " + q.robot : ""}${q.state ? " (" + q.state + ")" : ""}</li>`).join("") ||
+    (doc.accepts_tasks ? "<li>no task waiting</li>" : "<li>this run takes no tasks: each robot drives its own path</li>");
+}
+setInterval(pollTasks, 2000);
+
+// -- a replay's time slider ----------------------------------------------------------------
+const slider = $("slider");
+slider.addEventListener("input", () => { sliding = true; $("replay-t").textContent = `${(+slider.value).toFixed(1)} s`; });
+slider.addEventListener("change", async () => { await api("POST", "/api/replay", { t: +slider.value }); sliding = false; });
+let playing = true;
+$("play").addEventListener("click", async () => {
+  const doc = await api("POST", "/api/replay", { playing: !playing });
+  if (doc) { playing = doc.playing; $("play").textContent = playing ? "pause" : "play"; }
+});
+
+// -- the WebSocket ---------------------------------------------------------------------------
+function status() {
+  const el = $("status");
+  if (!state.connected) { el.textContent = "disconnected: reconnecting…"; return; }
+  const t = F ? F.t.toFixed(2) : "-";
+  el.textContent = `${S ? S.source : ""} t = ${t} s  ·  ${state.fps.toFixed(0)} frames/s` +
+                   (F && F.done ? "  ·  finished" : "");
+}
+
+function onStatic(doc) {
+  S = doc;
+  cum = S.paths.map(cumulative);
+  state.source = S.source; state.staticVersion = S.version;
+  $("scenario").textContent = S.scenario ? `· ${S.scenario}` : "";
+  const rp = $("replay");
+  rp.hidden = !S.replay;
+  if (S.replay) { slider.max = S.replay.duration; }
+  $("controls").querySelector(".row").hidden = S.source === "replay";
+  pollTasks();
+  schedule();
+}
+
+function onFrame(doc) {
+  F = doc;
+  state.t = F.t; state.seq = F.seq; state.frames += 1;
+  const now = performance.now();
+  frameTimes.push(now);
+  while (frameTimes.length && now - frameTimes[0] > 2000) frameTimes.shift();
+  state.fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+  if (S && S.replay && !sliding) { slider.value = F.t; $("replay-t").textContent = `${F.t.toFixed(1)} s`; }
+  draw();
+  table(false);
+  status();
+}
+
+function connect() {
+  const q = token() ? `?token=${encodeURIComponent(token())}` : "";
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws${q}`);
+  ws.onopen = () => { state.connected = true; status(); };
+  ws.onmessage = (ev) => {
+    const doc = JSON.parse(ev.data);
+    if (doc.type === "static") onStatic(doc);
+    else if (doc.type === "frame") onFrame(doc);
+  };
+  ws.onclose = (ev) => {
+    state.connected = false; status();
+    if (ev.code === 1008) showError(`the live view needs the token: ${ev.reason}`);
+    setTimeout(connect, 1000);
+  };
+}
+connect();
