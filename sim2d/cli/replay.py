@@ -17,6 +17,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_picture_options(p)
     p.add_argument("--summary", action="store_true", help="print the outcome (the default "
                    "without pictures)")
+    from ..live.options import add_live_options
+
+    add_live_options(p, foxglove=False)
     return p
 
 
@@ -31,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     if not rec.frames:
         print(f"cpad replay: {args.recording}: no frames recorded", file=sys.stderr)
         return 2
-    if args.summary or not wants_pictures(args):
+    if args.summary or not (wants_pictures(args) or args.live is not None):
         if rec.summary:
             print_summary({**rec.summary, "problems": rec.summary.get("problems", [])})
         else:
@@ -39,4 +42,8 @@ def run(args: argparse.Namespace) -> int:
     if wants_pictures(args):
         outcome = {**rec.summary, "events": rec.events} if rec.summary else None
         write_pictures(args, rec.frames, rec.static, rec.coordination, outcome)
+    if args.live is not None:
+        from ..live.server import live_options, serve_replay
+
+        serve_replay(rec, name=args.recording.stem, **live_options(args))
     return 0

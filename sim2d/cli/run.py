@@ -10,9 +10,11 @@ robots and places).
 from __future__ import annotations
 
 import argparse
+import functools
 
 from cpad.limits import MAX_SEED
 
+from ..live.options import wants_live
 from .options import input_file, integer, output_file, progress, ticker
 from .output import add_picture_options, print_summary, wants_pictures, write_json, write_pictures
 
@@ -31,6 +33,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--motion-structure", dest="motion_structure", action="store_true",
                    default=None, help="learn virtual paths and replan (scenario's [motion_structure])")
     p.add_argument("--no-motion-structure", dest="motion_structure", action="store_false")
+    from ..live.options import add_live_options
+
+    add_live_options(p)
     return p
 
 
@@ -40,11 +45,16 @@ def run(args: argparse.Namespace) -> int:
 
     scn = load_scenario(args.scenario)
     pics = wants_pictures(args)
+    run = run_scenario
+    if wants_live(args):
+        from ..live.server import live_options, serve_run
+
+        run = functools.partial(serve_run, **live_options(args))
     with progress(args, total=scn.duration, desc=scn.name, unit="s",
                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s sim [{elapsed}<{remaining}]") as bar:
-        out = run_scenario(scn, seed=args.seed, policy=args.policy, record=args.record,
-                           keep_frames=(0.1 if (args.gif or args.mp4) else 0.25) if pics else None,
-                           progress=ticker(bar), motion_structure=args.motion_structure)
+        out = run(scn, seed=args.seed, policy=args.policy, record=args.record,
+                  keep_frames=(0.1 if (args.gif or args.mp4) else 0.25) if pics else None,
+                  progress=ticker(bar), motion_structure=args.motion_structure)
     res = out.outcome.to_dict()
     if not args.quiet:
         for line in out.plan.report() if out.plan is not None else ():

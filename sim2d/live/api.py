@@ -3,7 +3,8 @@
 Read (no token on loopback; with a token when served on another address):
 
 * ``GET /api/robots`` — ``{"t", "seq", "robots": [{"id", "x", "y", "yaw", "mode", "s", "speed",
-  "path_version", "limit", "paused", "task"}]}``; ``GET /api/robots/{id}`` one of them
+  "path_version", "limit", "paused", "task"}]}`` (``?seq=N``: frame N, one of the last 64);
+  ``GET /api/robots/{id}`` one of them
 * ``GET /api/regions`` — ``{"t", "regions": [{"id", "a", "b", "kind", "obstacle", "owner"}]}``
 * ``GET /api/tasks`` — ``{"accepts_tasks", "queue", "robots": {id: {"task", "goal", "mode"}}}``
 * ``GET /api/static`` — the static document (:mod:`sim2d.live.state`); ``GET /api/health``
@@ -152,7 +153,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
     at ``/ws``. ``open_reads``: reads need no token (serving on loopback). ``rate`` [Hz]: the
     most frames a second sent to each page."""
     require("fastapi", "live")
-    from fastapi import Depends, FastAPI, Request, WebSocket
+    from fastapi import Depends, FastAPI, Query, Request, WebSocket
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import FileResponse
     from fastapi.staticfiles import StaticFiles
@@ -174,7 +175,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
             return auth[7:].strip()
         return request_headers.get("x-cpad-token") or query.get("token")
 
-    def control(request: Request) -> None:
+    async def control(request: Request) -> None:  # async: no thread pool hop
         given = _given(request.headers, request.query_params)
         if given is None:
             raise CommandError("missing token: send 'Authorization: Bearer TOKEN' (printed at "
@@ -182,9 +183,9 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
         if not _token_ok(given):
             raise CommandError("wrong token", status=403, field="Authorization")
 
-    def read(request: Request) -> None:
+    async def read(request: Request) -> None:
         if not open_reads:
-            control(request)
+            await control(request)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request, exc):
@@ -249,8 +250,14 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
         return static
 
     @app.get("/api/robots", dependencies=[Depends(read)])
-    async def robots() -> dict:
+    async def robots(seq: Optional[int] = Query(None, ge=0, description=(
+            "the frame numbered so (one of the last 64), e.g. the one a page shows"))) -> dict:
         static, _, frame, _ = hub.latest()
+        if seq is not None:
+            frame = hub.frame(seq)
+            if frame is None:
+                raise CommandError(f"frame {seq} is not kept (the last {hub.KEEP_FRAMES} are)",
+                                   status=404, field="seq")
         return {"t": None if frame is None else frame["t"],
                 "seq": None if frame is None else frame["seq"], "robots": _robots(static, frame)}
 

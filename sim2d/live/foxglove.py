@@ -55,12 +55,30 @@ class FoxgloveLive:
         self.recorder = Recorder(None, foxglove=True, scene_period=scene_period, sink=self._write)
         self._events = 0
         self._run = None
+        self._wake = threading.Event()
+        self._resender = threading.Thread(target=self._resend_loop, name="cpad-foxglove",
+                                          daemon=True)
+        self._resender.start()
 
     # -- foxglove's server listener (called from its own threads) -----------------------------
     def on_subscribe(self, client, channel) -> None:
         if channel.topic in LATCHED_TOPICS:
             with self._lock:
                 self._resend.add(channel.topic)
+            self._wake.set()
+
+    def _resend_loop(self) -> None:
+        """Send the latched messages of the topics just subscribed to (in this thread, not in
+        the server's callback)."""
+        while self.server is not None:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._lock:
+                again, self._resend = self._resend, set()
+                latched = [(t, d, ns) for (t, _), (d, ns) in self._latched.items() if t in again]
+                channels = dict(self._channels)
+            for topic, data, ns in latched:
+                channels[topic].log(data, log_time=ns)
 
     def on_unsubscribe(self, client, channel) -> None:
         return None
@@ -74,7 +92,8 @@ class FoxgloveLive:
             ch = self._fg.Channel(topic, message_encoding="json", context=self._ctx,
                                   schema=self._fg.Schema(name=schema, encoding="jsonschema",
                                                          data=json.dumps(schema_of(schema)).encode()))
-            self._channels[topic] = ch
+            with self._lock:
+                self._channels[topic] = ch
         return ch
 
     def _write(self, topic: str, schema: str, ns: int, message: Any) -> None:
@@ -103,17 +122,12 @@ class FoxgloveLive:
         return self.publish
 
     def publish(self, run) -> None:
-        """The world now, the events since the last call, and what a new subscriber lacks."""
+        """The world now and the events since the last call."""
         self.recorder.record(run.world)
         events = run.arbiter.events
         for e in events[self._events:]:
             self.recorder.write_event(e.to_dict())
         self._events = len(events)
-        with self._lock:
-            again, self._resend = self._resend, set()
-            latched = [(t, d, ns) for (t, _), (d, ns) in self._latched.items() if t in again]
-        for topic, data, ns in latched:
-            self._channels[topic].log(data, log_time=ns)
 
     def finish(self, summary: dict | None = None) -> None:
         if summary is not None:
@@ -129,4 +143,6 @@ class FoxgloveLive:
         """Stop serving (idempotent)."""
         srv, self.server = self.server, None
         if srv is not None:
+            self._wake.set()
             srv.stop()
+            self._resender.join(timeout=2.0)

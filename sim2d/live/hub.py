@@ -4,12 +4,14 @@ thread applies between steps (the simulation is single-threaded: nothing else to
 
 The run side calls :meth:`Hub.set_static`, :meth:`Hub.publish` and :meth:`Hub.apply_commands`;
 the server side reads :meth:`Hub.latest` and calls :meth:`Hub.submit`, which returns a future.
-Memory stays bounded whatever the clients do: one document of each kind, at most
-``max_commands`` commands waiting (more are refused as busy).
+Memory stays bounded whatever the clients do: one static document, the last
+:data:`Hub.KEEP_FRAMES` frames, at most ``max_commands`` commands waiting (more are refused as
+busy).
 """
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import logging
 import queue
@@ -56,6 +58,9 @@ def _refuse(cmd: Command) -> None:
 class Hub:
     """The latest state of one run (or replay, or fleet) and its operator's command queue."""
 
+    #: frames kept for :meth:`frame`, the last ones (a page and an API client compare the same one)
+    KEEP_FRAMES = 64
+
     def __init__(self, *, max_commands: int = 64):
         self._lock = threading.Lock()
         self._static: dict[str, Any] | None = None
@@ -63,6 +68,7 @@ class Hub:
         self._frame: dict[str, Any] | None = None
         self._frame_json = ""
         self._seq = 0
+        self._recent: collections.deque = collections.deque(maxlen=self.KEEP_FRAMES)
         self._commands: queue.Queue[Command] = queue.Queue(maxsize=max_commands)
         self.ended = False          # the run is over: commands are refused
         self.accepts: set[str] = set()   # command kinds the run side applies
@@ -83,6 +89,7 @@ class Hub:
         with self._lock:
             if self._frame is None or doc["seq"] > self._frame["seq"]:
                 self._frame, self._frame_json = doc, text
+            self._recent.append(doc)
 
     def apply_commands(self, apply: Callable[[Command], Any]) -> int:
         """Apply every waiting command with ``apply(cmd)`` (its return value answers it; a
@@ -115,6 +122,14 @@ class Hub:
         """(static, its JSON, frame, its JSON): the documents last published."""
         with self._lock:
             return self._static, self._static_json, self._frame, self._frame_json
+
+    def frame(self, seq: int) -> dict[str, Any] | None:
+        """The frame numbered ``seq`` if it is one of the last :data:`KEEP_FRAMES`, else None."""
+        with self._lock:
+            for doc in reversed(self._recent):
+                if doc["seq"] == seq:
+                    return doc
+        return None
 
     def submit(self, kind: str, **args: Any) -> concurrent.futures.Future:
         """Queue a command for the run's thread; the future holds its answer."""

@@ -25,7 +25,7 @@ from cpad.errors import InputError
 from .hub import CommandError, Hub
 from .state import RunView
 
-__all__ = ["LiveServer", "LiveRun", "read_token", "LOOPBACK"]
+__all__ = ["LiveServer", "LiveRun", "serve_run", "serve_replay", "read_token", "live_options", "LOOPBACK"]
 
 log = logging.getLogger(__name__)
 
@@ -206,6 +206,21 @@ class LiveRun:
         self.hub.end(outcome)
 
 
+def serve_replay(recording, *, host: str = "127.0.0.1", port: int = 0,
+                 token: str | None = None, realtime_factor: float = 1.0,
+                 linger: float = math.inf, name: str = "",
+                 announce: Callable[[str], None] = print, **_: Any) -> None:
+    """Play ``recording`` (:class:`sim2d.recording.Recording`) on the live view with its time
+    slider, for ``linger`` wall seconds (inf: until interrupted)."""
+    from .replay import ReplayPlayer
+
+    hub = Hub()
+    player = ReplayPlayer(hub, recording, realtime_factor=realtime_factor, name=name)
+    with LiveServer(hub, host=host, port=port, token=token) as server:
+        announce(f"live replay: {server.url}#token={server.token}")
+        player.run(duration=linger)
+
+
 def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
               realtime_factor: float = 1.0, linger: float = math.inf, foxglove: int | None = None,
               announce: Callable[[str], None] = print, **run_kwargs):
@@ -215,7 +230,7 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
     from ..runner import run_scenario
 
     hub = Hub()
-    server = LiveServer(hub, host=host, port=port, token=token).start()
+    server = None if port is None else LiveServer(hub, host=host, port=port, token=token).start()
     fox = None
     live: dict[str, LiveRun] = {}
     try:
@@ -224,8 +239,9 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
 
             fox = FoxgloveLive(host=host, port=foxglove)
             announce(f"foxglove live: ws://{host}:{fox.port} (subprotocol foxglove.websocket.v1)")
-        announce(f"live view: {server.url}#token={server.token}")
-        announce(f"  control token: {server.token}  (API: {server.url}docs)")
+        if server is not None:
+            announce(f"live view: {server.url}#token={server.token}")
+            announce(f"  control token: {server.token}  (API: {server.url}docs)")
 
         def setup(run):
             live["run"] = LiveRun(hub, run, realtime_factor=realtime_factor,
@@ -244,9 +260,18 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
         _linger(linger)
         return out
     finally:
-        server.stop()
+        if server is not None:
+            server.stop()
         if fox is not None:
             fox.stop()
+
+
+def live_options(args) -> dict[str, Any]:
+    """:func:`serve_run`'s keywords from the command line (:mod:`sim2d.live.options`)."""
+    factor = getattr(args, "realtime_factor", None)
+    return {"host": args.live_host, "port": args.live, "token": read_token(args.token_file),
+            "realtime_factor": 1.0 if factor is None else factor, "linger": args.live_linger,
+            "foxglove": getattr(args, "foxglove", None)}
 
 
 def _linger(seconds: float) -> None:

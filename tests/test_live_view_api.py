@@ -1,0 +1,208 @@
+"""The live view's HTTP API on a running scenario: what it reads matches the run, control needs
+the token, bad requests get a 4xx JSON error naming the field (never a 500), a burst of 10,000
+requests leaves the run as it would have been and memory bounded; pause, resume and stop."""
+
+import asyncio
+import json
+
+import pytest
+
+from _live import LiveHarness, asgi_request, finite, wait_until
+
+httpx = pytest.importorskip("httpx")
+
+SCENARIO = "examples/four_way.toml"
+
+
+def _client(h):
+    return httpx.AsyncClient(transport=httpx.ASGITransport(app=h.app), base_url="http://live")
+
+
+def _call(h, *requests):
+    """Send ``(method, path, kwargs)`` requests through the app; the responses."""
+    async def go():
+        async with _client(h) as c:
+            return [await c.request(m, p, **kw) for m, p, kw in requests]
+    return asyncio.run(go())
+
+
+@pytest.fixture(scope="module")
+def baseline():
+    from sim2d.runner import run_scenario
+
+    return run_scenario(SCENARIO).outcome.to_dict()
+
+
+def test_reads_match_the_run_and_bad_requests_are_clear_errors(baseline):
+    """Reads without a token on loopback; every refusal a 4xx JSON error naming the field; the
+    run, steered by nobody, ends as the same run without the live view."""
+    h = LiveHarness(SCENARIO, factor=2.0)
+    wait_until(lambda: h.hub.latest()[2] is not None, what="a first frame")
+    auth = {"Authorization": f"Bearer {h.token}"}
+    r_robots, r_regions, r_tasks, r_api = _call(
+        h, ("GET", "/api/robots", {}), ("GET", "/api/regions", {}), ("GET", "/api/tasks", {}),
+        ("GET", "/openapi.json", {}))
+    doc = r_robots.json()
+    assert r_robots.status_code == 200
+    assert [r["id"] for r in doc["robots"]] == list(baseline["robots"])
+    for r in doc["robots"]:
+        assert r["mode"] in ("idle", "moving", "holding", "inside", "paused", "arrived")
+        assert all(finite(r[k]) for k in ("x", "y", "yaw", "s")) and r["path_version"] == 1
+    assert {g["id"] for g in r_regions.json()["regions"]} == {0, 1, 2, 3}
+    tasks = r_tasks.json()
+    assert tasks["accepts_tasks"] is False and set(tasks["robots"]) == set(baseline["robots"])
+    paths = r_api.json()["paths"]
+    for p in ("/api/robots", "/api/regions", "/api/tasks", "/api/stop",
+              "/api/robots/{robot}/pause", "/api/robots/{robot}/resume"):
+        assert p in paths
+    assert "post" in paths["/api/tasks"]
+
+    bad = [  # (request, status, field named)
+        (("POST", "/api/robots/north/pause", {}), 401, "Authorization"),
+        (("POST", "/api/stop", {"headers": {"Authorization": "Bearer nope-nope"}}), 403,
+         "Authorization"),
+        (("POST", "/api/robots/nobody/pause", {"headers": auth}), 404, "robot"),
+        (("POST", "/api/tasks", {"headers": {**auth, "Content-Type": "application/json"},
+                                 "content": b'{"id": "t1", "errands": [[1, 2]'}), 400, "body"),
+        (("POST", "/api/tasks", {"headers": auth, "json": {"id": "t1", "errands": [[500, 5]]}}),
+         422, "errands[0]"),
+        (("POST", "/api/tasks", {"headers": auth, "json": {"id": "t1", "errands": [[5, 5]]}}),
+         422, "errands[0]"),                                        # inside obstacle "sw"
+        (("POST", "/api/tasks", {"headers": auth, "json": {"errands": [[20, 20]]}}), 422, "id"),
+        (("POST", "/api/tasks", {"headers": auth, "json": {"id": "t", "errands": [[20, "x"]]}}),
+         422, "errands[0][1]"),
+        (("POST", "/api/tasks", {"headers": auth, "json": {"id": "t", "errands": [],
+                                                           "colour": 1}}), 422, "errands"),
+        (("POST", "/api/tasks", {"headers": {**auth, "Content-Type": "application/json"},
+                                 "content": b'{"id":"t","errands":[[1e999, 1]]}'}), 422,
+         "errands[0][0]"),
+        (("POST", "/api/tasks", {"headers": {**auth, "Content-Type": "application/json"},
+                                 "content": b" " * (70 << 10)}), 413, "body"),
+        (("GET", "/api/robots", {"params": {"seq": "-3"}}), 422, "seq"),
+        (("GET", "/api/robots", {"params": {"seq": "999999"}}), 404, "seq"),
+        (("POST", "/api/replay", {"json": {"t": 3}}), 409, None),   # a run has no slider
+        (("GET", "/api/nothing", {}), 404, None),
+    ]
+    responses = _call(h, *(req for req, _, _ in bad))
+    for (req, status, field), res in zip(bad, responses):
+        doc = res.json()
+        assert (res.status_code, doc.get("field")) == (status, field), (req, doc)
+        assert isinstance(doc["error"], str) and doc["error"] and "Traceback" not in doc["error"]
+    # a task in the right format, on the map: this run takes no tasks (no lifelong run)
+    (res,) = _call(h, ("POST", "/api/tasks", {"headers": auth,
+                                              "json": {"id": "t1", "errands": [[20, 20]]}}))
+    assert res.status_code == 409 and "takes no tasks" in res.json()["error"]
+    out = h.finish()
+    assert out.to_dict() == baseline      # nothing above changed the run
+
+
+@pytest.mark.slow
+def test_a_burst_of_10000_requests_leaves_the_run_unharmed_and_memory_bounded(baseline):
+    psutil = pytest.importorskip("psutil")
+    h = LiveHarness(SCENARIO, factor=1.0)   # the burst lands while the run goes on
+    wait_until(lambda: h.hub.latest()[2] is not None, what="a first frame")
+    auth = (("Authorization", f"Bearer {h.token}"), ("Content-Type", "application/json"))
+    kinds = [("GET", "/api/robots", {}),
+             ("POST", "/api/tasks", {"headers": auth, "body": b"{not json"}),
+             ("POST", "/api/robots/north/pause", {}),
+             ("POST", "/api/robots/ghost/resume", {"headers": auth}),
+             ("POST", "/api/tasks", {"headers": auth, "body": json.dumps(
+                 {"id": "far", "errands": [[-50, 3]]}).encode()})]
+    proc = psutil.Process()
+    statuses: dict[int, int] = {}
+
+    async def burst(n):     # 200 at a time, straight into the app (see asgi_request)
+        for k in range(0, n, 200):
+            rs = await asyncio.gather(*(asgi_request(h.app, m, p, **kw) for m, p, kw in
+                                        (kinds[(k + i) % len(kinds)] for i in range(200))))
+            for status, headers, body in rs:
+                statuses[status] = statuses.get(status, 0) + 1
+                assert headers["content-type"].startswith("application/json")
+                assert "error" in json.loads(body) or status == 200
+
+    asyncio.run(burst(1000))          # warm up (imports, caches) before measuring memory
+    rss0 = proc.memory_info().rss
+    asyncio.run(burst(9000))
+    grown = (proc.memory_info().rss - rss0) / 2**20
+    assert sum(statuses.values()) == 10000
+    assert set(statuses) <= {200, 400, 401, 404, 422}, statuses
+    assert grown < 40, f"memory grew {grown:.0f} MiB over 9000 requests"
+    assert not h.hub.ended, "the run ended before the burst did: no test of 'during the run'"
+    out = h.finish()
+    assert out.to_dict() == baseline
+
+
+def test_pause_resume_and_stop_through_the_api():
+    """A robot paused through the API stops outside every region and says so; resumed, it
+    drives on; stop pauses all; after the run, commands are refused."""
+    h = LiveHarness(SCENARIO, factor=4.0)
+    auth = {"Authorization": f"Bearer {h.token}"}
+    wait_until(lambda: (h.hub.latest()[2] or {}).get("t", 0) > 1.0, what="t > 1 s")
+    (r,) = _call(h, ("POST", "/api/robots/north/pause", {"headers": auth}))
+    assert r.status_code == 200 and r.json() == {"robot": "north", "paused": True}
+
+    def north():
+        (r,) = _call(h, ("GET", "/api/robots/north", {}))
+        return r.json()
+
+    stopped = wait_until(lambda: (lambda d: d if d["mode"] == "paused" else None)(north()),
+                         what="north paused")
+    assert stopped["paused"] and stopped["speed"] == 0.0
+    (regions,) = _call(h, ("GET", "/api/regions", {}))
+    assert all(g["owner"] != "north" for g in regions.json()["regions"])
+    s0 = stopped["s"]
+    (r,) = _call(h, ("POST", "/api/robots/north/resume", {"headers": auth}))
+    assert r.status_code == 200 and r.json()["paused"] is False
+    wait_until(lambda: north()["s"] > s0 + 0.5, what="north moving again")
+    (r,) = _call(h, ("POST", "/api/stop", {"headers": auth}))
+    assert r.status_code == 200 and sorted(r.json()["paused"]) == sorted(
+        ["north", "south", "east", "west"])
+    wait_until(lambda: all(x["mode"] in ("paused", "arrived") for x in
+                           _call(h, ("GET", "/api/robots", {}))[0].json()["robots"]),
+               what="every robot paused")
+    (r,) = _call(h, ("POST", "/api/resume", {"headers": auth}))
+    assert r.status_code == 200 and len(r.json()["resumed"]) == 4
+    out = h.finish()
+    assert out.all_arrived and out.collisions == 0 and out.region_violations == 0
+    (r,) = _call(h, ("POST", "/api/stop", {"headers": auth}))
+    assert r.status_code == 409 and "ended" in r.json()["error"]
+
+
+def test_the_command_queue_is_bounded():
+    from sim2d.live.hub import Busy, Hub
+
+    hub = Hub(max_commands=8)
+    hub.accepts = {"pause"}
+    futures = [hub.submit("pause", robot="a") for _ in range(8)]
+    with pytest.raises(Busy):
+        hub.submit("pause", robot="a")
+    assert hub.apply_commands(lambda cmd: cmd.args["robot"]) == 8
+    assert [f.result(0) for f in futures] == ["a"] * 8
+    hub.end()
+    with pytest.raises(Exception, match="ended"):
+        hub.submit("pause", robot="a")
+
+
+def test_token_file_and_open_address(tmp_path):
+    from cpad.errors import InputError
+    from sim2d.live.api import make_app
+    from sim2d.live.hub import Hub
+    from sim2d.live.server import read_token
+
+    f = tmp_path / "token"
+    tok = read_token(f)                       # written where absent
+    assert read_token(f) == tok and (f.stat().st_mode & 0o077) == 0
+    (tmp_path / "short").write_text("abc\n")
+    with pytest.raises(InputError, match="short"):
+        read_token(tmp_path / "short")
+    hub = Hub()
+    app = make_app(hub, token=tok, open_reads=False)   # served beyond loopback
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
+                                     base_url="http://x") as c:
+            return (await c.get("/api/robots"),
+                    await c.get("/api/robots", headers={"X-Cpad-Token": tok}))
+    no, yes = asyncio.run(go())
+    assert no.status_code == 401 and no.json()["field"] == "Authorization"
+    assert yes.status_code == 200 and yes.json()["robots"] == []
