@@ -165,6 +165,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
                   description="Watch and steer a cpad run: robots, regions, tasks; pause, "
                               "resume, stop; submit tasks.")
     app.add_middleware(_BodyLimit, limit=MAX_BODY)
+    app.state.closing = False    # set by the server on its way down: the WebSockets close
 
     def _token_ok(given: str | None) -> bool:
         return given is not None and hmac.compare_digest(given.encode(), token.encode())
@@ -339,7 +340,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
         period = 1.0 / rate
         sent_static, sent_seq = None, None
         try:
-            while True:
+            while not app.state.closing:
                 static, sj, frame, fj = hub.latest()
                 if static is not None and static["version"] != sent_static:
                     await websocket.send_text(sj)
@@ -348,6 +349,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
                     await websocket.send_text(fj)
                     sent_seq = frame["seq"]
                 await asyncio.sleep(period)
+            await websocket.close(code=1001, reason="the server is going away")
         except Exception:  # noqa: BLE001 - the page went away (closed, reloaded)
             return
 

@@ -51,7 +51,7 @@ class FoxgloveLive:
         self._resend: set[str] = set()
         self.server = foxglove.start_server(name="cpad", host=host, port=port,
                                             context=self._ctx, server_listener=self)
-        self.port = self.server.port()
+        self.port = self.server.port
         self.recorder = Recorder(None, foxglove=True, scene_period=scene_period, sink=self._write)
         self._events = 0
         self._run = None

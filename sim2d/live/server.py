@@ -95,6 +95,9 @@ class LiveServer:
 
     def stop(self) -> None:
         """Stop serving (idempotent)."""
+        if self._thread is not None and not self.app.state.closing:
+            self.app.state.closing = True
+            time.sleep(0.2)        # the WebSocket loops see it and close their connections
         self._server.should_exit = True
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -238,7 +241,7 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
             from .foxglove import FoxgloveLive
 
             fox = FoxgloveLive(host=host, port=foxglove)
-            announce(f"foxglove live: ws://{host}:{fox.port} (subprotocol foxglove.websocket.v1)")
+            announce(f"foxglove live: ws://{host}:{fox.port} (Foxglove: Open connection, Foxglove WebSocket)")
         if server is not None:
             announce(f"live view: {server.url}#token={server.token}")
             announce(f"  control token: {server.token}  (API: {server.url}docs)")

@@ -182,25 +182,47 @@ function schedule() {
 }
 window.addEventListener("resize", schedule);
 
-// -- the side panel ------------------------------------------------------------------------
+// -- the side panel: one row per robot, built once per layout, its cells updated in place
+// (a button replaced under the pointer loses the click) ---------------------------------------
+let rows = [];
+function buildTable() {
+  const tbody = $("robots");
+  tbody.textContent = "";
+  const controls = S.source === "run" || S.source === "fleet";
+  rows = S.robots.map((r) => {
+    const tr = document.createElement("tr");
+    tr.dataset.robot = r.id;
+    tr.innerHTML = `<td><span class="chip" style="background:${r.color}"></span></td>` +
+                   `<td><span class="chip"></span></td><td></td><td></td><td></td>`;
+    tr.cells[0].firstChild.textContent = r.id;
+    const btn = document.createElement("button");
+    btn.type = "button"; btn.dataset.robot = r.id; btn.dataset.act = "pause"; btn.textContent = "pause";
+    if (controls) tr.cells[4].appendChild(btn);
+    tbody.appendChild(tr);
+    return { mode: tr.cells[1].firstChild, s: tr.cells[2], task: tr.cells[3], btn, last: {} };
+  });
+}
+
 let lastTable = 0;
 function table(force) {
   const now = performance.now();
   if (!S || !F || (!force && now - lastTable < 250)) return;
   lastTable = now;
+  if (rows.length !== S.robots.length) buildTable();
   const paused = new Set(F.paused);
   const counts = {};
-  const rows = S.robots.map((r, k) => {
-    const mode = MODES[F.mode[k]];
+  S.robots.forEach((r, k) => {
+    const row = rows[k], mode = MODES[F.mode[k]];
     counts[mode] = (counts[mode] || 0) + 1;
     const task = F.tasks[String(k)];
-    const btn = paused.has(k) ? `<button data-act="resume" data-robot="${r.id}">resume</button>`
-                              : `<button data-act="pause" data-robot="${r.id}">pause</button>`;
-    return `<tr data-robot="${r.id}"><td><span class="chip" style="background:${r.color}">${r.id}</span></td>` +
-           `<td><span class="chip ${mode}">${mode}</span></td><td>${F.s[k].toFixed(1)}</td>` +
-           `<td>${task == null ? "" : task}</td><td>${S.source === "run" || S.source === "fleet" ? btn : ""}</td></tr>`;
+    const act = paused.has(k) ? "resume" : "pause";
+    const s = F.s[k].toFixed(1), t = task == null ? "" : String(task);
+    if (row.last.mode !== mode) { row.mode.className = `chip ${mode}`; row.mode.textContent = mode; }
+    if (row.last.s !== s) row.s.textContent = s;
+    if (row.last.task !== t) row.task.textContent = t;
+    if (row.last.act !== act) { row.btn.dataset.act = act; row.btn.textContent = act; }
+    row.last = { mode, s, task: t, act };
   });
-  $("robots").innerHTML = rows.join("");
   $("counts").textContent = Object.entries(counts).map(([m, n]) => `${n} ${m}`).join(", ");
 }
 
@@ -223,7 +245,6 @@ async function pollTasks() {
   const res = await fetch("/api/tasks", { headers: token() ? { "Authorization": "Bearer " + token() } : {} });
   if (!res.ok) return;
   const doc = await res.json();
-  $("controls").querySelector("#task-form").hidden = !doc.accepts_tasks;
   $("queue").innerHTML = (doc.queue || []).map((q) => `<li>${q.id || JSON.stringify(q)}` +
     `${q.robot ? " → " + q.robot : ""}${q.state ? " (" + q.state + ")" : ""}</li>`).join("") ||
     (doc.accepts_tasks ? "<li>no task waiting</li>" : "<li>this run takes no tasks: each robot drives its own path</li>");
@@ -258,6 +279,7 @@ function onStatic(doc) {
   rp.hidden = !S.replay;
   if (S.replay) { slider.max = S.replay.duration; }
   $("controls").querySelector(".row").hidden = S.source === "replay";
+  buildTable();
   pollTasks();
   schedule();
 }
