@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-HEAVY = ["pymunk", "ompl", "matplotlib", "cv2", "pymavlink", "can", "cantools", "zenoh", "mcap"]
+HEAVY = ["pymunk", "ompl", "matplotlib", "cv2", "pymavlink", "can", "cantools", "zenoh", "mcap",
+         "fastapi", "starlette", "uvicorn", "pydantic", "foxglove", "websockets", "playwright"]
 
 
 @pytest.mark.parametrize("stmt", [
@@ -15,6 +16,8 @@ HEAVY = ["pymunk", "ompl", "matplotlib", "cv2", "pymavlink", "can", "cantools", 
     "import cpad.runtime, cpad.executor, cpad.mission",
     "import occupancy, motion_structure, perception, vehicles, sim2d",
     "import sim2d.scenario, sim2d.cli",
+    "import sim2d.cli; sim2d.cli.build_parser()",
+    "import sim2d.live, sim2d.live.options, sim2d.live.state, sim2d.live.hub",
 ])
 def test_light_imports(stmt):
     code = (f"import sys; {stmt}; "

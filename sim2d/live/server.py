@@ -121,7 +121,7 @@ class LiveRun:
     paused the run's deadlock clock does not run.
     """
 
-    def __init__(self, hub: Hub, run, *, realtime_factor: float = 1.0, rate: float = 30.0,
+    def __init__(self, hub: Hub, run, *, realtime_factor: float = 1.0, rate: float = 20.0,
                  sinks: tuple[Callable[[Any], None], ...] = ()):
         if not (realtime_factor > 0):
             raise InputError(f"realtime_factor must be > 0 (inf: as fast as it goes), got "

@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable, Mapping
 
+import numpy as np
+
 from cpad.geometry import Path
 
 __all__ = ["MODES", "COLORS", "robot_color", "static_doc", "RunView", "frame_doc"]
@@ -97,6 +99,10 @@ def static_doc(static, paths: Mapping[Any, Any], coord: Mapping[str, Any] | None
             "accepts_tasks": accepts_tasks}
 
 
+def _rounded(values, nd: int) -> list:
+    return np.round(np.asarray(values, dtype=float), nd).tolist()
+
+
 def frame_doc(frame, *, seq: int, static_version: int, modes: list[str],
               limits: list[float | None], owners: Mapping[int, int], paused: Iterable[int] = (),
               tasks: Mapping[int, Any] | None = None, done: bool = False) -> dict[str, Any]:
@@ -104,20 +110,26 @@ def frame_doc(frame, *, seq: int, static_version: int, modes: list[str],
     rs = frame.robots
     people = []
     for p in frame.people:
-        people += [_r(p.x), _r(p.y), _r(p.radius, 2)]
+        people += [p.x, p.y, p.radius]
     pv = []
     for r in rs:
         key = r.path_key or ""
         head, _, tail = key.rpartition("#")
         pv.append(int(tail) if head and tail.isdigit() else 1)
-    return {"type": "frame", "seq": seq, "t": _r(frame.t, 4), "sv": static_version,
-            "x": [_r(r.x) for r in rs], "y": [_r(r.y) for r in rs],
-            "yaw": [_r(r.yaw, 3) for r in rs], "s": [_r(r.progress or 0.0) for r in rs],
-            "speed": [_r(r.speed, 2) for r in rs], "mode": [_CODE[m] for m in modes], "pv": pv,
-            "limit": [None if v is None or not math.isfinite(v) else _r(v) for v in limits],
-            "owners": {str(k): v for k, v in owners.items()}, "people": people,
-            "paused": sorted(paused), "tasks": {str(k): v for k, v in (tasks or {}).items()},
-            "done": bool(done)}
+    lim = [math.nan if v is None else v for v in limits]
+    lim = [None if not math.isfinite(v) else v for v in _rounded(lim, 3)]
+    return {"type": "frame", "seq": seq, "t": round(frame.t, 4), "sv": static_version,
+            "x": _rounded([r.x for r in rs], 3), "y": _rounded([r.y for r in rs], 3),
+            "yaw": _rounded([r.yaw for r in rs], 3),
+            "s": _rounded([r.progress or 0.0 for r in rs], 3),
+            "speed": _rounded([r.speed for r in rs], 2), "mode": [_CODE[m] for m in modes],
+            "pv": pv, "limit": lim, "owners": {str(k): v for k, v in owners.items()},
+            "people": _rounded(people, 3), "paused": sorted(paused),
+            "tasks": {str(k): v for k, v in (tasks or {}).items()}, "done": bool(done)}
+
+
+#: vehicle states shown as failed
+_FAILED = ("fault", "lost", "closed")
 
 
 class RunView:
@@ -130,6 +142,8 @@ class RunView:
         self.index = {r: k for k, r in enumerate(self.ids)}
         self._key: tuple | None = None
         self.version = 0
+        self._failed: set = set()     # robots the arbiter marked failed (its events)
+        self._seen_events = 0
 
     def layout_key(self) -> tuple:
         c = self.run.coord
@@ -152,42 +166,43 @@ class RunView:
                           source=self.source, scenario=self.run.scn.name,
                           accepts_tasks=self.accepts_tasks())
 
-    def modes(self) -> tuple[list[str], list[float | None]]:
-        """Each robot's mode (see :data:`MODES`) and the arc length it may drive to."""
+    def frame(self, seq: int) -> dict[str, Any]:
         run, arb = self.run, self.run.arbiter
-        paused = arb.paused if hasattr(arb, "paused") else frozenset()
+        snap = run.world.snapshot()
+        for e in arb.events[self._seen_events:]:
+            if e.kind == "failed":
+                self._failed.add(e.robot)
+            elif e.kind == "recovered":
+                self._failed.discard(e.robot)
+        self._seen_events = len(arb.events)
+        owners, inside = {}, set()
+        for reg, who in arb.owner.items():
+            for w in who:
+                k = self.index.get(w)
+                if k is not None:
+                    owners[reg] = k
+                    if w not in inside and arb.inside(w, reg):
+                        inside.add(w)
+        paused = arb.paused
         modes, limits = [], []
-        for rid in self.ids:
-            ctl = run.controllers[rid]
-            st = arb.state(rid)
-            hold = run.world.robot(rid).hold_point
-            limits.append(hold)
-            if st.failed:
+        for r in snap.robots:
+            rid, vs = r.id, r.state
+            limits.append(r.hold_s)
+            if rid in self._failed or vs in _FAILED:
                 m = "failed"
-            elif ctl.stats.arrival_time is not None:
+            elif run.controllers[rid].stats.arrival_time is not None:
                 m = "arrived"
             elif rid not in run.started:
                 m = "idle"
-            elif rid in paused and st.speed < 1e-3:
+            elif rid in paused and r.speed < 1e-3:
                 m = "paused"
-            elif st.waiting_since is not None:
+            elif vs == "holding" and r.speed < 1e-3:
                 m = "holding"
-            elif any(arb.inside(rid, k) for k in st.owned):
+            elif rid in inside:
                 m = "inside"
             else:
                 m = "moving"
             modes.append(m)
-        return modes, limits
-
-    def frame(self, seq: int) -> dict[str, Any]:
-        run = self.run
-        modes, limits = self.modes()
-        owners = {}
-        for reg, who in run.arbiter.owner.items():
-            for w in who:
-                if w in self.index:
-                    owners[reg] = self.index[w]
-        paused = [self.index[r] for r in getattr(run.arbiter, "paused", ()) if r in self.index]
         tasks = {}
         current = getattr(run, "current_task", None)
         if callable(current):
@@ -195,6 +210,7 @@ class RunView:
                 task = current(r)
                 if task is not None:
                     tasks[k] = task
-        return frame_doc(run.world.snapshot(), seq=seq, static_version=self.version,
-                         modes=modes, limits=limits, owners=owners, paused=paused, tasks=tasks,
+        return frame_doc(snap, seq=seq, static_version=self.version, modes=modes,
+                         limits=limits, owners=owners,
+                         paused=[self.index[r] for r in paused if r in self.index], tasks=tasks,
                          done=run.done() or run.deadlock)

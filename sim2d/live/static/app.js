@@ -19,6 +19,7 @@ const state = window.__cpad_state = {
 let S = null;          // the static document
 let F = null;          // the last frame
 let cum = [];          // cumulative arc length of each robot's path
+let regionById = new Map();
 let dirty = false;
 let sliding = false;
 const frameTimes = [];
@@ -80,10 +81,15 @@ function fit() {
 const px = (x) => view.ox + (x - view.x0) * view.scale;
 const py = (y) => view.oy + (view.y1 - y) * view.scale;
 
-function polyline(pts, close) {
-  ctx.beginPath();
-  pts.forEach((p, i) => (i ? ctx.lineTo(px(p[0]), py(p[1])) : ctx.moveTo(px(p[0]), py(p[1]))));
-  if (close) ctx.closePath();
+function addPolyline(pts, g) {     // to the current path of context g
+  if (pts.length === 1) { g.moveTo(px(pts[0][0]), py(pts[0][1])); g.lineTo(px(pts[0][0]) + 0.01, py(pts[0][1])); return; }
+  pts.forEach((p, i) => (i ? g.lineTo(px(p[0]), py(p[1])) : g.moveTo(px(p[0]), py(p[1]))));
+}
+
+function polyline(pts, close, g = ctx) {
+  g.beginPath();
+  addPolyline(pts, g);
+  if (close) g.closePath();
 }
 
 function cumulative(pts) {
@@ -107,42 +113,69 @@ function hexAlpha(hex, a) {
   return `rgba(${n >> 16},${(n >> 8) & 255},${n & 255},${a})`;
 }
 
-// -- drawing -----------------------------------------------------------------------------
+// -- drawing: what does not move on a background canvas (built again when the layout or the
+// size changes), the rest on top at each frame ---------------------------------------------
+const bg = document.createElement("canvas");
+let bgKey = null;
+
+function drawBackground() {
+  const key = `${S.version}:${canvas.width}x${canvas.height}`;
+  if (key === bgKey) return;
+  bgKey = key;
+  bg.width = canvas.width; bg.height = canvas.height;
+  const g = bg.getContext("2d");
+  g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+  g.clearRect(0, 0, bg.width, bg.height);
+  g.lineJoin = g.lineCap = "round";
+  const [x0, y0, x1, y1] = S.bounds, sc = view.scale;
+  g.strokeStyle = "#bbb"; g.lineWidth = 1;
+  g.strokeRect(px(x0), py(y1), (x1 - x0) * sc, (y1 - y0) * sc);
+  g.fillStyle = "#9a9a9a";
+  for (const poly of S.obstacles) { polyline(poly, true, g); g.fill(); }
+  for (const v of S.virtual) {       // people's virtual paths (given or learned)
+    g.strokeStyle = "rgba(231,41,138,0.18)"; g.lineWidth = Math.max(2, 2 * v.radius * sc);
+    polyline(v.points, false, g); g.stroke();
+  }
+  g.strokeStyle = "rgba(110,110,110,0.22)";   // every region, free: grey
+  g.lineWidth = Math.max(3, 0.6 * sc);
+  g.beginPath();
+  for (const r of S.regions) for (const st of r.stretches) addPolyline(st, g);
+  g.stroke();
+  g.fillStyle = "#f08c00";           // hold points
+  const hs = Math.max(2, Math.min(5, 0.25 * sc));
+  for (const h of S.holds) g.fillRect(px(h[0]) - hs / 2, py(h[1]) - hs / 2, hs, hs);
+}
+
 function draw() {
   dirty = false;
   fit();
-  ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!S) return;
-  const [x0, y0, x1, y1] = S.bounds, sc = view.scale;
+  drawBackground();
+  ctx.drawImage(bg, 0, 0);
+  ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
   ctx.lineJoin = ctx.lineCap = "round";
-  ctx.strokeStyle = "#bbb"; ctx.lineWidth = 1;
-  ctx.strokeRect(px(x0), py(y1), (x1 - x0) * sc, (y1 - y0) * sc);
-  ctx.fillStyle = "#9a9a9a";
-  for (const poly of S.obstacles) { polyline(poly, true); ctx.fill(); }
-  for (const v of S.virtual) {       // people's virtual paths (learned or given)
-    ctx.strokeStyle = "rgba(231,41,138,0.18)"; ctx.lineWidth = Math.max(2, 2 * v.radius * sc);
-    polyline(v.points); ctx.stroke();
-  }
-  const owners = F ? F.owners : {};
-  for (const g of S.regions) {        // regions: grey when free, the owner's colour when owned
-    const o = owners[String(g.id)];
-    ctx.strokeStyle = o === undefined ? "rgba(110,110,110,0.22)" : hexAlpha(S.robots[o].color, 0.3);
-    ctx.lineWidth = Math.max(3, 0.6 * sc);
-    for (const st of g.stretches) { polyline(st.length > 1 ? st : [st[0], st[0]]); ctx.stroke(); }
-  }
-  if (F) {
-    ctx.lineWidth = 1.2;
-    S.robots.forEach((r, k) => {       // each robot's path ahead
-      if (MODES[F.mode[k]] === "arrived") return;
-      ctx.strokeStyle = hexAlpha(r.color, 0.55);
-      polyline(ahead(k, F.s[k])); ctx.stroke();
-    });
-  }
-  ctx.fillStyle = "#f08c00";           // hold points
-  const hs = Math.max(2, Math.min(5, 0.25 * sc));
-  for (const h of S.holds) ctx.fillRect(px(h[0]) - hs / 2, py(h[1]) - hs / 2, hs, hs);
   if (!F) return;
+  const sc = view.scale;
+  const byOwner = new Map();          // owned regions: in the owner's colour
+  for (const [rid, o] of Object.entries(F.owners)) {
+    if (!byOwner.has(o)) byOwner.set(o, []);
+    byOwner.get(o).push(regionById.get(Number(rid)));
+  }
+  ctx.lineWidth = Math.max(3, 0.6 * sc);
+  for (const [o, regs] of byOwner) {
+    ctx.strokeStyle = hexAlpha(S.robots[o].color, 0.3);
+    ctx.beginPath();
+    for (const g of regs) if (g) for (const st of g.stretches) addPolyline(st, ctx);
+    ctx.stroke();
+  }
+  ctx.lineWidth = 1.2;
+  S.robots.forEach((r, k) => {         // each robot's path ahead
+    if (MODES[F.mode[k]] === "arrived") return;
+    ctx.strokeStyle = hexAlpha(r.color, 0.55);
+    polyline(ahead(k, F.s[k])); ctx.stroke();
+  });
   ctx.fillStyle = "#e7298a";           // people
   for (let i = 0; i < F.people.length; i += 3) {
     ctx.beginPath(); ctx.arc(px(F.people[i]), py(F.people[i + 1]), Math.max(2, F.people[i + 2] * sc), 0, 2 * Math.PI); ctx.fill();
@@ -175,10 +208,15 @@ function draw() {
                color: r.color });
   });
   state.robots = out;
+  state.t = F.t; state.seq = F.seq; state.frames += 1;   // what is drawn, for tests
+  const now = performance.now();
+  frameTimes.push(now);
+  while (frameTimes.length && now - frameTimes[0] > 2000) frameTimes.shift();
+  state.fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
 }
 
-function schedule() {
-  if (!dirty) { dirty = true; requestAnimationFrame(draw); setTimeout(() => dirty && draw(), 100); }
+function schedule() {   // one drawing per animation frame, of the latest frame received
+  if (!dirty) { dirty = true; requestAnimationFrame(() => dirty && draw()); setTimeout(() => dirty && draw(), 100); }
 }
 window.addEventListener("resize", schedule);
 
@@ -273,6 +311,7 @@ function status() {
 function onStatic(doc) {
   S = doc;
   cum = S.paths.map(cumulative);
+  regionById = new Map(S.regions.map((g) => [g.id, g]));
   state.source = S.source; state.staticVersion = S.version;
   $("scenario").textContent = S.scenario ? `· ${S.scenario}` : "";
   const rp = $("replay");
@@ -286,13 +325,9 @@ function onStatic(doc) {
 
 function onFrame(doc) {
   F = doc;
-  state.t = F.t; state.seq = F.seq; state.frames += 1;
-  const now = performance.now();
-  frameTimes.push(now);
-  while (frameTimes.length && now - frameTimes[0] > 2000) frameTimes.shift();
-  state.fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
+  state.received = (state.received || 0) + 1;
   if (S && S.replay && !sliding) { slider.value = F.t; $("replay-t").textContent = `${F.t.toFixed(1)} s`; }
-  draw();
+  schedule();
   table(false);
   status();
 }
