@@ -206,3 +206,45 @@ def test_token_file_and_open_address(tmp_path):
     no, yes = asyncio.run(go())
     assert no.status_code == 401 and no.json()["field"] == "Authorization"
     assert yes.status_code == 200 and yes.json()["robots"] == []
+
+
+def test_cli_run_and_replay_with_the_live_view(tmp_path, capsys):
+    from sim2d.cli import main
+
+    rec = tmp_path / "run.mcap"
+    code = main(["run", SCENARIO, "-q", "--live", "0", "--live-linger", "0",
+                 "--realtime-factor", "inf", "--record", str(rec), "--token-file",
+                 str(tmp_path / "tok")])
+    out = capsys.readouterr().out
+    token = (tmp_path / "tok").read_text().strip()
+    assert code == 0 and f"#token={token}" in out and "live view: http://127.0.0.1:" in out
+    assert main(["replay", str(rec), "--live", "0", "--live-linger", "0.5"]) == 0
+    assert "live replay: http://127.0.0.1:" in capsys.readouterr().out
+    assert main(["run", SCENARIO, "--live", "0", "--realtime-factor", "0"]) == 2
+    assert "--realtime-factor: must be a number > 0 or 'inf', got '0'" in capsys.readouterr().err
+
+
+def test_replay_player_slider_and_modes(tmp_path):
+    from sim2d.live.hub import Hub
+    from sim2d.live.replay import ReplayPlayer
+    from sim2d.recording import read_recording
+    from sim2d.runner import run_scenario
+
+    run_scenario(SCENARIO, record=tmp_path / "r.mcap")
+    rec = read_recording(tmp_path / "r.mcap", scans=False)
+    hub = Hub()
+    player = ReplayPlayer(hub, rec, realtime_factor=100.0)
+    assert hub.latest()[0]["replay"]["duration"] == rec.frames[-1].t
+    fut = hub.submit("replay", t=12.0, playing=False)
+    player.run(duration=0.3)
+    assert fut.result(0) == {"t": 12.0, "playing": False, "factor": 100.0}
+    frame = hub.latest()[2]
+    assert abs(frame["t"] - 12.0) < 0.06
+    want = {r.id: r for r in min(rec.frames, key=lambda f: abs(f.t - 12.0)).robots}
+    ids = [r["id"] for r in hub.latest()[0]["robots"]]
+    assert [want[i].x for i in ids] == pytest.approx(frame["x"], abs=1e-3)
+    # someone waits at the crossing at 12 s, or is inside it
+    from sim2d.live.state import MODES
+    assert {MODES[m] for m in frame["mode"]} & {"holding", "inside"}
+    with pytest.raises(Exception, match="no 'pause' commands"):
+        hub.submit("pause", robot="north")

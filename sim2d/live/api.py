@@ -233,6 +233,12 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
     async def index():
         return FileResponse(str(static_dir / "index.html"))
 
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon():
+        from fastapi.responses import Response
+
+        return Response(status_code=204)
+
     app.mount("/static", StaticFiles(directory=str(static_dir)), name="static")
 
     @app.get("/api/health", dependencies=[Depends(read)])
@@ -338,17 +344,20 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
             return
         await websocket.accept()
         period = 1.0 / rate
-        sent_static, sent_seq = None, None
+        loop = asyncio.get_running_loop()
+        sent_static, sent_seq, sent_at = None, None, -1.0
         try:
             while not app.state.closing:
                 static, sj, frame, fj = hub.latest()
                 if static is not None and static["version"] != sent_static:
                     await websocket.send_text(sj)
                     sent_static = static["version"]
-                if frame is not None and frame["seq"] != sent_seq and sent_static is not None:
+                now = loop.time()
+                if (frame is not None and frame["seq"] != sent_seq and sent_static is not None
+                        and now - sent_at >= 0.75 * period):
                     await websocket.send_text(fj)
-                    sent_seq = frame["seq"]
-                await asyncio.sleep(period)
+                    sent_seq, sent_at = frame["seq"], now
+                await asyncio.sleep(period / 3)   # a new frame goes out soon after it is made
             await websocket.close(code=1001, reason="the server is going away")
         except Exception:  # noqa: BLE001 - the page went away (closed, reloaded)
             return

@@ -164,7 +164,7 @@ class LiveRun:
                 now = time.perf_counter()
             elif ahead < -1.0:   # far behind (a slow step, a big fleet): do not race to catch up
                 self._wall0 -= ahead + 1.0
-        if now - self._last_pub >= self.period:
+        if now - self._last_pub >= 0.75 * self.period:   # slack: steps come at their own pace
             self.publish()
 
     def _robot(self, name: str):

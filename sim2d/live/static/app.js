@@ -115,7 +115,7 @@ function hexAlpha(hex, a) {
 
 // -- drawing: what does not move on a background canvas (built again when the layout or the
 // size changes), the rest on top at each frame ---------------------------------------------
-const bg = document.createElement("canvas");
+const bg = $("bg");   // under the map canvas: the browser composes the two
 let bgKey = null;
 
 function drawBackground() {
@@ -153,7 +153,6 @@ function draw() {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!S) return;
   drawBackground();
-  ctx.drawImage(bg, 0, 0);
   ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
   ctx.lineJoin = ctx.lineCap = "round";
   if (!F) return;
@@ -170,43 +169,55 @@ function draw() {
     for (const g of regs) if (g) for (const st of g.stretches) addPolyline(st, ctx);
     ctx.stroke();
   }
-  ctx.lineWidth = 1.2;
+  // One path per colour, not one per robot: 200 robots are some 25 strokes and fills.
+  const batch = (m, key) => { let p = m.get(key); if (!p) { p = new Path2D(); m.set(key, p); } return p; };
+  const aheadPaths = new Map(), fills = new Map(), rings = new Map(), heads = new Path2D();
   S.robots.forEach((r, k) => {         // each robot's path ahead
     if (MODES[F.mode[k]] === "arrived") return;
-    ctx.strokeStyle = hexAlpha(r.color, 0.55);
-    polyline(ahead(k, F.s[k])); ctx.stroke();
+    const pts = ahead(k, F.s[k]);
+    if (pts.length < 2) return;
+    const p = batch(aheadPaths, r.color);
+    pts.forEach((q, i) => (i ? p.lineTo(px(q[0]), py(q[1])) : p.moveTo(px(q[0]), py(q[1]))));
   });
+  ctx.lineWidth = 1.2;
+  for (const [color, p] of aheadPaths) { ctx.strokeStyle = hexAlpha(color, 0.55); ctx.stroke(p); }
   ctx.fillStyle = "#e7298a";           // people
+  const people = new Path2D();
   for (let i = 0; i < F.people.length; i += 3) {
-    ctx.beginPath(); ctx.arc(px(F.people[i]), py(F.people[i + 1]), Math.max(2, F.people[i + 2] * sc), 0, 2 * Math.PI); ctx.fill();
+    const x = px(F.people[i]), y = py(F.people[i + 1]), rad = Math.max(2, F.people[i + 2] * sc);
+    people.moveTo(x + rad, y); people.arc(x, y, rad, 0, 2 * Math.PI);
   }
-  const labels = S.robots.length <= 60 || sc > 12;
-  ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "center";
+  ctx.fill(people);
   const out = [];
   S.robots.forEach((r, k) => {
     const x = px(F.x[k]), y = py(F.y[k]), yaw = F.yaw[k], mode = MODES[F.mode[k]];
     const rad = Math.max(4, r.radius * sc);
-    ctx.fillStyle = r.color;
+    const f = batch(fills, r.color);
     if (r.polygon) {
       const c = Math.cos(yaw), s = Math.sin(yaw);
-      ctx.beginPath();
       r.polygon.forEach(([a, b], i) => {
         const X = px(F.x[k] + c * a - s * b), Y = py(F.y[k] + s * a + c * b);
-        i ? ctx.lineTo(X, Y) : ctx.moveTo(X, Y);
+        i ? f.lineTo(X, Y) : f.moveTo(X, Y);
       });
-      ctx.closePath(); ctx.fill();
+      f.closePath();
     } else {
-      ctx.beginPath(); ctx.arc(x, y, rad, 0, 2 * Math.PI); ctx.fill();
+      f.moveTo(x + rad, y); f.arc(x, y, rad, 0, 2 * Math.PI);
     }
-    ctx.strokeStyle = MODE_COLOR[mode]; ctx.lineWidth = 3;
-    ctx.beginPath(); ctx.arc(x, y, rad + 2, 0, 2 * Math.PI); ctx.stroke();
-    ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5;       // heading
-    ctx.beginPath(); ctx.moveTo(x + 0.4 * rad * Math.cos(yaw), y - 0.4 * rad * Math.sin(yaw));
-    ctx.lineTo(x + rad * Math.cos(yaw), y - rad * Math.sin(yaw)); ctx.stroke();
-    if (labels) { ctx.fillStyle = "#222"; ctx.fillText(`${r.id} ${mode}`, x, y - rad - 6); }
+    const ring = batch(rings, MODE_COLOR[mode]);
+    ring.moveTo(x + rad + 2, y); ring.arc(x, y, rad + 2, 0, 2 * Math.PI);
+    heads.moveTo(x + 0.4 * rad * Math.cos(yaw), y - 0.4 * rad * Math.sin(yaw));
+    heads.lineTo(x + rad * Math.cos(yaw), y - rad * Math.sin(yaw));
     out.push({ id: r.id, x: F.x[k], y: F.y[k], yaw, mode, s: F.s[k], px: x, py: y, radius_px: rad,
                color: r.color });
   });
+  for (const [color, p] of fills) { ctx.fillStyle = color; ctx.fill(p); }
+  ctx.lineWidth = 3;
+  for (const [color, p] of rings) { ctx.strokeStyle = color; ctx.stroke(p); }
+  ctx.strokeStyle = "#fff"; ctx.lineWidth = 1.5; ctx.stroke(heads);
+  if (S.robots.length <= 60 || sc > 12) {      // labels, where they fit
+    ctx.font = "11px system-ui, sans-serif"; ctx.textAlign = "center"; ctx.fillStyle = "#222";
+    for (const r of out) ctx.fillText(`${r.id} ${r.mode}`, r.px, r.py - r.radius_px - 6);
+  }
   state.robots = out;
   state.t = F.t; state.seq = F.seq; state.frames += 1;   // what is drawn, for tests
   const now = performance.now();
@@ -215,10 +226,12 @@ function draw() {
   state.fps = frameTimes.length > 1 ? 1000 * (frameTimes.length - 1) / (now - frameTimes[0]) : 0;
 }
 
-function schedule() {   // one drawing per animation frame, of the latest frame received
-  if (!dirty) { dirty = true; requestAnimationFrame(() => dirty && draw()); setTimeout(() => dirty && draw(), 100); }
+function schedule() {   // one drawing of the latest frame once the messages waiting are read
+  // (a timer, not requestAnimationFrame: a busy or headless browser throttles that one)
+  if (!dirty) { dirty = true; setTimeout(() => dirty && draw(), 0); }
 }
 window.addEventListener("resize", schedule);
+window.__cpad_draw = draw;   // for timing the drawing (benchmarks/bench_live.py)
 
 // -- the side panel: one row per robot, built once per layout, its cells updated in place
 // (a button replaced under the pointer loses the click) ---------------------------------------
