@@ -248,3 +248,44 @@ def test_replay_player_slider_and_modes(tmp_path):
     assert {MODES[m] for m in frame["mode"]} & {"holding", "inside"}
     with pytest.raises(Exception, match="no 'pause' commands"):
         hub.submit("pause", robot="north")
+
+
+def test_fleet_view_from_the_nodes_states():
+    """The free-running fleet's launcher hands the view its watch of the nodes' states."""
+    import threading
+
+    from sim2d.live.fleet import FleetView
+    from sim2d.live.hub import Hub
+    from sim2d.runner import build_coordination
+    from sim2d.scenario import load_scenario
+
+    scn = load_scenario(SCENARIO)
+    coord = build_coordination(scn)
+    reg = coord.regions[0]
+    lo = reg.on_a.lo
+
+    class Watch:  # what sim2d.fleet.free's watch holds
+        lock = threading.Lock()
+        arrival = {"west": 26.0}
+        last = {reg.a: {"s": lo + 0.1, "speed": 1.5, "mode": "moving", "pose": [18.8, 21.0, -1.57],
+                        "held_regions": [reg.id], "reason": "", "started": True},
+                reg.b: {"s": 3.0, "speed": 0.0, "mode": "holding", "pose": None,
+                        "held_regions": [], "reason": f"owned by {reg.a}", "started": True},
+                "west": {"s": 38.0, "speed": 0.0, "mode": "arrived", "pose": [39.0, 18.8, 0.0],
+                         "held_regions": [], "reason": "", "started": True}}
+
+    hub = Hub()
+    FleetView(hub, scn, coord)(Watch())
+    static, _, frame, _ = hub.latest()
+    assert static["source"] == "fleet" and static["controls"] == []
+    ids = [r["id"] for r in static["robots"]]
+    from sim2d.live.state import MODES
+
+    mode = {i: MODES[m] for i, m in zip(ids, frame["mode"])}
+    assert mode[reg.a] == "inside" and mode[reg.b] == "holding" and mode["west"] == "arrived"
+    assert frame["owners"] == {str(reg.id): ids.index(reg.a)}
+    k = ids.index(reg.b)
+    x, y = coord.paths[reg.b].point_at(3.0)
+    assert (frame["x"][k], frame["y"][k]) == pytest.approx((x, y), abs=1e-3)
+    with pytest.raises(Exception, match="no 'pause' commands"):
+        hub.submit("pause", robot=reg.a)

@@ -48,6 +48,9 @@ def _arguments(ap: argparse.ArgumentParser) -> None:
                     help="with --realtime: mavlink and can-dbw robots are real (the scenario's "
                          "url/channel), not their test doubles")
     ap.add_argument("--wall-timeout", type=float, default=600.0)
+    from ..live.options import add_live_options
+
+    add_live_options(ap, foxglove=False, factor=False)
 
 
 def _check(a: argparse.Namespace) -> None:
@@ -176,9 +179,29 @@ def _run_realtime(a: argparse.Namespace) -> int:
     if not pathlib.Path(a.scenario).exists():
         raise FileNotFoundError(f"{a.scenario}: no such scenario file")
     scn = load_scenario(a.scenario)
-    out = run_scenario_free(scn, seed=a.seed, emulate=not a.no_emulate, loss=a.loss,
-                            delay=a.delay, auth=not a.no_auth,
-                            wall_timeout=min(a.wall_timeout, scn.duration + 30.0))
+    server, kw = None, {}
+    if getattr(a, "live", None) is not None:
+        from ..live.fleet import FleetView
+        from ..live.hub import Hub
+        from ..live.server import LiveServer, read_token
+        from ..runner import build_coordination
+
+        hub = Hub()
+        kw["observe"] = FleetView(hub, scn, build_coordination(scn))
+        server = LiveServer(hub, host=a.live_host, port=a.live,
+                            token=read_token(a.token_file)).start()
+        print(f"live view: {server.url}#token={server.token}")
+    try:
+        out = run_scenario_free(scn, seed=a.seed, emulate=not a.no_emulate, loss=a.loss,
+                                delay=a.delay, auth=not a.no_auth,
+                                wall_timeout=min(a.wall_timeout, scn.duration + 30.0), **kw)
+        if server is not None:
+            from ..live.server import wait_serving
+
+            wait_serving(a.live_linger)
+    finally:
+        if server is not None:
+            server.stop()
     f = out.parts["fleet"]
     f["procs"] = True
     ok = out.ok and not f["timed_out"]

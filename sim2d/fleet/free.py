@@ -248,8 +248,12 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
                    freeze_at_s: Mapping[RobotId, float] | None = None,
                    restart_arbiter_at_s: Mapping[RobotId, float] | None = None,
                    deadlock_timeout: float | None = 30.0,
-                   watcher: str | None = None, log_level: str = "WARNING") -> Outcome:
+                   watcher: str | None = None, log_level: str = "WARNING",
+                   observe: Any = None) -> Outcome:
     """Run ``coord`` free-running, one process per robot (see the module docstring).
+
+    ``observe(watch)``, where given, is called about 20 times a second with the launcher's
+    watch of the nodes' states (``watch.lock``, ``watch.last``, ``watch.arrival``): the live view.
 
     ``kill``: robot -> wall time [s] its process is killed (SIGKILL); ``kill_at_s``: robot ->
     progress [m]: killed once it reported that far; ``restart_after_kill``: [s] the arbiter is
@@ -385,6 +389,8 @@ def run_free_fleet(coord: Coordination, *, name: str = "fleet", drivers: Mapping
             if time.monotonic() > deadline:
                 timed_out = True
                 break
+            if observe is not None:
+                observe(watch)
             time.sleep(0.05)
         sub.close()
     except Exception as e:

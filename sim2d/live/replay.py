@@ -55,7 +55,8 @@ class ReplayPlayer:
                     self.intervals.setdefault(k, []).append((reg["id"], *map(float, reg[key])))
         hub.accepts = {"replay"}
         hub.set_static(static_doc(static, paths, coord, version=1, source="replay",
-                                  scenario=name, replay={"duration": self.times[-1]}))
+                                  scenario=name, replay={"duration": self.times[-1]},
+                                  controls=["replay"]))
         self._shown = -1
 
     def _frame_at(self, t: float) -> int:

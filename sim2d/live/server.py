@@ -25,7 +25,7 @@ from cpad.errors import InputError
 from .hub import CommandError, Hub
 from .state import RunView
 
-__all__ = ["LiveServer", "LiveRun", "serve_run", "serve_replay", "read_token", "live_options", "LOOPBACK"]
+__all__ = ["LiveServer", "LiveRun", "serve_run", "serve_replay", "wait_serving", "read_token", "live_options", "LOOPBACK"]
 
 log = logging.getLogger(__name__)
 
@@ -132,9 +132,7 @@ class LiveRun:
         self.period = 1.0 / rate
         self.sinks = sinks
         self.applied = 0
-        hub.accepts = {"pause", "resume", "stop", "resume_all"}
-        if self.view.accepts_tasks():
-            hub.accepts.add("task")
+        hub.accepts = set(self.view.controls())
         self._ids = {str(r): r for r in self.view.ids}
         self._wall0: float | None = None
         self._sim0 = 0.0
@@ -260,7 +258,7 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
             live["run"].finish(out.outcome.to_dict())
         if fox is not None:
             fox.finish(out.outcome.to_dict())
-        _linger(linger)
+        wait_serving(linger)
         return out
     finally:
         if server is not None:
@@ -277,7 +275,8 @@ def live_options(args) -> dict[str, Any]:
             "foxglove": getattr(args, "foxglove", None)}
 
 
-def _linger(seconds: float) -> None:
+def wait_serving(seconds: float) -> None:
+    """Wait ``seconds`` (inf: until Ctrl-C), serving meanwhile."""
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:

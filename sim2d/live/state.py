@@ -6,7 +6,8 @@ Static: ``{"type": "static", "version", "source": "run"|"replay"|"fleet", "scena
 "obstacles": [[[x, y], ...], ...], "robots": [{"id", "radius", "polygon", "kind", "color"}],
 "paths": [[[x, y], ...] per robot], "regions": [{"id", "a", "b", "kind", "obstacle",
 "stretches": [[[x, y], ...], ...]}], "holds": [[x, y, robot index, section], ...],
-"virtual": [{"id", "points", "radius"}], "replay": {"duration"} | null, "accepts_tasks"}``.
+"virtual": [{"id", "points", "radius"}], "replay": {"duration"} | null, "accepts_tasks",
+"controls": [the commands the source takes]}``.
 
 Frame: ``{"type": "frame", "seq", "t", "sv" (static version), "x", "y", "yaw", "s", "speed",
 "mode" (codes into :data:`MODES`), "pv" (path versions), "limit" (the s it may drive to, null:
@@ -58,7 +59,7 @@ def _stretch(path: Path, lo: float, hi: float) -> list[list[float]]:
 
 def static_doc(static, paths: Mapping[Any, Any], coord: Mapping[str, Any] | None, *,
                version: int, source: str, scenario: str = "", replay: dict | None = None,
-               accepts_tasks: bool = False) -> dict[str, Any]:
+               accepts_tasks: bool = False, controls: Iterable[str] = ()) -> dict[str, Any]:
     """The static document of a world (``static``: :class:`sim2d.frames.WorldStatic`), the
     robots' current ``paths`` (robot -> points) and a coordination dict
     (``Coordination.to_dict()``, or a recording's) whose arc lengths refer to ``paths``."""
@@ -96,7 +97,7 @@ def static_doc(static, paths: Mapping[Any, Any], coord: Mapping[str, Any] | None
             "bounds": list(static.bounds), "obstacles": [_pts(p) for p in static.obstacles],
             "robots": robots, "paths": [_pts(paths.get(r, ())) for r in ids],
             "regions": regions, "holds": holds, "virtual": virtual, "replay": replay,
-            "accepts_tasks": accepts_tasks}
+            "accepts_tasks": accepts_tasks, "controls": sorted(controls)}
 
 
 def _rounded(values, nd: int) -> list:
@@ -152,6 +153,10 @@ class RunView:
     def accepts_tasks(self) -> bool:
         return callable(getattr(self.run, "submit_task", None))
 
+    def controls(self) -> list[str]:
+        """The commands the run takes (:class:`sim2d.live.server.LiveRun` applies them)."""
+        return ["pause", "resume", "stop", "resume_all"] + (["task"] if self.accepts_tasks() else [])
+
     def static(self) -> dict[str, Any] | None:
         """A new static document when the layout changed since the last call, else None."""
         key = self.layout_key()
@@ -164,7 +169,7 @@ class RunView:
         paths = {r: p.points for r, p in c.paths.items()}
         return static_doc(self.run.world.static(), paths, cd, version=self.version,
                           source=self.source, scenario=self.run.scn.name,
-                          accepts_tasks=self.accepts_tasks())
+                          accepts_tasks=self.accepts_tasks(), controls=self.controls())
 
     def frame(self, seq: int) -> dict[str, Any]:
         run, arb = self.run, self.run.arbiter

@@ -239,7 +239,7 @@ let rows = [];
 function buildTable() {
   const tbody = $("robots");
   tbody.textContent = "";
-  const controls = S.source === "run" || S.source === "fleet";
+  const controls = (S.controls || []).includes("pause");
   rows = S.robots.map((r) => {
     const tr = document.createElement("tr");
     tr.dataset.robot = r.id;
@@ -330,7 +330,7 @@ function onStatic(doc) {
   const rp = $("replay");
   rp.hidden = !S.replay;
   if (S.replay) { slider.max = S.replay.duration; }
-  $("controls").querySelector(".row").hidden = S.source === "replay";
+  $("controls").querySelector(".row").hidden = !(S.controls || []).includes("stop");
   buildTable();
   pollTasks();
   schedule();
