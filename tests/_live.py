@@ -33,15 +33,26 @@ class LiveHarness:
         self.error = None
         ready = threading.Event()
 
-        def _setup(run):
+        from sim2d.scenario import load_scenario
+
+        scn = load_scenario(scenario)
+
+        def _setup(run):   # a Run, or for a lifelong scenario a LifelongRun
             if setup is not None:
-                setup(run)
-            self.live = LiveRun(self.hub, run, realtime_factor=factor, sinks=sinks)
+                setup(run.run if scn.lifelong else run)
+            self.live = LiveRun(self.hub, run.run if scn.lifelong else run,
+                                realtime_factor=factor, sinks=sinks,
+                                tasks=run if scn.lifelong else None)
             ready.set()
 
         def _go():
             try:
-                out = run_scenario(scenario, setup=_setup, observe=lambda run: self.live(run))
+                if scn.lifelong:
+                    from sim2d.lifelong import run_lifelong
+
+                    out = run_lifelong(scn, setup=_setup, observe=lambda lr: self.live(lr.run))
+                else:
+                    out = run_scenario(scn, setup=_setup, observe=lambda run: self.live(run))
                 self.outcome = out.outcome
                 self.live.finish(out.outcome.to_dict())
             except BaseException as e:  # noqa: BLE001 - reported by finish()
@@ -65,6 +76,40 @@ class LiveHarness:
         if self.server is not None:
             self.server.stop()
         return self.outcome
+
+
+LIFELONG = """format = 1
+name = "live_tasks"
+seed = 0
+dt = 0.05
+deadlock_timeout = 30.0
+
+[world]
+bounds = [0.0, 0.0, 20.0, 14.0]
+obstacles = [{polygon = [[8, 5], [12, 5], [12, 9], [8, 9]], name = "block"}]
+
+[dispatch]
+horizon = 60.0
+
+[[tasks]]               # a lifelong run needs one; the tests post theirs
+id = "later"
+errands = [[3.0, 7.0]]
+release = 55.0
+
+[[robots]]
+id = "r1"
+start = [2.0, 2.0]
+radius = 0.4
+speed = 1.5
+vehicle = {kind = "diff"}
+
+[[robots]]
+id = "r2"
+start = [2.0, 12.0]
+radius = 0.4
+speed = 1.5
+vehicle = {kind = "diff"}
+"""
 
 
 def wait_until(pred, timeout: float = 10.0, what: str = "condition"):

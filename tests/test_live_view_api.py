@@ -289,3 +289,26 @@ def test_fleet_view_from_the_nodes_states():
     assert (frame["x"][k], frame["y"][k]) == pytest.approx((x, y), abs=1e-3)
     with pytest.raises(Exception, match="no 'pause' commands"):
         hub.submit("pause", robot=reg.a)
+
+
+def test_a_task_posted_to_a_lifelong_run_is_finished_in_its_outcome(tmp_path):
+    from _live import LIFELONG
+
+    f = tmp_path / "tasks.toml"
+    f.write_text(LIFELONG)
+    h = LiveHarness(str(f), factor=8.0)
+    auth = {"Authorization": f"Bearer {h.token}"}
+    wait_until(lambda: h.hub.latest()[2] is not None, what="a first frame")
+    (tasks,) = _call(h, ("GET", "/api/tasks", {}))
+    assert tasks.json()["accepts_tasks"] is True
+    bad, ok = _call(h, ("POST", "/api/tasks", {"headers": auth, "json": {
+        "id": "in-block", "errands": [[10, 7]]}}),
+        ("POST", "/api/tasks", {"headers": auth, "json": {
+            "id": "t1", "errands": [{"point": [17, 3], "service": 1.0}]}}))
+    assert bad.status_code == 422 and bad.json()["field"] == "errands[0]"
+    assert ok.status_code == 202 and ok.json() == {"accepted": True, "id": "t1"}
+    wait_until(lambda: _call(h, ("GET", "/api/tasks", {}))[0].json()["finished"] == 1,
+               timeout=30, what="t1 finished")
+    out = h.finish()
+    done = {t["id"]: t for t in out.parts["tasks"]["tasks"]}
+    assert done["t1"]["finish"] is not None and out.collisions == 0

@@ -10,7 +10,6 @@ robots and places).
 from __future__ import annotations
 
 import argparse
-import functools
 
 from cpad.limits import MAX_SEED
 
@@ -45,16 +44,29 @@ def run(args: argparse.Namespace) -> int:
 
     scn = load_scenario(args.scenario)
     pics = wants_pictures(args)
-    run = run_scenario
-    if wants_live(args):
-        from ..live.server import live_options, serve_run
-
-        run = functools.partial(serve_run, **live_options(args))
-    with progress(args, total=scn.duration, desc=scn.name, unit="s",
+    keep = (0.1 if (args.gif or args.mp4) else 0.25) if pics else None
+    total = scn.dispatch.get("horizon", 600.0) if scn.lifelong else scn.duration
+    kw = {"seed": args.seed, "policy": args.policy, "keep_frames": keep}
+    if scn.lifelong:   # [dispatch]: tasks to the horizon (sim2d.lifelong)
+        if args.record or args.motion_structure:
+            print("  --record and --motion-structure are not available for a lifelong "
+                  "run ([dispatch]) yet")
+            return 2
+    else:
+        kw.update(record=args.record, motion_structure=args.motion_structure)
+    with progress(args, total=total, desc=scn.name, unit="s",
                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s sim [{elapsed}<{remaining}]") as bar:
-        out = run(scn, seed=args.seed, policy=args.policy, record=args.record,
-                  keep_frames=(0.1 if (args.gif or args.mp4) else 0.25) if pics else None,
-                  progress=ticker(bar), motion_structure=args.motion_structure)
+        kw["progress"] = ticker(bar)
+        if wants_live(args):   # the operator's window (sim2d.live), lifelong runs included
+            from ..live.server import live_options, serve_run
+
+            out = serve_run(scn, **live_options(args), **kw)
+        elif scn.lifelong:
+            from ..lifelong import run_lifelong
+
+            out = run_lifelong(scn, **kw)
+        else:
+            out = run_scenario(scn, **kw)
     res = out.outcome.to_dict()
     if not args.quiet:
         for line in out.plan.report() if out.plan is not None else ():

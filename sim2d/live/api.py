@@ -6,7 +6,8 @@ Read (no token on loopback; with a token when served on another address):
   "path_version", "limit", "paused", "task"}]}`` (``?seq=N``: frame N, one of the last 64);
   ``GET /api/robots/{id}`` one of them
 * ``GET /api/regions`` — ``{"t", "regions": [{"id", "a", "b", "kind", "obstacle", "owner"}]}``
-* ``GET /api/tasks`` — ``{"accepts_tasks", "queue", "robots": {id: {"task", "goal", "mode"}}}``
+* ``GET /api/tasks`` — ``{"accepts_tasks", "queue" (task ids waiting), "future", "finished",
+  "refused", "robots": {id: {"task", "phase", "mode", "goal"}}}``
 * ``GET /api/static`` — the static document (:mod:`sim2d.live.state`); ``GET /api/health``
 * ``WS /ws`` — the static document, then frames at the page's rate (``?token=`` where needed)
 
@@ -289,14 +290,18 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
     @app.get("/api/tasks", dependencies=[Depends(read)])
     async def tasks() -> dict:
         static, _, frame, _ = hub.latest()
+        table = (frame or {}).get("queue") or {}
+        phases = table.get("phases", {})
         rows = {}
-        for r in _robots(static, frame):
-            k = [x["id"] for x in static["robots"]].index(r["id"])
-            goal = static["paths"][k][-1] if static["paths"][k] else None
-            rows[str(r["id"])] = {"task": r["task"], "goal": goal, "mode": r["mode"]}
-        queue = [] if frame is None else frame.get("queue", [])
+        for k, r in enumerate(_robots(static, frame)):
+            path = static["paths"][k]
+            rows[str(r["id"])] = {"task": r["task"], "mode": r["mode"],
+                                  "phase": phases.get(str(r["id"])),
+                                  "goal": path[-1] if path else None}
         return {"accepts_tasks": bool(static and static.get("accepts_tasks")),
-                "queue": queue, "robots": rows}
+                "queue": table.get("queue", []), "future": table.get("future", 0),
+                "finished": table.get("finished", 0), "refused": table.get("refused", 0),
+                "robots": rows}
 
     @app.post("/api/tasks", dependencies=[Depends(control)], status_code=202)
     async def submit_task(task: TaskIn) -> dict:
@@ -313,7 +318,7 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
         doc["errands"] = [list(e) if isinstance(e, tuple) else
                           {k: (list(v) if k == "point" else v) for k, v in e.items()}
                           for e in doc["errands"]]
-        return {"accepted": await _command("task", task=doc), "id": task.id}
+        return {"accepted": True, "id": await _command("task", task=doc)}
 
     @app.post("/api/robots/{robot}/pause", dependencies=[Depends(control)])
     async def pause(robot: str) -> dict:

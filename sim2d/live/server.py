@@ -117,17 +117,19 @@ class LiveRun:
     run takes them), keeps sim time at ``realtime_factor`` times wall time (inf: as fast as it
     goes), and publishes a frame at most ``rate`` times a wall second (and the static
     document again whenever the layout changes). ``sinks`` are called with the run after each
-    publication (the Foxglove server). An operator's pause is no deadlock: while a robot is
+    publication (the Foxglove server). ``tasks``: what takes tasks (a
+    :class:`sim2d.lifelong.LifelongRun`: ``submit_task(dict)``, ``task_table()``), if anything. An operator's pause is no deadlock: while a robot is
     paused the run's deadlock clock does not run.
     """
 
     def __init__(self, hub: Hub, run, *, realtime_factor: float = 1.0, rate: float = 20.0,
-                 sinks: tuple[Callable[[Any], None], ...] = ()):
+                 sinks: tuple[Callable[[Any], None], ...] = (), tasks: Any = None):
         if not (realtime_factor > 0):
             raise InputError(f"realtime_factor must be > 0 (inf: as fast as it goes), got "
                              f"{realtime_factor!r}")
         self.hub, self.run = hub, run
-        self.view = RunView(run)
+        self.tasks = tasks
+        self.view = RunView(run, tasks=tasks)
         self.factor = float(realtime_factor)
         self.period = 1.0 / rate
         self.sinks = sinks
@@ -193,13 +195,14 @@ class LiveRun:
         raise CommandError(f"unknown command {cmd.kind!r}", status=400)
 
     def _task(self, doc: dict) -> Any:
-        submit = getattr(self.run, "submit_task", None)
-        if submit is None:
+        if self.tasks is None:
             raise CommandError("this run takes no tasks", status=409, field="task")
-        from cpad.tasks import Task
+        from cpad.tasks import TaskError
 
-        out = submit(Task.from_dict(doc))
-        return True if out is None else out
+        try:
+            return self.tasks.submit_task(doc)
+        except TaskError as e:   # names the field; a refusal the dispatcher recorded
+            raise CommandError(str(e), status=422, field=getattr(e, "field", None)) from None
 
     def finish(self, outcome: dict | None = None) -> None:
         """The run is over: the last frame, and no more commands."""
@@ -244,16 +247,23 @@ def serve_run(scn, *, host: str = "127.0.0.1", port: int = 0, token: str | None 
             announce(f"live view: {server.url}#token={server.token}")
             announce(f"  control token: {server.token}  (API: {server.url}docs)")
 
-        def setup(run):
-            live["run"] = LiveRun(hub, run, realtime_factor=realtime_factor,
+        def setup(run):   # a Run, or a LifelongRun (its tasks: submit_task, task_table)
+            tasks = run if scn.lifelong else None
+            run = run.run if scn.lifelong else run
+            live["run"] = LiveRun(hub, run, realtime_factor=realtime_factor, tasks=tasks,
                                   sinks=(fox.sink(),) if fox is not None else ())
             if fox is not None:
                 fox.attach(run)
 
         def observe(run):
-            live["run"](run)
+            live["run"](run.run if scn.lifelong else run)
 
-        out = run_scenario(scn, setup=setup, observe=observe, **run_kwargs)
+        if scn.lifelong:
+            from ..lifelong import run_lifelong
+
+            out = run_lifelong(scn, setup=setup, observe=observe, **run_kwargs)
+        else:
+            out = run_scenario(scn, setup=setup, observe=observe, **run_kwargs)
         if "run" in live:
             live["run"].finish(out.outcome.to_dict())
         if fox is not None:

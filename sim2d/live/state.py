@@ -136,8 +136,9 @@ _FAILED = ("fault", "lost", "closed")
 class RunView:
     """Builds the documents of a running :class:`sim2d.runner.Run` (in the run's thread)."""
 
-    def __init__(self, run, *, source: str = "run"):
+    def __init__(self, run, *, source: str = "run", tasks=None):
         self.run = run
+        self.tasks = tasks    # a LifelongRun (submit_task, task_table), or None
         self.source = source
         self.ids = list(run.world.static().robots)
         self.index = {r: k for k, r in enumerate(self.ids)}
@@ -151,7 +152,7 @@ class RunView:
         return (tuple(id(p) for p in c.paths.values()), tuple(c.obstacles), len(c.regions))
 
     def accepts_tasks(self) -> bool:
-        return callable(getattr(self.run, "submit_task", None))
+        return self.tasks is not None
 
     def controls(self) -> list[str]:
         """The commands the run takes (:class:`sim2d.live.server.LiveRun` applies them)."""
@@ -208,14 +209,20 @@ class RunView:
             else:
                 m = "moving"
             modes.append(m)
-        tasks = {}
-        current = getattr(run, "current_task", None)
-        if callable(current):
-            for r, k in self.index.items():
-                task = current(r)
-                if task is not None:
-                    tasks[k] = task
-        return frame_doc(snap, seq=seq, static_version=self.version, modes=modes,
+        tasks, queue = {}, None
+        if self.tasks is not None:
+            table = self.tasks.task_table()
+            for r, row in table["robots"].items():
+                k = self.index.get(r)
+                if k is not None and row.get("task") is not None:
+                    tasks[k] = row["task"]
+            queue = {"queue": list(table["queue"])[:200], "future": len(table["future"]),
+                     "finished": table["finished"], "refused": table["refused"],
+                     "phases": {str(r): row["phase"] for r, row in table["robots"].items()}}
+        doc = frame_doc(snap, seq=seq, static_version=self.version, modes=modes,
                          limits=limits, owners=owners,
                          paused=[self.index[r] for r in paused if r in self.index], tasks=tasks,
                          done=run.done() or run.deadlock)
+        if queue is not None:
+            doc["queue"] = queue
+        return doc

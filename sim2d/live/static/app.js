@@ -9,6 +9,7 @@ const MODES = ["idle", "moving", "holding", "inside", "paused", "failed", "arriv
 const MODE_COLOR = { idle: "#888888", moving: "#3b7dd8", holding: "#f08c00", inside: "#0b8a6f",
                      paused: "#d62728", failed: "#6a0dad", arrived: "#2b8a3e" };
 const $ = (id) => document.getElementById(id);
+const esc = (v) => String(v).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 const canvas = $("map");
 const ctx = canvas.getContext("2d");
 
@@ -243,7 +244,7 @@ function buildTable() {
   rows = S.robots.map((r) => {
     const tr = document.createElement("tr");
     tr.dataset.robot = r.id;
-    tr.innerHTML = `<td><span class="chip" style="background:${r.color}"></span></td>` +
+    tr.innerHTML = `<td><span class="chip" style="background:${esc(r.color)}"></span></td>` +
                    `<td><span class="chip"></span></td><td></td><td></td><td></td>`;
     tr.cells[0].firstChild.textContent = r.id;
     const btn = document.createElement("button");
@@ -296,9 +297,13 @@ async function pollTasks() {
   const res = await fetch("/api/tasks", { headers: token() ? { "Authorization": "Bearer " + token() } : {} });
   if (!res.ok) return;
   const doc = await res.json();
-  $("queue").innerHTML = (doc.queue || []).map((q) => `<li>${q.id || JSON.stringify(q)}` +
-    `${q.robot ? " → " + q.robot : ""}${q.state ? " (" + q.state + ")" : ""}</li>`).join("") ||
-    (doc.accepts_tasks ? "<li>no task waiting</li>" : "<li>this run takes no tasks: each robot drives its own path</li>");
+  const items = (doc.queue || []).map((id) => `<li>${esc(id)} (waiting)</li>`);
+  for (const [rid, row] of Object.entries(doc.robots || {})) {
+    if (row.task != null) items.push(`<li>${esc(row.task)} → ${esc(rid)} (${esc(row.phase || row.mode)})</li>`);
+  }
+  $("queue").innerHTML = doc.accepts_tasks
+    ? `<li>finished ${doc.finished}, refused ${doc.refused}, to come ${doc.future}</li>` + items.join("")
+    : "<li>this run takes no tasks: each robot drives its own path</li>";
 }
 setInterval(pollTasks, 2000);
 
