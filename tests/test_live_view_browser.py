@@ -24,10 +24,20 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def live():
-    """One browser, one page, on four_way run at wall time with the live view on 127.0.0.1."""
+def browser():
+    """One headless Chromium for the module."""
     pw = sync_api.sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, timeout=60_000)
+    b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, timeout=60_000)
+    try:
+        yield b
+    finally:
+        b.close()
+        pw.stop()
+
+
+@pytest.fixture(scope="module")
+def live(browser):
+    """One page on four_way run at twice wall time with the live view on 127.0.0.1."""
     page = browser.new_page(viewport={"width": 1000, "height": 700})
     h = LiveHarness("examples/four_way.toml", factor=2.0, serve=True)
     api = httpx.Client(base_url=h.server.url, timeout=10.0)
@@ -38,8 +48,7 @@ def live():
         yield h, page, api
     finally:
         api.close()
-        browser.close()
-        pw.stop()
+        page.close()
         out = h.finish()
         assert out.collisions == 0 and out.region_violations == 0
 
@@ -98,13 +107,11 @@ def test_errors_are_shown_on_the_page(live):
     page.dispatch_event("#token", "change")
 
 
-def test_a_task_from_the_page(live):
-    """Where the run takes no tasks (no lifelong run), the page says so and shows the API's
-    refusal; where it does, the task is taken."""
+def test_a_task_from_a_page_whose_run_takes_none_is_refused_there(live):
+    """Where the run takes no tasks (not a lifelong run), the page says so and shows the API's
+    refusal, and a task off the map is refused naming the errand."""
     h, page, api = live
-    tasks = api.get("/api/tasks").json()
-    if tasks["accepts_tasks"]:
-        pytest.skip("a run that takes tasks: covered by the lifelong run's tests")
+    assert api.get("/api/tasks").json()["accepts_tasks"] is False
     page.wait_for_function("() => document.getElementById('queue').innerText.includes("
                            "'takes no tasks')", timeout=5_000)
     page.fill("#task", '{"id": "t1", "errands": [[20, 20]]}')
@@ -117,6 +124,32 @@ def test_a_task_from_the_page(live):
     page.wait_for_function("() => document.getElementById('error').innerText.includes('422')",
                            timeout=5_000)
     assert "off the map" in page.inner_text("#error") and "errands[0]" in page.inner_text("#error")
+
+
+def test_a_task_submitted_from_the_page_is_finished_in_the_outcome(browser, tmp_path):
+    """A lifelong run (sim2d.lifelong): the task typed into the page's form is dispatched,
+    driven and finished; the page counts it; the run's outcome records it."""
+    from _live import LIFELONG
+
+    f = tmp_path / "tasks.toml"
+    f.write_text(LIFELONG)
+    h = LiveHarness(str(f), factor=6.0, serve=True)
+    page = browser.new_page(viewport={"width": 900, "height": 600})
+    try:
+        page.goto(f"{h.server.url}#token={h.token}")
+        page.wait_for_function("() => window.__cpad_state && window.__cpad_state.frames >= 1",
+                               timeout=20_000)
+        page.fill("#task", '{"id": "from-page", "errands": [{"point": [17, 3], "service": 1}]}')
+        page.click("#task-form button[type=submit]")
+        page.wait_for_function("() => document.getElementById('task-result').innerText"
+                               ".includes('accepted from-page')", timeout=10_000)
+        page.wait_for_function("() => document.getElementById('queue').innerText"
+                               ".includes('finished 1')", timeout=90_000)   # a loaded machine
+    finally:
+        page.close()
+        out = h.finish()
+    rec = {t["id"]: t for t in out.parts["tasks"]["tasks"]}["from-page"]
+    assert rec["finish"] is not None and out.collisions == 0
 
 
 def test_stop_then_a_screenshot_shows_every_robot_in_its_colour(live, tmp_path):
