@@ -24,7 +24,9 @@ The contract (DESIGN.md §3):
 * **obstacles**: a region on a moving obstacle's virtual path is granted only while no obstacle is
   in it or predicted to reach it before the robot has cleared it; the obstacle is never demoted;
 * a robot that stops reporting is **failed**: it keeps every region it owns and those it may reach,
-  and robots waiting for them are told to replan.
+  and robots waiting for them are told to replan;
+* an **operator's pause** (:meth:`pause`, :meth:`resume`): the robot is granted nothing more and
+  stops outside every region, or at its next hold point, giving back grants it will not reach.
 
 No robot ever waits while it owns a region (its next hold point lies after its section), so there
 is no hold-and-wait and no deadlock among robots; hard precedences are acyclic with path order (the
