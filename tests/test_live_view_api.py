@@ -222,6 +222,13 @@ def test_cli_run_and_replay_with_the_live_view(tmp_path, capsys):
     assert "live replay: http://127.0.0.1:" in capsys.readouterr().out
     assert main(["run", SCENARIO, "--live", "0", "--realtime-factor", "0"]) == 2
     assert "--realtime-factor: must be a number > 0 or 'inf', got '0'" in capsys.readouterr().err
+    from _live import LIFELONG
+
+    (tmp_path / "tasks.toml").write_text(LIFELONG)      # a lifelong run, served
+    code = main(["run", str(tmp_path / "tasks.toml"), "-q", "--live", "0", "--live-linger", "0",
+                 "--realtime-factor", "inf", "--json", str(tmp_path / "out.json")])
+    assert code in (0, 1) and "live view: http://127.0.0.1:" in capsys.readouterr().out
+    assert "tasks" in json.loads((tmp_path / "out.json").read_text())
 
 
 def test_replay_player_slider_and_modes(tmp_path):

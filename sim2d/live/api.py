@@ -273,6 +273,8 @@ def make_app(hub: Hub, *, token: str, open_reads: bool = True, rate: float = 20.
     async def robot(robot: str) -> dict:
         k = _robot_index(robot)
         static, _, frame, _ = hub.latest()
+        if frame is None:
+            raise CommandError("nothing published yet", status=503)
         return {"t": frame["t"], **_robots(static, frame)[k]}
 
     @app.get("/api/regions", dependencies=[Depends(read)])

@@ -71,6 +71,7 @@ class LiveServer:
         self.app = make_app(hub, token=self.token, open_reads=host in LOOPBACK, rate=rate)
         config = uvicorn.Config(self.app, host=host, port=port, log_level="warning",
                                 access_log=False, lifespan="off", ws_ping_interval=10.0,
+                                limit_concurrency=256,   # more at once: 503, memory bounded
                                 timeout_graceful_shutdown=1)
         self._server = uvicorn.Server(config)
         self._thread: threading.Thread | None = None
