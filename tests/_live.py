@@ -89,12 +89,12 @@ bounds = [0.0, 0.0, 20.0, 14.0]
 obstacles = [{polygon = [[8, 5], [12, 5], [12, 9], [8, 9]], name = "block"}]
 
 [dispatch]
-horizon = 60.0
+horizon = 120.0
 
 [[tasks]]               # a lifelong run needs one; the tests post theirs
 id = "later"
 errands = [[3.0, 7.0]]
-release = 55.0
+release = 110.0
 
 [[robots]]
 id = "r1"

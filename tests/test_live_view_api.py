@@ -311,7 +311,7 @@ def test_a_task_posted_to_a_lifelong_run_is_finished_in_its_outcome(tmp_path):
     bad, ok = _call(h, ("POST", "/api/tasks", {"headers": auth, "json": {
         "id": "in-block", "errands": [[10, 7]]}}),
         ("POST", "/api/tasks", {"headers": auth, "json": {
-            "id": "t1", "errands": [{"point": [17, 3], "service": 1.0}]}}))
+            "id": "t1", "errands": [{"point": [6, 3], "service": 1.0}]}}))
     assert bad.status_code == 422 and bad.json()["field"] == "errands[0]"
     assert ok.status_code == 202 and ok.json() == {"accepted": True, "id": "t1"}
     wait_until(lambda: _call(h, ("GET", "/api/tasks", {}))[0].json()["finished"] == 1,

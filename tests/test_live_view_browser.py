@@ -35,9 +35,11 @@ def browser():
         pw.stop()
 
 
-@pytest.fixture(scope="module")
-def live(browser):
-    """One page on four_way run at twice wall time with the live view on 127.0.0.1."""
+def test_the_page_of_a_running_scenario(browser, tmp_path):
+    """four_way at twice wall time, its page: every robot drawn where the run says; a robot
+    paused and resumed from the page; errors shown; a task refused (the run takes none); an
+    operator's stop, then a screenshot with every robot's colour at its place. One test, steps
+    in order: one page, one run (pytest-xdist would give separate tests separate browsers)."""
     page = browser.new_page(viewport={"width": 1000, "height": 700})
     h = LiveHarness("examples/four_way.toml", factor=2.0, serve=True)
     api = httpx.Client(base_url=h.server.url, timeout=10.0)
@@ -45,20 +47,23 @@ def live(browser):
     page.wait_for_function("() => window.__cpad_state && window.__cpad_state.frames >= 3 "
                            "&& window.__cpad_state.robots.length === 4", timeout=20_000)
     try:
-        yield h, page, api
+        _drawn_where_the_run_says(h, page, api)
+        _pause_and_resume_from_the_page(h, page, api)
+        _errors_shown_on_the_page(h, page, api)
+        _a_task_refused_where_the_run_takes_none(h, page, api)
+        _stop_then_a_screenshot_shows_every_robot_in_its_colour(h, page, api, tmp_path)
     finally:
         api.close()
         page.close()
         out = h.finish()
-        assert out.collisions == 0 and out.region_violations == 0
+    assert out.collisions == 0 and out.region_violations == 0 and out.all_arrived
 
 
 def _state(page):
     return page.evaluate("() => JSON.parse(JSON.stringify(window.__cpad_state))")
 
 
-def test_every_robot_is_drawn_where_the_run_says(live):
-    h, page, api = live
+def _drawn_where_the_run_says(h, page, api):
     st = _state(page)
     doc = api.get("/api/robots", params={"seq": st["seq"]}).json()   # the frame the page shows
     assert doc["seq"] == st["seq"] and doc["t"] == st["t"]
@@ -78,8 +83,7 @@ def test_every_robot_is_drawn_where_the_run_says(live):
     assert st["fps"] >= 8 or st["frames"] < 20    # 20 frames/s sent, allowing for load
 
 
-def test_pause_and_resume_a_robot_from_the_page(live):
-    h, page, api = live
+def _pause_and_resume_from_the_page(h, page, api):
     page.click('button[data-act="pause"][data-robot="north"]')
     wait_until(lambda: api.get("/api/robots/north").json()["paused"], what="north paused")
     page.wait_for_function("() => window.__cpad_state.robots.find(r => r.id === 'north')"
@@ -94,8 +98,7 @@ def test_pause_and_resume_a_robot_from_the_page(live):
                            ".mode !== 'paused'", timeout=15_000)
 
 
-def test_errors_are_shown_on_the_page(live):
-    h, page, api = live
+def _errors_shown_on_the_page(h, page, api):
     page.fill("#token", "")
     page.dispatch_event("#token", "change")
     page.click('button[data-act="pause"][data-robot="south"]')
@@ -107,10 +110,9 @@ def test_errors_are_shown_on_the_page(live):
     page.dispatch_event("#token", "change")
 
 
-def test_a_task_from_a_page_whose_run_takes_none_is_refused_there(live):
+def _a_task_refused_where_the_run_takes_none(h, page, api):
     """Where the run takes no tasks (not a lifelong run), the page says so and shows the API's
     refusal, and a task off the map is refused naming the errand."""
-    h, page, api = live
     assert api.get("/api/tasks").json()["accepts_tasks"] is False
     page.wait_for_function("() => document.getElementById('queue').innerText.includes("
                            "'takes no tasks')", timeout=5_000)
@@ -139,7 +141,7 @@ def test_a_task_submitted_from_the_page_is_finished_in_the_outcome(browser, tmp_
         page.goto(f"{h.server.url}#token={h.token}")
         page.wait_for_function("() => window.__cpad_state && window.__cpad_state.frames >= 1",
                                timeout=20_000)
-        page.fill("#task", '{"id": "from-page", "errands": [{"point": [17, 3], "service": 1}]}')
+        page.fill("#task", '{"id": "from-page", "errands": [{"point": [6, 3], "service": 1}]}')
         page.click("#task-form button[type=submit]")
         page.wait_for_function("() => document.getElementById('task-result').innerText"
                                ".includes('accepted from-page')", timeout=10_000)
@@ -152,12 +154,11 @@ def test_a_task_submitted_from_the_page_is_finished_in_the_outcome(browser, tmp_
     assert rec["finish"] is not None and out.collisions == 0
 
 
-def test_stop_then_a_screenshot_shows_every_robot_in_its_colour(live, tmp_path):
+def _stop_then_a_screenshot_shows_every_robot_in_its_colour(h, page, api, tmp_path):
     import io
 
     from PIL import Image
 
-    h, page, api = live
     page.click("#stop")
     wait_until(lambda: all(r["mode"] in ("paused", "arrived") and r["speed"] == 0.0
                            for r in api.get("/api/robots").json()["robots"]),
