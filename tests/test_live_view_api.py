@@ -208,6 +208,7 @@ def test_token_file_and_open_address(tmp_path):
     assert yes.status_code == 200 and yes.json()["robots"] == []
 
 
+@pytest.mark.slow
 def test_cli_run_and_replay_with_the_live_view(tmp_path, capsys):
     from sim2d.cli import main
 

@@ -147,6 +147,32 @@ function drawBackground() {
   for (const h of S.holds) g.fillRect(px(h[0]) - hs / 2, py(h[1]) - hs / 2, hs, hs);
 }
 
+// Owned regions, in the owner's colour, on their own layer: drawn again only when who owns what
+// changes (far less often than robots move; thick translucent strokes are the costly part).
+const owned = $("owned");
+let ownedKey = null;
+function drawOwned(sc) {
+  const key = `${bgKey}|${JSON.stringify(F.owners)}`;
+  if (key === ownedKey) return;
+  ownedKey = key;
+  owned.width = canvas.width; owned.height = canvas.height;
+  const g = owned.getContext("2d");
+  g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+  g.lineJoin = g.lineCap = "round";
+  const byOwner = new Map();
+  for (const [rid, o] of Object.entries(F.owners)) {
+    if (!byOwner.has(o)) byOwner.set(o, []);
+    byOwner.get(o).push(regionById.get(Number(rid)));
+  }
+  g.lineWidth = Math.max(3, 0.6 * sc);
+  for (const [o, regs] of byOwner) {
+    g.strokeStyle = hexAlpha(S.robots[o].color, 0.3);
+    g.beginPath();
+    for (const r of regs) if (r) for (const st of r.stretches) addPolyline(st, g);
+    g.stroke();
+  }
+}
+
 function draw() {
   dirty = false;
   fit();
@@ -158,18 +184,7 @@ function draw() {
   ctx.lineJoin = ctx.lineCap = "round";
   if (!F) return;
   const sc = view.scale;
-  const byOwner = new Map();          // owned regions: in the owner's colour
-  for (const [rid, o] of Object.entries(F.owners)) {
-    if (!byOwner.has(o)) byOwner.set(o, []);
-    byOwner.get(o).push(regionById.get(Number(rid)));
-  }
-  ctx.lineWidth = Math.max(3, 0.6 * sc);
-  for (const [o, regs] of byOwner) {
-    ctx.strokeStyle = hexAlpha(S.robots[o].color, 0.3);
-    ctx.beginPath();
-    for (const g of regs) if (g) for (const st of g.stretches) addPolyline(st, ctx);
-    ctx.stroke();
-  }
+  drawOwned(sc);
   // One path per colour, not one per robot: 200 robots are some 25 strokes and fills.
   const batch = (m, key) => { let p = m.get(key); if (!p) { p = new Path2D(); m.set(key, p); } return p; };
   const aheadPaths = new Map(), fills = new Map(), rings = new Map(), heads = new Path2D();
