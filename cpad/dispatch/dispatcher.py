@@ -157,6 +157,8 @@ class Dispatcher:
         self._dirty = True
         self.events: list[dict] = []
         self._static: dict = {}
+        self.phase_time: dict[str, float] = {}     # [s] robot-seconds in each phase
+        self._arbiter: Any = None
 
     # -- tasks in --------------------------------------------------------------------------
     def submit(self, task: Any, t: float | None = None) -> str:
@@ -224,12 +226,14 @@ class Dispatcher:
         tasks released and allocated, legs joined. Returns the robots whose new leg joined
         (their controllers restart). ``moved``: metres each robot drove since the last tick."""
         self.t = t
+        self._arbiter = arbiter
         while self.future and self.future[0].release <= t + 1e-9:
             self._release(self.future.pop(0), t)
         for s in self.streams:
             for task in s.due(t, self.revealed):
                 self.submit(task, t)
         for a in self.agents.values():
+            self.phase_time[a.phase] = self.phase_time.get(a.phase, 0.0) + dt
             if self.energy is not None:
                 self.energy.drain(a, dt, (moved or {}).get(a.id, 0.0), t)
             rec = self.records.get(a.task.id) if a.task is not None else None
@@ -313,8 +317,21 @@ class Dispatcher:
                 del self.queue[tid]
 
     def _parked_others(self, a: _Agent) -> list[tuple[float, float, float]]:
-        return [(*b.position, b.radius) for b in self.agents.values()
-                if b.id != a.id and b.phase != "drive"]
+        """Where the other robots stand or will stand (``(x, y, radius)``): parked ones, and
+        for those on a leg its end (they park there) and, before they have moved off, its
+        start: a leg planned through these would only be refused at the join."""
+        out = []
+        arb = self._arbiter
+        for b in self.agents.values():
+            if b.id == a.id:
+                continue
+            if b.phase != "drive":
+                out.append((*b.position, b.radius))
+                continue
+            out.append((*self._errand(b).point, b.radius))
+            if arb is not None and arb.progress(b.id) < 0.05:
+                out.append((*b.position, b.radius))
+        return out
 
     def _try_join(self, a: _Agent, t: float, arbiter: Any) -> bool:
         if not arbiter.parked(a.id):   # still settling at the end of its last path
@@ -334,12 +351,13 @@ class Dispatcher:
             return False
         if leg.ok:
             if self.coordinate:
-                check = (lambda c: certify_layout(c, self.map)) if self.certify else None
+                check = ((lambda c: certify_layout(c, self.map, robots=[a.id]))
+                         if self.certify else None)
                 res = arbiter.join(a.id, leg.path, check=check)
-                ok, why, retry = res.ok, res.reason, res.retry
+                ok, why, retry, blockers = res.ok, res.reason, res.retry, list(res.robots)
             else:
                 arbiter.replace_path(a.id, leg.path)
-                ok, why, retry = True, "", False
+                ok, why, retry, blockers = True, "", False, []
             if ok:
                 a.phase, a.legs = "drive", a.legs + 1
                 a.distance += leg.path.length
@@ -352,8 +370,8 @@ class Dispatcher:
         else:
             blockers = self._blockers(a, e.point)
             why = f"the leg passes only through parked robots {blockers}"
-            if t - a.join_since >= self.yield_after:
-                self._step_aside(a, e.point, blockers, t)
+        if t - a.join_since >= self.yield_after:
+            self._step_aside(a, e.point, [b for b in blockers if b in self.agents], t)
         a.tries = a.tries + 1 if why == a.why else 0
         a.why = why
         if t - a.join_since > self.max_join_wait:
@@ -380,7 +398,7 @@ class Dispatcher:
         out = []
         for b in self.agents.values():
             if b.id != a.id and b.phase != "drive":
-                reach = self.radius + b.radius + self.paths.margin
+                reach = self.radius + b.radius + self.paths.keep
                 s = leg.path.project(b.position)
                 if math.dist(leg.path.point_at(s), b.position) < reach:
                     out.append(b.id)
@@ -453,6 +471,9 @@ class Dispatcher:
                "mean_waiting": round(sum(r.waiting for r in done) / len(done), 3) if done else None,
                "mean_completion": (round(sum(r.finish - r.release for r in done) / len(done), 3)
                                    if done else None)}
+        total = sum(self.phase_time.values())
+        if total > 0:
+            out["phase_share"] = {k: round(v / total, 4) for k, v in sorted(self.phase_time.items())}
         if held is not None:
             out["waiting_share"] = round(sum(held.values()) / (len(self.agents) * max(horizon, 1e-9)), 4)
         if self.energy is not None:

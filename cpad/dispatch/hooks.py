@@ -43,17 +43,17 @@ def _nearest_first(robots, tasks):
     return out, {}
 
 
-def certify_layout(coord: Any, map: Any = None) -> str | None:
+def certify_layout(coord: Any, map: Any = None, robots: Any = None) -> str | None:
     """Why the layout ``coord`` is not certified (None: it is): the one call site of the
-    certificate for every layout a lifelong run makes (a join is refused on a reason)."""
-    from .. import verify
+    certificate (:func:`cpad.verify.certify`) for every layout a lifelong run makes (a join
+    is refused on a reason). ``robots``: the robots whose paths just changed (the conflicts
+    checked are theirs; liveness is checked for all). The starting layout is certified whole
+    (``robots=None``, every rule)."""
+    from ..verify import certify
 
-    certify = getattr(verify, "certify", None)
-    if certify is None:
-        return None   # TODO(cert): cpad.verify.certify not merged yet: layouts go uncertified
-    try:
-        cert = certify(coord, map=map)
-    except Exception as e:  # noqa: BLE001 - the certificate's refusal, whatever its type
-        return f"certificate: {e}"
-    ok = getattr(cert, "ok", cert)
-    return None if ok else f"certificate: {cert}"
+    # "starts" is the rule for t = 0 (every path read from s = 0): at run time the robots are
+    # elsewhere, and Arbiter.join checks the run-time form itself (the joining robot's start
+    # regions granted at the join, nobody standing unprotected where the new path runs)
+    skip = frozenset() if robots is None else frozenset({"starts"})
+    cert = certify(coord, map=map, robots=robots, skip=skip)
+    return None if cert.ok else f"certificate: {cert.why()}"

@@ -56,7 +56,7 @@ class LifelongResult:
     tasks: dict
     waiting: dict
     legs: dict
-    plan_cpu: list = field(default_factory=list)   # [s] per tick that planned (legs, joins)
+    plan_cpu: list = field(default_factory=list)   # ([s] CPU, joins) of each step that joined
     events: list = field(default_factory=list)
     seed: int = 0
     min_clearance: float = math.inf
@@ -91,15 +91,18 @@ class LifelongExecutor:
     seed : seeds cruise speeds and pauses
     speed_range : cruise speed as a fraction of the nominal one, drawn per robot
     pause_rate : [1/s] random pauses (delays) per robot; ``pause_duration`` (lo, hi) [s]
-    deadlock_timeout : [s] robots on legs none of which progresses (none paused) this long
+    deadlock_timeout : [s] robots on legs, not paused, none of them progressing this long
     policy : ``"cpad"``, or ``"none"`` (open loop: the dispatcher must not coordinate)
+    follow : same-direction regions shared behind the robot inside (:func:`cpad.build`)
+    grant_horizon : [s] the arbiter's (a robot is granted this far ahead of a hold point)
     """
 
     def __init__(self, dispatcher: Dispatcher, *, dt: float = 0.1, seed: int = 0,
                  speed_range: tuple[float, float] = (1.0, 1.0), pause_rate: float = 0.0,
                  pause_duration: tuple[float, float] = (1.0, 4.0), deadlock_timeout: float = 60.0,
                  accel: float = 1.0, decel: float = 2.0, stopping_distance: float = 0.5,
-                 margin: float | None = None, policy: str = "cpad", check_regions: bool = True):
+                 margin: float | None = None, policy: str = "cpad", check_regions: bool = True,
+                 follow: bool = False, grant_horizon: float = 1.0):
         check_range(dt, "dt", MIN_DT)
         check_range(pause_rate, "pause_rate", 0.0, 10.0)
         lo, hi = (check_range(v, "speed_range", 0.0, lo_open=True) for v in speed_range)
@@ -117,7 +120,7 @@ class LifelongExecutor:
         self.robots = robots
         margin = dispatcher.paths.margin if margin is None else margin
         coord = build(stand_paths(dispatcher), dispatcher.radius, margin=margin,
-                      stopping_distance=stopping_distance, speeds=dispatcher.speed)
+                      stopping_distance=stopping_distance, speeds=dispatcher.speed, follow=follow)
         bad = [p for p in coord.problems if p.blocking]
         if bad:
             raise DispatchError(f"robots start too close together: {bad[0].message}")
@@ -125,7 +128,7 @@ class LifelongExecutor:
         if why:
             raise DispatchError(f"the starting layout is not certified: {why}")
         self.coord = coord
-        self.arbiter = Arbiter(coord, policy=policy)
+        self.arbiter = Arbiter(coord, policy=policy, grant_horizon=grant_horizon)
         self.vehicles, self.controllers, self.cruise = {}, {}, {}
         for r in robots:
             v = dispatcher.speed * float(self.rng.uniform(lo, hi))
@@ -157,12 +160,10 @@ class LifelongExecutor:
             ctl[r].start()
         t = 0.0
         while t <= horizon + 1e-9:
-            paused = False
             for r in self.robots:
                 if t >= pause_at[r]:
                     ctl[r].pause(t, float(self.rng.uniform(*self.pause_duration)))
                     pause_at[r] = self._next_pause(t)
-                paused = paused or ctl[r].paused(t)
                 ctl[r].report(t)
             decisions = arb.update(t)
             moved = {}
@@ -172,7 +173,7 @@ class LifelongExecutor:
             c0 = time.process_time()
             joined = set(d.tick(t, arb, dt, moved))
             if joined:
-                plan_cpu.append(time.process_time() - c0)
+                plan_cpu.append((time.process_time() - c0, len(joined)))
             for r in self.robots:
                 if r in joined:
                     ctl[r].restart()
@@ -193,15 +194,17 @@ class LifelongExecutor:
             if len(arb.events) > 20_000:   # a long run: keep what the outcome reports
                 kept += [e for e in arb.events if e.kind in _KEPT]
                 arb.events.clear()
-            working = False
+            # a deadlock: robots on legs, none of them paused, none progressing
+            free_working = False
             for r in self.robots:
                 s = veh[r].progress
-                if s > last_s[r] + 1e-6:
+                on_leg = d.agents[r].phase == "drive" and not ctl[r].paused(t)
+                if s > last_s[r] + 1e-6 and on_leg:
                     last_progress = t
                 if r not in joined:
                     last_s[r] = max(last_s[r], s)
-                working = working or d.agents[r].phase == "drive"
-            if paused or not working:
+                free_working = free_working or on_leg
+            if not free_working:
                 last_progress = t
             if t - last_progress > self.deadlock_timeout:
                 deadlock = True
