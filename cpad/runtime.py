@@ -24,7 +24,9 @@ The contract (docs/contract.md, where each rule's proof is named):
 * **obstacles**: a region on a moving obstacle's virtual path is granted only while no obstacle is
   in it or predicted to reach it before the robot has cleared it; the obstacle is never demoted;
 * a robot that stops reporting is **failed**: it keeps every region it owns and those it may reach,
-  and robots waiting for them are told to replan.
+  and robots waiting for them are told to replan;
+* an **operator's pause** (:meth:`pause`, :meth:`resume`): the robot is granted nothing more and
+  stops outside every region, or at its next hold point, giving back grants it will not reach.
 
 No robot ever waits while it owns a region (its next hold point lies after its section), so there
 is no hold-and-wait and no deadlock among robots; hard precedences are acyclic with path order (the
@@ -154,6 +156,7 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
         for rid, who in coord.initial_owner.items():
             self._take(who, rid)
         self._leader: dict[tuple[int, RobotId], RobotId] = {}  # (region, follower) -> leader
+        self._paused: dict[RobotId, float | None] = {}  # operator's pauses -> where it stops
         for rid, who in coord.initial_convoy.items():
             (leader,) = self.owner.get(rid, set()) - {who} or {None}
             self._take(who, rid)
@@ -510,6 +513,9 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
             if sec.hold_s - r.s > lookahead:
                 limit, held, reason = sec.hold_s, sec.id, "approaching"
                 break
+            if r.id in self._paused:  # an operator's pause: granted nothing, as if denied
+                limit, held, reason = max(sec.hold_s, min(r.s, sec.span.lo)), sec.id, "paused"
+                break
             ok, why, rep = self._can_enter(r, sec)
             if ok:
                 self._grant(r, sec)
@@ -517,6 +523,8 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
                 continue
             limit, held, reason, replan = max(sec.hold_s, min(r.s, sec.span.lo)), sec.id, why, rep
             break
+        if r.id in self._paused:
+            limit, held, reason = self._pause_limit(r, limit, held, reason)
         limit = self._convoy_limit(r, limit)
         trail = self._trail_limit(r, limit) if r.id in self._trails else None
         if trail is not None:

@@ -183,10 +183,11 @@ class LifelongRun:
     def _hook(self, run) -> None:
         t, d = run.world.t, self.d
         moved, free_working = {}, False
+        held = run.arbiter.paused        # an operator's pauses (the live view's)
         for r, ctl in run.controllers.items():
             s = ctl.vehicle.status().progress or 0.0
             moved[r] = max(0.0, s - self._last_s[r])
-            on_leg = d.agents[r].phase == "drive" and not ctl.paused(t)
+            on_leg = d.agents[r].phase == "drive" and not ctl.paused(t) and r not in held
             if s > self._last_s[r] + 1e-3 and on_leg:
                 self._last_progress = t
             self._last_s[r] = max(self._last_s[r], s)
@@ -221,9 +222,11 @@ class LifelongRun:
 def run_lifelong(scn: Scenario, *, seed: int | None = None, policy: str | None = None,
                  keep_frames: float | None = None,
                  progress: Callable[[float, float], None] | None = None,
-                 setup: Callable[[LifelongRun], None] | None = None):
+                 setup: Callable[[LifelongRun], None] | None = None,
+                 observe: Callable[[LifelongRun], None] | None = None):
     """Run a lifelong scenario to its horizon (or a deadlock): a
-    :class:`~sim2d.runner.RunOutcome` whose outcome has the ``tasks`` part."""
+    :class:`~sim2d.runner.RunOutcome` whose outcome has the ``tasks`` part. ``observe(lr)`` is
+    called between steps (the live view, as :func:`sim2d.runner.run_scenario`'s)."""
     from .runner import RunOutcome
 
     lr = LifelongRun(scn, seed=seed, policy=policy)
@@ -242,6 +245,8 @@ def run_lifelong(scn: Scenario, *, seed: int | None = None, policy: str | None =
             if progress is not None and world.t >= next_tick:
                 progress(world.t, lr.horizon)
                 next_tick += 1.0
+            if observe is not None:
+                observe(lr)
         outcome = lr.outcome()
         if every is not None:
             frames.append(world.snapshot())

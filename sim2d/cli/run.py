@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..live.options import wants_live
 from .options import input_file, output_file, progress, seed_option, ticker
 from .output import add_picture_options, print_summary, wants_pictures, write_json, write_pictures
 
@@ -29,6 +30,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--motion-structure", dest="motion_structure", action="store_true",
                    default=None, help="learn virtual paths and replan (scenario's [motion_structure])")
     p.add_argument("--no-motion-structure", dest="motion_structure", action="store_false")
+    from ..live.options import add_live_options
+
+    add_live_options(p)
     return p
 
 
@@ -40,21 +44,27 @@ def run(args: argparse.Namespace) -> int:
     pics = wants_pictures(args)
     keep = (0.1 if (args.gif or args.mp4) else 0.25) if pics else None
     total = scn.dispatch.get("horizon", 600.0) if scn.lifelong else scn.duration
+    kw = {"seed": args.seed, "policy": args.policy, "keep_frames": keep}
+    if scn.lifelong:   # [dispatch]: tasks to the horizon (sim2d.lifelong)
+        if args.record or args.motion_structure:
+            print("  --record and --motion-structure are not available for a lifelong "
+                  "run ([dispatch]) yet")
+            return 2
+    else:
+        kw.update(record=args.record, motion_structure=args.motion_structure)
     with progress(args, total=total, desc=scn.name, unit="s",
                   bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s sim [{elapsed}<{remaining}]") as bar:
-        if scn.lifelong:   # [dispatch]: tasks to the horizon (sim2d.lifelong)
+        kw["progress"] = ticker(bar)
+        if wants_live(args):   # the operator's window (sim2d.live), lifelong runs included
+            from ..live.server import live_options, serve_run
+
+            out = serve_run(scn, **live_options(args), **kw)
+        elif scn.lifelong:
             from ..lifelong import run_lifelong
 
-            if args.record or args.motion_structure:
-                print("  --record and --motion-structure are not available for a lifelong "
-                      "run ([dispatch]) yet")
-                return 2
-            out = run_lifelong(scn, seed=args.seed, policy=args.policy, keep_frames=keep,
-                               progress=ticker(bar))
+            out = run_lifelong(scn, **kw)
         else:
-            out = run_scenario(scn, seed=args.seed, policy=args.policy, record=args.record,
-                               keep_frames=keep, progress=ticker(bar),
-                               motion_structure=args.motion_structure)
+            out = run_scenario(scn, **kw)
     res = out.outcome.to_dict()
     if not args.quiet:
         for line in out.plan.report() if out.plan is not None else ():
