@@ -138,7 +138,8 @@ def test_schema_scenario_names_the_missing_function_or_prints_json(monkeypatch, 
 
 # Modules that may print: the command line. sim2d/fleet.py holds the fleet's CLI until it
 # moves to sim2d/fleet/cli.py.
-_MAY_PRINT = ("sim2d/cli/", "sim2d/fleet/cli.py", "sim2d/fleet/node_cli.py", "sim2d/fleet.py")
+_MAY_PRINT = ("sim2d/cli/", "sim2d/fleet/cli.py", "sim2d/fleet/node_cli.py",
+              "sim2d/fleet/dispatch_cli.py", "sim2d/fleet.py")
 
 
 def test_only_the_cli_layer_prints():
