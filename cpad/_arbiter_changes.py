@@ -230,7 +230,8 @@ class ArbiterChanges(ArbiterJoin):
                 if committed:
                     o.granted.add(sec.id)
                     for rid in sec.regions:
-                        self._take(o.id, rid)
+                        if not self._passed(o, rid):   # (one behind it is not taken again)
+                            self._take(o.id, rid)
                     continue
                 # It stops at this hold point and asks again (a new obstacle region is checked
                 # first): it must not hold, meanwhile, regions further on that it is not in.
@@ -252,20 +253,31 @@ class ArbiterChanges(ArbiterJoin):
         forced precedence keeps for another robot that has not passed yet."""
         for h in self._hard.get(o.id, ()):
             if h.region in sec.regions and h.region not in o.owned \
+                    and not self._passed(o, h.region) \
                     and self._robots[h.before].s < h.s - _EPS:
                 return True
         for rid in sec.regions:
-            if rid in o.owned or rid in self._trailed:
+            if rid in o.owned or rid in self._trailed or self._passed(o, rid):
                 continue
             holders = self.owner.get(rid, set()) - {o.id}
             if holders and not self._convoy_share(o, self._regions[rid], holders):
                 return True
         return False
 
+    def _passed(self, o, rid: int) -> bool:
+        """Whether ``o`` has left region ``rid`` behind for good (its report would release it;
+        one that reaches its goal is kept: it parks there). A new region of another robot's
+        path can merge into one section a region behind ``o`` and the one it stands in: the
+        one behind must neither be taken again nor keep ``o`` waiting for its holder."""
+        hi = self._iv[(rid, o.id)][1]
+        return o.s >= hi - _EPS and hi < o.length - _EPS
+
     def _in_or_committed(self, o, rid: int) -> bool:
         """Whether ``o`` must keep region ``rid``: it is inside it, stands at the start of its
         path in a region that begins there (its footprint is on it already), or cannot stop
         before it any more."""
+        if self._passed(o, rid):
+            return False
         lo, _ = self._iv[(rid, o.id)]
         moving = o.speed > 1e-3 and o.mode is not RobotMode.STOPPED
         stop = float(self.coord.stopping_distance.get(o.id, 0.0)) if moving else 0.0

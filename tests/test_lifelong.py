@@ -79,14 +79,19 @@ def test_a_robot_starting_inside_a_region_someone_holds_waits_to_be_granted():
 
 # -- a lifelong run ------------------------------------------------------------------------------
 
-@pytest.mark.slow
-def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for_every_task():
+def _four_in_a_room():
     starts = {"a": (2, 2), "b": (2, 8), "c": (18, 2), "d": (18, 8)}
     d = Dispatcher(starts, map=ROOM, radius=0.4, resolution=0.25)
     d.add_stream(TaskStream(rate=0.3, points=[(6, 1.5), (14, 1.5), (6, 8.5), (14, 8.5), (10, 9),
                                                (10, 1)], errands=2, service=(0.5, 2.0),
                             limit=12, seed=4))
     d.submit(visit("early", [(10, 8.5)], service=1.0))
+    return d
+
+
+@pytest.mark.slow
+def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for_every_task():
+    d = _four_in_a_room()
     res = LifelongExecutor(d, seed=3, speed_range=(0.7, 1.0), pause_rate=0.02).run(horizon=150.0)
     assert res.collisions == 0 and res.region_violations == 0 and not res.deadlock
     tasks = res.tasks
@@ -102,6 +107,20 @@ def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for
     assert tasks["throughput_per_hour"] == pytest.approx(tasks["finished"] / 150.0 * 3600, rel=1e-6)
     out = res.outcome("room").to_dict()
     assert out["tasks"]["finished"] == tasks["finished"] and out["collisions"] == 0
+
+
+def test_a_standstill_is_a_deadlock_though_parked_robots_step_aside_meanwhile(monkeypatch):
+    # The arbiter as it was (a robot kept waiting for a region it has passed, merged by another
+    # robot's join into the section it stands in, held by a robot parked there): robots on
+    # their errands stand still for good while a parked one is sent between two refuges
+    # (unstall) every ~22 s; those step asides are no progress.
+    monkeypatch.setattr(Arbiter, "_passed", lambda self, o, rid: False)
+    d = _four_in_a_room()
+    ex = LifelongExecutor(d, seed=3, speed_range=(0.7, 1.0), pause_rate=0.02)
+    res = ex.run(horizon=150.0)
+    assert res.deadlock and res.sim_time < 150.0
+    assert any(e["kind"] == "step_aside" and "unstall" in e.get("detail", "")
+               for e in d.events)
 
 
 @pytest.mark.slow

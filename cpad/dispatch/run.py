@@ -91,7 +91,9 @@ class LifelongExecutor:
     seed : seeds cruise speeds and pauses
     speed_range : cruise speed as a fraction of the nominal one, drawn per robot
     pause_rate : [1/s] random pauses (delays) per robot; ``pause_duration`` (lo, hi) [s]
-    deadlock_timeout : [s] robots on legs, not paused, none of them progressing this long
+    deadlock_timeout : [s] robots on legs, not paused, none of them progressing this long (a
+        step aside is no progress: parked robots shuffling between refuges would hide a
+        standstill of the robots on their errands)
     policy : ``"cpad"``, or ``"none"`` (open loop: the dispatcher must not coordinate)
     follow : same-direction regions shared behind the robot inside (:func:`cpad.build`)
     grant_horizon : [s] the arbiter's (a robot is granted this far ahead of a hold point)
@@ -194,11 +196,13 @@ class LifelongExecutor:
             if len(arb.events) > 20_000:   # a long run: keep what the outcome reports
                 kept += [e for e in arb.events if e.kind in _KEPT]
                 arb.events.clear()
-            # a deadlock: robots on legs, none of them paused, none progressing
+            # a deadlock: robots on legs, none of them paused, none progressing (a step aside
+            # to a refuge is not a leg of its own: what parked robots do is not progress)
             free_working = False
             for r in self.robots:
                 s = veh[r].progress
-                on_leg = d.agents[r].phase == "drive" and not ctl[r].paused(t)
+                ag = d.agents[r]
+                on_leg = ag.phase == "drive" and not ag.aside and not ctl[r].paused(t)
                 if s > last_s[r] + 1e-6 and on_leg:
                     last_progress = t
                 if r not in joined:
