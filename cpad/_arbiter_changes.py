@@ -10,7 +10,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ._arbiter_join import ArbiterJoin
-from .arbiter_values import RobotMode, RuntimeEvent
+from .arbiter_values import Policy, RobotMode, RuntimeEvent
 from .errors import Error
 from .geometry import Path
 from .limits import check_range
@@ -136,7 +136,9 @@ class ArbiterChanges(ArbiterJoin):
         short = [sec for sec in c.sections_of(robot) if sec.hold_s < stop - _EPS
                  and not set(sec.regions) <= set(starts) | self._trailed]
         short = short[:1] if r.speed > 1e-3 and r.mode is not RobotMode.STOPPED else []
-        if strict and (taken or bad or short):
+        # (an uncoordinated arbiter grants everything: a layout there proves nothing, guards
+        # nothing, and a replan is not refused for it: the open-loop baseline's legs)
+        if strict and (taken or bad or short) and self.policy is not Policy.UNCOORDINATED:
             undo()
             why = (f"it would start inside region(s) {sorted(taken)} that "
                    f"{sorted(map(str, set().union(*taken.values())))} hold" if taken else
@@ -192,6 +194,7 @@ class ArbiterChanges(ArbiterJoin):
         """After the coordination changed in place: re-index, drop what no longer exists, and
         re-grant the robots (but ``skip``) whose sections changed."""
         old_sections = self._sections
+        self._denied: list = []   # (robot, section) past its hold point, not granted whole
         self._reindex()
         for rid in [k for k in self.owner if k not in self._regions]:
             for who in self.owner.pop(rid):
@@ -226,7 +229,10 @@ class ArbiterChanges(ArbiterJoin):
                     committed = o.s > sec.hold_s + _EPS or bool(kept)
                 # never granted whole over a region another robot holds (a section that grew
                 # under a robot past its new hold point): it stops and asks again
-                committed = committed and not self._held_by_others(o, sec)
+                if committed and self._held_by_others(o, sec):
+                    committed = False
+                    if self._held_regions(o, sec):   # whole, it would share one (join refuses)
+                        self._denied.append((o.id, sec))
                 if committed:
                     o.granted.add(sec.id)
                     for rid in sec.regions:
@@ -256,13 +262,19 @@ class ArbiterChanges(ArbiterJoin):
                     and not self._passed(o, h.region) \
                     and self._robots[h.before].s < h.s - _EPS:
                 return True
+        return bool(self._held_regions(o, sec))
+
+    def _held_regions(self, o, sec) -> list:
+        """The regions of ``sec`` still ahead of (or under) ``o`` that it does not hold and
+        another robot does (but a leader ``o`` may follow into a shared region)."""
+        out = []
         for rid in sec.regions:
             if rid in o.owned or rid in self._trailed or self._passed(o, rid):
                 continue
             holders = self.owner.get(rid, set()) - {o.id}
             if holders and not self._convoy_share(o, self._regions[rid], holders):
-                return True
-        return False
+                out.append(rid)
+        return out
 
     def _passed(self, o, rid: int) -> bool:
         """Whether ``o`` has left region ``rid`` behind for good (its report would release it;

@@ -24,6 +24,8 @@ steps, what :func:`cpad.build` makes; DESIGN.md §3, §10):
 * **No region to two robots.** A section of another robot that gains a region may move its
   hold point back past where that robot waits; the arbiter then grants it the section whole
   (it can no longer stop before it), which must not hand it a region someone else holds.
+  (The arbiter does not: it stops that robot where it stands instead, and records it; the
+  join is refused for now all the same. Regions the robot has passed do not count.)
   (Taking that grant back instead, the robot waiting where it stands inside the new region,
   was tried: safe, but at 50 robots the fleet held 41 % of the time instead of 22 % and did
   16 % fewer errands.)
@@ -127,6 +129,14 @@ class ArbiterJoin:
         """Why the layout just installed cannot take ``robot`` now ('' if it can), whether
         later may do, and the robots in the way (see the module)."""
         c = self.coord
+        for x, sec in getattr(self, "_denied", ()):
+            # the same, as the arbiter now handles it: rather than granting the section whole
+            # it stops the robot where it stands, inside the new region (safe, but see the
+            # module: the fleet waits far more), so the join is refused for now instead
+            held = self._held_regions(self._robots[x], sec)
+            who = set().union(*(self.owner.get(rid, set()) for rid in held)) - {x}
+            return (f"the new layout would stop {x!r} past its hold point (section {sec.id}: "
+                    f"a region held by {sorted(map(str, who))})"), True, sorted(who, key=str)
         for rid, holders in self.owner.items():
             # a section that gained a region moved its hold point back past a robot waiting
             # at the old one: the layout would grant it a region another robot holds

@@ -110,11 +110,15 @@ def test_a_lifelong_run_under_delays_has_no_contact_no_deadlock_and_accounts_for
 
 
 def test_a_standstill_is_a_deadlock_though_parked_robots_step_aside_meanwhile(monkeypatch):
-    # The arbiter as it was (a robot kept waiting for a region it has passed, merged by another
-    # robot's join into the section it stands in, held by a robot parked there): robots on
-    # their errands stand still for good while a parked one is sent between two refuges
-    # (unstall) every ~22 s; those step asides are no progress.
-    monkeypatch.setattr(Arbiter, "_passed", lambda self, o, rid: False)
+    # The arbiter as it was after the redteam merge (a robot kept waiting for a region it has
+    # passed, merged by another robot's join into the section it stands in, held by a robot
+    # parked there; the join not refused for it): robots on their errands stand still for good
+    # while a parked one is sent between two refuges (unstall) every ~22 s, which is no progress.
+    def held(self, o, sec):
+        return any(self.owner.get(rid, set()) - {o.id} for rid in sec.regions
+                   if rid not in o.owned)
+    monkeypatch.setattr(Arbiter, "_held_by_others", held)
+    monkeypatch.setattr(Arbiter, "_held_regions", lambda self, o, sec: [])
     d = _four_in_a_room()
     ex = LifelongExecutor(d, seed=3, speed_range=(0.7, 1.0), pause_rate=0.02)
     res = ex.run(horizon=150.0)
