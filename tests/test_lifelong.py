@@ -79,9 +79,9 @@ def test_a_robot_starting_inside_a_region_someone_holds_waits_to_be_granted():
 
 # -- a lifelong run ------------------------------------------------------------------------------
 
-def _four_in_a_room():
+def _four_in_a_room(**kw):
     starts = {"a": (2, 2), "b": (2, 8), "c": (18, 2), "d": (18, 8)}
-    d = Dispatcher(starts, map=ROOM, radius=0.4, resolution=0.25)
+    d = Dispatcher(starts, map=ROOM, radius=0.4, resolution=0.25, **kw)
     d.add_stream(TaskStream(rate=0.3, points=[(6, 1.5), (14, 1.5), (6, 8.5), (14, 8.5), (10, 9),
                                                (10, 1)], errands=2, service=(0.5, 2.0),
                             limit=12, seed=4))
@@ -125,6 +125,14 @@ def test_a_standstill_is_a_deadlock_though_parked_robots_step_aside_meanwhile(mo
     assert res.deadlock and res.sim_time < 150.0
     assert any(e["kind"] == "step_aside" and "unstall" in e.get("detail", "")
                for e in d.events)
+
+
+def test_an_open_loop_lifelong_run_is_not_refused_its_legs_for_the_layout():
+    # the baseline without coordination: its arbiter grants everything, so a leg's layout
+    # problems (two robots starting in one region) do not refuse the replan
+    d = _four_in_a_room(coordinate=False)
+    res = LifelongExecutor(d, seed=3, policy="none", check_regions=False).run(horizon=40.0)
+    assert sum(d.agents[r].legs for r in d.agents) >= 4 and res.tasks["finished"] >= 1
 
 
 @pytest.mark.slow
