@@ -99,7 +99,7 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
     depth = (math.pi / 4) * radius if dm.centre_behind else 0.0 * radius
     obs = [Observation(t, (float(cx[i] + depth[i] * ux[i]), float(cy[i] + depth[i] * uy[i])),
                        float(2 * radius[i]))
-           for i in np.unique(lab)]
+           for i in np.flatnonzero(np.bincount(lab, minlength=n_comp))]
     return obs, moving_g[good]
 
 
