@@ -24,7 +24,8 @@ import math
 import numpy as np
 
 __all__ = ["kernels", "active", "START_AFTER", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
-           "not_seen_through", "fill_disc", "components"]
+           "not_seen_through", "fill_disc", "components",
+           "beam_ends"]
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +76,20 @@ def _compile():
     nb.close_pairs(one, one, 1.0)
     nb.components(2, np.zeros((0, 2), i64))
     nb.fill_disc(seen, 1.0, 1.0, 0.5)
+    nb.beam_ends(0.5, 0.5, one, one, 2, 2)
     nb.not_seen_through(one, one, one, one, grid.reshape(-1), seen.reshape(-1), 2, 2, 1, f32(0))
     return nb
+
+
+def beam_ends(su: float, sv: float, du: np.ndarray, dv: np.ndarray, width: int, height: int):
+    """``(t_exit, eu, ev)``: where the beams from ``(su, sv)`` along ``(du, dv)`` [cells] leave
+    the ``width`` x ``height`` grid (``occupancy._raycast.exit_parameter``) and their ends cut
+    there, ``su + du * min(t_exit, 1)``; compiled, None without numba."""
+    k = kernels()
+    if k is None:
+        return None
+    return k.beam_ends(float(su), float(sv), np.ascontiguousarray(du, dtype=float),
+                       np.ascontiguousarray(dv, dtype=float), int(width), int(height))
 
 
 def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:

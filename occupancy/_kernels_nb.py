@@ -258,3 +258,25 @@ def fill_disc(mask, u0, v0, rho):
             dx = max(max(xs - u0, u0 - (xs + 1.0)), 0.0)
             if dy2 + dx * dx < r2:
                 mask[y, x] = True
+
+
+@jit
+def beam_ends(su, sv, du, dv, width, height):
+    """``t_exit`` (``occupancy._raycast.exit_parameter`` of the beams from ``(su, sv)`` along
+    ``(du, dv)``) and the beams' ends ``su + du * min(t_exit, 1)`` (and for v): the same
+    operations, element by element, as ``OccupancyGrid.insert_scan``'s numpy code."""
+    n = du.size
+    t_exit = np.empty(n)
+    eu = np.empty(n)
+    ev = np.empty(n)
+    w, h = float(width), float(height)
+    for r in range(n):
+        a, b = du[r], dv[r]
+        tu = (w - su) / a if a > 0 else ((-su) / a if a < 0 else np.inf)
+        tv = (h - sv) / b if b > 0 else ((-sv) / b if b < 0 else np.inf)
+        t = (tu if tu < tv else tv) * (1.0 - 1e-9)
+        t_exit[r] = t
+        scale = t if t < 1.0 else 1.0
+        eu[r] = su + a * scale
+        ev[r] = sv + b * scale
+    return t_exit, eu, ev

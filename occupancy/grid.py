@@ -332,13 +332,19 @@ class OccupancyGrid:
         is_hit = rng < max_range  # +inf and >= max_range: no return, clear only
         length = np.where(is_hit, rng, max_range) / res  # [cells]
         theta = ang + (yaw - spec.origin[2])
-        d = np.column_stack([np.cos(theta) * length, np.sin(theta) * length])
-        t_exit = exit_parameter(np.array([[su, sv]]), d, spec.width, spec.height)
+        cos_t, sin_t = np.cos(theta), np.sin(theta)
+        du, dv = cos_t * length, sin_t * length
+        ends = _kernels.beam_ends(su, sv, du, dv, spec.width, spec.height) if fast else None
+        if ends is not None:
+            t_exit, eu, ev = ends
+        else:
+            t_exit = exit_parameter(np.array([[su, sv]]), np.column_stack([du, dv]),
+                                    spec.width, spec.height)
+            scale = np.minimum(t_exit, 1.0)
+            eu = su + du * scale
+            ev = sv + dv * scale
         cut = t_exit < 1.0
         is_hit &= ~cut
-        scale = np.minimum(t_exit, 1.0)
-        eu = su + d[:, 0] * scale
-        ev = sv + d[:, 1] * scale
         n_out = int(cut.sum())
         if n_out:
             log.debug("%d beams cut at the grid's edge", n_out)
@@ -382,7 +388,7 @@ class OccupancyGrid:
         # A cell with any such beam is no motion candidate.
         not_through = np.zeros(0, dtype=np.int64)
         if self.dynamic.behind > 0 and is_hit.any():
-            ch, sh = np.cos(theta[is_hit]), np.sin(theta[is_hit])
+            ch, sh = cos_t[is_hit], sin_t[is_hit]
             ls, obs = self._ls, self._observed
             l_free = logit(self.dynamic.free_confidence)
             bad = _kernels.not_seen_through(eu[is_hit], ev[is_hit], ch, sh, ls, obs,
