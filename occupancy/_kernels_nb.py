@@ -94,6 +94,22 @@ def mark_free(flat, width, u0, v0, u1, v1):
 
 
 @jit
+def _add_clamped(a, f, add, lo, hi):
+    """``a[j] += add`` where ``f[j]`` (``+ 0`` elsewhere), clamped to ``[lo, hi]``, float32."""
+    zero = np.float32(0.0)
+    for j in range(a.size):
+        x = a[j] + (add if f[j] else zero)
+        x = lo if x < lo else x
+        a[j] = hi if x > hi else x
+
+
+@jit
+def _or_into(o, f):
+    for j in range(o.size):
+        o[j] = o[j] | f[j]
+
+
+@jit
 def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
     """Both layers of the window of ``free_w``'s shape at row ``v0``, column ``u0`` of the
     flat (row-major, ``width`` wide) grids ``ls``, ``ld``, ``obs``; ``static_l``/``moving_l``
@@ -122,17 +138,14 @@ def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
     # the grids, as far as the compiler knows) and the loop would not vectorise
     miss_s, miss_d = c[0], c[1]
     lo_s, hi_s, lo_d, hi_d = c[5], c[6], c[7], c[8]
+    # row by row, one layer at a time, on 1-D slices: loops the compiler vectorises (one loop
+    # over the three layers does not: it cannot tell they do not overlap)
     for i in range(h):
         row = (v0 + i) * width + u0
-        for j in range(w):
-            f = free_w[i, j]
-            x = ls[row + j] + (miss_s if f else zero)
-            x = lo_s if x < lo_s else x
-            ls[row + j] = hi_s if x > hi_s else x
-            y = ld[row + j] + (miss_d if f else zero)
-            y = lo_d if y < lo_d else y
-            ld[row + j] = hi_d if y > hi_d else y
-            obs[row + j] = obs[row + j] | f
+        f = free_w[i]
+        _add_clamped(ls[row:row + w], f, miss_s, lo_s, hi_s)
+        _add_clamped(ld[row:row + w], f, miss_d, lo_d, hi_d)
+        _or_into(obs[row:row + w], f)
     for k in range(ns + nm):
         q = qs[k] if k < ns else qm[k - ns]
         if k < ns:
