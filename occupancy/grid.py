@@ -321,14 +321,17 @@ class OccupancyGrid:
                              f"{spec.height * res:.3f} m)")
 
         # Drop rules (REP 117), then the clearing length of every kept beam.
-        with np.errstate(invalid="ignore"):
-            nan = np.isnan(rng)
-            neg = ~nan & (rng < 0)
-            short = ~nan & ~neg & (rng < min_range)
-        keep = ~(nan | neg | short)
-        dropped = {k: int(v.sum()) for k, v in
-                   (("nan", nan), ("negative", neg), ("below_min_range", short)) if v.any()}
-        ang, rng = ang[keep], rng[keep]
+        n_beams = int(rng.size)
+        dropped: dict[str, int] = {}
+        if not (rng >= min_range).all():  # some reading NaN, negative or short (else keep all)
+            with np.errstate(invalid="ignore"):
+                nan = np.isnan(rng)
+                neg = ~nan & (rng < 0)
+                short = ~nan & ~neg & (rng < min_range)
+            keep = ~(nan | neg | short)
+            dropped = {k: int(v.sum()) for k, v in
+                       (("nan", nan), ("negative", neg), ("below_min_range", short)) if v.any()}
+            ang, rng = ang[keep], rng[keep]
         is_hit = rng < max_range  # +inf and >= max_range: no return, clear only
         length = np.where(is_hit, rng, max_range) / res  # [cells]
         theta = ang + (yaw - spec.origin[2])
@@ -414,13 +417,13 @@ class OccupancyGrid:
         moving_g = hit_g[moving_hit]
         observations, reported = group_moving_cells(self.spec, self.dynamic, moving_g, t, (x, y),
                                                     hit_range[moving_hit] * spacing,
-                                                    fast)
+                                                    fast, sensor_g)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
         if n_cut_hits:
             dropped["hit_beyond_grid_edge"] = n_cut_hits
-        up = ScanUpdate(t, int(keep.size), hit_g, _WindowCells(free_mask, v_lo, u_lo, ww,
+        up = ScanUpdate(t, n_beams, hit_g, _WindowCells(free_mask, v_lo, u_lo, ww,
                                                                 spec.width),
                         reported, observations, dropped)
         self.last_update = up

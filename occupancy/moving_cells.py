@@ -21,7 +21,8 @@ __all__ = ["group_moving_cells", "connected_components"]
 
 def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t: float,
                        sensor: tuple[float, float], beam_gap: np.ndarray | None = None,
-                       compiled: bool = True) -> tuple[list[Observation], np.ndarray]:
+                       compiled: bool = True, sensor_cell: tuple[float, float] | None = None
+                       ) -> tuple[list[Observation], np.ndarray]:
     """Connected components of moving cells -> observations (and the cells reported).
 
     Cells whose centres are within ``cluster_gap`` plus one cell diagonal of each other are
@@ -31,13 +32,16 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
     within that or ``min_size / 2`` along it. Pairs come from testing every pair (compiled,
     up to ``occupancy._kernels.PAIR_ALL_MAX`` cells) or a KD-tree: either way proportional
     to the moving cells, not to the area they spread over. ``compiled=False``: numpy and
-    scipy only (the same result).
+    scipy only (the same result). ``sensor_cell``: the sensor in grid-frame cells, when the
+    caller has it (``spec.to_grid_frame([sensor])[0] / spec.resolution``).
     """
     if moving_g.size == 0:
         return [], moving_g
     W = spec.width
     cells = np.column_stack([moving_g % W, moving_g // W])
-    sensor_cell = spec.to_grid_frame(np.array([sensor], dtype=float))[0] / spec.resolution
+    if sensor_cell is None:
+        sensor_cell = spec.to_grid_frame(np.array([sensor], dtype=float))[0] / spec.resolution
+    sensor_cell = np.asarray(sensor_cell, dtype=float)
     reach = dm.cluster_gap / spec.resolution + math.sqrt(2.0) + 1e-6  # [cells]
     far = None
     if beam_gap is not None and dm.cluster_beams > 0:
