@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = ["kernels", "active", "START_AFTER", "mark_free_cells", "apply_update", "close_pairs", "neighbourhood",
            "not_seen_through", "fill_disc", "components",
-           "beam_ends"]
+           "beam_ends", "widest_gap"]
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +77,7 @@ def _compile():
     nb.components(2, np.zeros((0, 2), i64))
     nb.fill_disc(seen, 1.0, 1.0, 0.5)
     nb.beam_ends(0.5, 0.5, one, one, 2, 2)
+    nb.widest_gap(np.zeros(2, f64))
     nb.not_seen_through(one, one, one, one, grid.reshape(-1), seen.reshape(-1), 2, 2, 1, f32(0))
     return nb
 
@@ -90,6 +91,15 @@ def beam_ends(su: float, sv: float, du: np.ndarray, dv: np.ndarray, width: int, 
         return None
     return k.beam_ends(float(su), float(sv), np.ascontiguousarray(du, dtype=float),
                        np.ascontiguousarray(dv, dtype=float), int(width), int(height))
+
+
+def widest_gap(a: np.ndarray) -> float | None:
+    """The widest gap between neighbouring angles of ``a`` (in [0, 2 pi), the gap across 2 pi
+    included), compiled; None without numba."""
+    k = kernels()
+    if k is None:
+        return None
+    return float(k.widest_gap(np.ascontiguousarray(a, dtype=float)))
 
 
 def mark_free_cells(mask: np.ndarray, u0, v0, u1, v1) -> None:

@@ -293,3 +293,16 @@ def beam_ends(su, sv, du, dv, width, height):
         eu[r] = su + a * scale
         ev[r] = sv + b * scale
     return t_exit, eu, ev
+
+
+@jit
+def widest_gap(a):
+    """The widest gap between neighbouring values of ``a`` (angles in [0, 2 pi)), the one
+    across 2 pi included: ``OccupancyGrid``'s ``_angle_gaps`` (sort, then the differences)."""
+    b = np.sort(a)
+    widest = 2 * math.pi - (b[b.size - 1] - b[0])
+    for i in range(1, b.size):
+        d = b[i] - b[i - 1]
+        if d > widest:
+            widest = d
+    return widest

@@ -368,7 +368,7 @@ class OccupancyGrid:
         # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
         # beams from its rim only (exactly the same cells, see _near_disc).
         su0, sv0 = np.full(leu.size, lu0), np.full(lev.size, lv0)
-        widest, spacing = _angle_gaps(theta)  # [rad]
+        widest, spacing = _angle_gaps(theta, fast)  # [rad]
         rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self.near_fill else 0.0
         if rho > 0:
             _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, fast)
@@ -566,7 +566,7 @@ def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.n
     return rho if rho > 2.0 else 0.0
 
 
-def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
+def _angle_gaps(theta: np.ndarray, compiled: bool = False) -> tuple[float, float]:
     """The widest gap between neighbouring beam directions and the typical one [rad].
 
     The typical gap is the angle the beams span (the full turn less the widest gap) over the
@@ -575,8 +575,11 @@ def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
     """
     if theta.size < 2:
         return 0.0, 0.0
-    a = np.sort(np.mod(theta, 2 * math.pi))
-    widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
+    a = np.mod(theta, 2 * math.pi)
+    widest = _kernels.widest_gap(a) if compiled else None
+    if widest is None:
+        a.sort()
+        widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
     return widest, (2 * math.pi - widest) / (theta.size - 1)
 
 

@@ -101,9 +101,10 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
     np.maximum.at(hi, lab, across)
     radius = (hi - lo) / 2 + np.maximum(comp_gap, 1.0) * (spec.resolution / 2)
     depth = (math.pi / 4) * radius if dm.centre_behind else 0.0 * radius
-    obs = [Observation(t, (float(cx[i] + depth[i] * ux[i]), float(cy[i] + depth[i] * uy[i])),
-                       float(2 * radius[i]))
-           for i in np.flatnonzero(np.bincount(lab, minlength=n_comp))]
+    px, py = (cx + depth * ux).tolist(), (cy + depth * uy).tolist()
+    size = (2 * radius).tolist()
+    obs = [Observation(t, (px[i], py[i]), size[i])
+           for i in np.flatnonzero(np.bincount(lab, minlength=n_comp)).tolist()]
     return obs, moving_g[good]
 
 
