@@ -38,30 +38,41 @@ def axis(flat, a0, a1, b0, b1, drop, a_stride, b_stride):
         b_max = max(b_max, b0[r], b1[r])
     b_max_cell = math.floor(b_max)
     size = flat.size
+    # each ray's crossings once (both passes below read them)
+    ngs = np.empty(m, np.int64)
+    ia0s = np.empty(m, np.int64)
+    stgs = np.empty(m, np.int64)
+    dbs = np.empty(m)
+    b_at0s = np.empty(m)
+    for r in range(m):
+        fa0 = math.floor(a0[r])
+        da = a1[r] - a0[r]
+        n = int(abs(math.floor(a1[r]) - fa0))
+        pos = da > 0
+        if n > 0:
+            t0 = (fa0 + (1.0 if pos else 0.0) - a0[r]) / da
+            dt = (1.0 if pos else -1.0) / da
+        else:
+            t0 = 0.0
+            dt = 0.0
+        dbs[r] = dt * (b1[r] - b0[r])
+        ngs[r] = n - (1 if drop[r] else 0)
+        b_at0s[r] = b0[r] + t0 * (b1[r] - b0[r])
+        stgs[r] = 1 if pos else -1
+        ia0s[r] = int(fa0) + stgs[r]
     for falling in (False, True):
         snap = -_SNAP if falling else _SNAP
         start_i = 0
         for r in range(m):
-            fa0 = math.floor(a0[r])
-            da = a1[r] - a0[r]
-            n = int(abs(math.floor(a1[r]) - fa0))
-            pos = da > 0
-            if n > 0:
-                t0 = (fa0 + (1.0 if pos else 0.0) - a0[r]) / da
-                dt = (1.0 if pos else -1.0) / da
-            else:
-                t0 = 0.0
-                dt = 0.0
-            db = dt * (b1[r] - b0[r])
+            db = dbs[r]
             if (db < 0) != falling:
                 continue
-            ng = n - (1 if drop[r] else 0)
+            ng = ngs[r]
             if ng <= 0:
                 continue
-            b_at0 = b0[r] + t0 * (b1[r] - b0[r])
-            base = b_at0 + snap - float(start_i) * db
-            stg = 1 if pos else -1
-            ia0 = int(fa0) + stg
+            base = b_at0s[r] + snap - float(start_i) * db
+            stg = stgs[r]
+            ia0 = ia0s[r]
             for k in range(ng):
                 b = base + float(start_i + k) * db
                 if falling:
