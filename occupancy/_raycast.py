@@ -15,7 +15,8 @@ import numpy as np
 
 from cpad.geometry import unbounded_division
 
-__all__ = ["traverse", "free_cell_ids", "mark_free_cells", "exit_parameter"]
+__all__ = ["traverse", "free_cell_ids", "mark_free_cells", "exit_parameter",
+           "sorted_unique"]
 
 # [cells] A crossing this close to a grid corner is taken as exactly through it, so that rounding
 # in the crossing's other coordinate cannot step into a cell the ray only grazes and miss the
@@ -234,3 +235,12 @@ def exit_parameter(start: np.ndarray, d: np.ndarray, width: int, height: int) ->
         tv = np.where(d[:, 1] > 0, (height - start[:, 1]) / d[:, 1],
                       np.where(d[:, 1] < 0, -start[:, 1] / d[:, 1], np.inf))
     return np.minimum(tu, tv) * (1.0 - 1e-9)
+
+
+def sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D int array (sorted), by a sort (cheaper for a scan's thousand ids
+    than numpy 2's hashing unique, which sorts afterwards anyway)."""
+    s = np.sort(a)
+    if s.size > 1:
+        s = s[np.concatenate(([True], s[1:] != s[:-1]))]
+    return s

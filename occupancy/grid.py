@@ -51,7 +51,7 @@ import numpy as np
 from cpad.types import Observation
 
 from . import _kernels
-from ._raycast import exit_parameter, mark_free_cells
+from ._raycast import exit_parameter, mark_free_cells, sorted_unique
 from .models import DynamicModel, SensorModel, check_probability, expit, logit
 from .moving_cells import group_moving_cells
 from .spec import GridSpec
@@ -383,7 +383,7 @@ class OccupancyGrid:
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask[hit_local] = False  # occupied wins
-        hit_l = _sorted_unique(hit_local)   # the hit cells (a cell several beams end in once)
+        hit_l = sorted_unique(hit_local)   # the hit cells (a cell several beams end in once)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
         # "Seen through before": where the cells just beyond a beam's end are not confidently
@@ -581,15 +581,6 @@ def _angle_gaps(theta: np.ndarray, compiled: bool = False) -> tuple[float, float
         a.sort()
         widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
     return widest, (2 * math.pi - widest) / (theta.size - 1)
-
-
-def _sorted_unique(a: np.ndarray) -> np.ndarray:
-    """``np.unique`` of a 1-D int array (sorted), by a sort (cheaper for a scan's thousand ids
-    than numpy 2's hashing unique, which sorts afterwards anyway)."""
-    s = np.sort(a)
-    if s.size > 1:
-        s = s[np.concatenate(([True], s[1:] != s[:-1]))]
-    return s
 
 
 def _view(a: np.ndarray) -> np.ndarray:
