@@ -38,30 +38,41 @@ def axis(flat, a0, a1, b0, b1, drop, a_stride, b_stride):
         b_max = max(b_max, b0[r], b1[r])
     b_max_cell = math.floor(b_max)
     size = flat.size
+    # each ray's crossings once (both passes below read them)
+    ngs = np.empty(m, np.int64)
+    ia0s = np.empty(m, np.int64)
+    stgs = np.empty(m, np.int64)
+    dbs = np.empty(m)
+    b_at0s = np.empty(m)
+    for r in range(m):
+        fa0 = math.floor(a0[r])
+        da = a1[r] - a0[r]
+        n = int(abs(math.floor(a1[r]) - fa0))
+        pos = da > 0
+        if n > 0:
+            t0 = (fa0 + (1.0 if pos else 0.0) - a0[r]) / da
+            dt = (1.0 if pos else -1.0) / da
+        else:
+            t0 = 0.0
+            dt = 0.0
+        dbs[r] = dt * (b1[r] - b0[r])
+        ngs[r] = n - (1 if drop[r] else 0)
+        b_at0s[r] = b0[r] + t0 * (b1[r] - b0[r])
+        stgs[r] = 1 if pos else -1
+        ia0s[r] = int(fa0) + stgs[r]
     for falling in (False, True):
         snap = -_SNAP if falling else _SNAP
         start_i = 0
         for r in range(m):
-            fa0 = math.floor(a0[r])
-            da = a1[r] - a0[r]
-            n = int(abs(math.floor(a1[r]) - fa0))
-            pos = da > 0
-            if n > 0:
-                t0 = (fa0 + (1.0 if pos else 0.0) - a0[r]) / da
-                dt = (1.0 if pos else -1.0) / da
-            else:
-                t0 = 0.0
-                dt = 0.0
-            db = dt * (b1[r] - b0[r])
+            db = dbs[r]
             if (db < 0) != falling:
                 continue
-            ng = n - (1 if drop[r] else 0)
+            ng = ngs[r]
             if ng <= 0:
                 continue
-            b_at0 = b0[r] + t0 * (b1[r] - b0[r])
-            base = b_at0 + snap - float(start_i) * db
-            stg = 1 if pos else -1
-            ia0 = int(fa0) + stg
+            base = b_at0s[r] + snap - float(start_i) * db
+            stg = stgs[r]
+            ia0 = ia0s[r]
             for k in range(ng):
                 b = base + float(start_i + k) * db
                 if falling:
@@ -94,6 +105,22 @@ def mark_free(flat, width, u0, v0, u1, v1):
 
 
 @jit
+def _add_clamped(a, f, add, lo, hi):
+    """``a[j] += add`` where ``f[j]`` (``+ 0`` elsewhere), clamped to ``[lo, hi]``, float32."""
+    zero = np.float32(0.0)
+    for j in range(a.size):
+        x = a[j] + (add if f[j] else zero)
+        x = lo if x < lo else x
+        a[j] = hi if x > hi else x
+
+
+@jit
+def _or_into(o, f):
+    for j in range(o.size):
+        o[j] = o[j] | f[j]
+
+
+@jit
 def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
     """Both layers of the window of ``free_w``'s shape at row ``v0``, column ``u0`` of the
     flat (row-major, ``width`` wide) grids ``ls``, ``ld``, ``obs``; ``static_l``/``moving_l``
@@ -122,17 +149,14 @@ def apply(ls, ld, obs, width, v0, u0, free_w, static_l, moving_l, c):
     # the grids, as far as the compiler knows) and the loop would not vectorise
     miss_s, miss_d = c[0], c[1]
     lo_s, hi_s, lo_d, hi_d = c[5], c[6], c[7], c[8]
+    # row by row, one layer at a time, on 1-D slices: loops the compiler vectorises (one loop
+    # over the three layers does not: it cannot tell they do not overlap)
     for i in range(h):
         row = (v0 + i) * width + u0
-        for j in range(w):
-            f = free_w[i, j]
-            x = ls[row + j] + (miss_s if f else zero)
-            x = lo_s if x < lo_s else x
-            ls[row + j] = hi_s if x > hi_s else x
-            y = ld[row + j] + (miss_d if f else zero)
-            y = lo_d if y < lo_d else y
-            ld[row + j] = hi_d if y > hi_d else y
-            obs[row + j] = obs[row + j] | f
+        f = free_w[i]
+        _add_clamped(ls[row:row + w], f, miss_s, lo_s, hi_s)
+        _add_clamped(ld[row:row + w], f, miss_d, lo_d, hi_d)
+        _or_into(obs[row:row + w], f)
     for k in range(ns + nm):
         q = qs[k] if k < ns else qm[k - ns]
         if k < ns:
@@ -258,3 +282,38 @@ def fill_disc(mask, u0, v0, rho):
             dx = max(max(xs - u0, u0 - (xs + 1.0)), 0.0)
             if dy2 + dx * dx < r2:
                 mask[y, x] = True
+
+
+@jit
+def beam_ends(su, sv, du, dv, width, height):
+    """``t_exit`` (``occupancy._raycast.exit_parameter`` of the beams from ``(su, sv)`` along
+    ``(du, dv)``) and the beams' ends ``su + du * min(t_exit, 1)`` (and for v): the same
+    operations, element by element, as ``OccupancyGrid.insert_scan``'s numpy code."""
+    n = du.size
+    t_exit = np.empty(n)
+    eu = np.empty(n)
+    ev = np.empty(n)
+    w, h = float(width), float(height)
+    for r in range(n):
+        a, b = du[r], dv[r]
+        tu = (w - su) / a if a > 0 else ((-su) / a if a < 0 else np.inf)
+        tv = (h - sv) / b if b > 0 else ((-sv) / b if b < 0 else np.inf)
+        t = (tu if tu < tv else tv) * (1.0 - 1e-9)
+        t_exit[r] = t
+        scale = t if t < 1.0 else 1.0
+        eu[r] = su + a * scale
+        ev[r] = sv + b * scale
+    return t_exit, eu, ev
+
+
+@jit
+def widest_gap(a):
+    """The widest gap between neighbouring values of ``a`` (angles in [0, 2 pi)), the one
+    across 2 pi included: ``OccupancyGrid``'s ``_angle_gaps`` (sort, then the differences)."""
+    b = np.sort(a)
+    widest = 2 * math.pi - (b[b.size - 1] - b[0])
+    for i in range(1, b.size):
+        d = b[i] - b[i - 1]
+        if d > widest:
+            widest = d
+    return widest

@@ -51,7 +51,7 @@ import numpy as np
 from cpad.types import Observation
 
 from . import _kernels
-from ._raycast import exit_parameter, mark_free_cells
+from ._raycast import exit_parameter, mark_free_cells, sorted_unique
 from .models import DynamicModel, SensorModel, check_probability, expit, logit
 from .moving_cells import group_moving_cells
 from .spec import GridSpec
@@ -321,24 +321,33 @@ class OccupancyGrid:
                              f"{spec.height * res:.3f} m)")
 
         # Drop rules (REP 117), then the clearing length of every kept beam.
-        with np.errstate(invalid="ignore"):
-            nan = np.isnan(rng)
-            neg = ~nan & (rng < 0)
-            short = ~nan & ~neg & (rng < min_range)
-        keep = ~(nan | neg | short)
-        dropped = {k: int(v.sum()) for k, v in
-                   (("nan", nan), ("negative", neg), ("below_min_range", short)) if v.any()}
-        ang, rng = ang[keep], rng[keep]
+        n_beams = int(rng.size)
+        dropped: dict[str, int] = {}
+        if not (rng >= min_range).all():  # some reading NaN, negative or short (else keep all)
+            with np.errstate(invalid="ignore"):
+                nan = np.isnan(rng)
+                neg = ~nan & (rng < 0)
+                short = ~nan & ~neg & (rng < min_range)
+            keep = ~(nan | neg | short)
+            dropped = {k: int(v.sum()) for k, v in
+                       (("nan", nan), ("negative", neg), ("below_min_range", short)) if v.any()}
+            ang, rng = ang[keep], rng[keep]
         is_hit = rng < max_range  # +inf and >= max_range: no return, clear only
         length = np.where(is_hit, rng, max_range) / res  # [cells]
         theta = ang + (yaw - spec.origin[2])
-        d = np.column_stack([np.cos(theta) * length, np.sin(theta) * length])
-        t_exit = exit_parameter(np.array([[su, sv]]), d, spec.width, spec.height)
+        cos_t, sin_t = np.cos(theta), np.sin(theta)
+        du, dv = cos_t * length, sin_t * length
+        ends = _kernels.beam_ends(su, sv, du, dv, spec.width, spec.height) if fast else None
+        if ends is not None:
+            t_exit, eu, ev = ends
+        else:
+            t_exit = exit_parameter(np.array([[su, sv]]), np.column_stack([du, dv]),
+                                    spec.width, spec.height)
+            scale = np.minimum(t_exit, 1.0)
+            eu = su + du * scale
+            ev = sv + dv * scale
         cut = t_exit < 1.0
         is_hit &= ~cut
-        scale = np.minimum(t_exit, 1.0)
-        eu = su + d[:, 0] * scale
-        ev = sv + d[:, 1] * scale
         n_out = int(cut.sum())
         if n_out:
             log.debug("%d beams cut at the grid's edge", n_out)
@@ -359,7 +368,7 @@ class OccupancyGrid:
         # Near the sensor a dense scan crosses every cell: fill that disc at once and cast the
         # beams from its rim only (exactly the same cells, see _near_disc).
         su0, sv0 = np.full(leu.size, lu0), np.full(lev.size, lv0)
-        widest, spacing = _angle_gaps(theta)  # [rad]
+        widest, spacing = _angle_gaps(theta, fast)  # [rad]
         rho = _near_disc(theta, lu0, lv0, leu, lev, widest) if self.near_fill else 0.0
         if rho > 0:
             _kernels.fill_disc(free_mask.reshape(wh, ww), lu0, lv0, rho, fast)
@@ -374,7 +383,7 @@ class OccupancyGrid:
         if n_out:  # a beam cut at the edge goes on beyond it: its last cell in the grid is free
             free_mask[end_local[cut & ~is_hit]] = True
         free_mask[hit_local] = False  # occupied wins
-        hit_l = np.unique(hit_local)   # the hit cells, sorted (a cell several beams end in once)
+        hit_l = sorted_unique(hit_local)   # the hit cells (a cell several beams end in once)
         hit_g = (hit_l // ww + v_lo) * spec.width + (hit_l % ww + u_lo)
 
         # "Seen through before": where the cells just beyond a beam's end are not confidently
@@ -382,7 +391,7 @@ class OccupancyGrid:
         # A cell with any such beam is no motion candidate.
         not_through = np.zeros(0, dtype=np.int64)
         if self.dynamic.behind > 0 and is_hit.any():
-            ch, sh = np.cos(theta[is_hit]), np.sin(theta[is_hit])
+            ch, sh = cos_t[is_hit], sin_t[is_hit]
             ls, obs = self._ls, self._observed
             l_free = logit(self.dynamic.free_confidence)
             bad = _kernels.not_seen_through(eu[is_hit], ev[is_hit], ch, sh, ls, obs,
@@ -408,13 +417,13 @@ class OccupancyGrid:
         moving_g = hit_g[moving_hit]
         observations, reported = group_moving_cells(self.spec, self.dynamic, moving_g, t, (x, y),
                                                     hit_range[moving_hit] * spacing,
-                                                    fast)
+                                                    fast, sensor_g)
         self.n_scans += 1
         self._version += 1
         n_cut_hits = int((rng < max_range)[cut].sum()) if n_out else 0
         if n_cut_hits:
             dropped["hit_beyond_grid_edge"] = n_cut_hits
-        up = ScanUpdate(t, int(keep.size), hit_g, _WindowCells(free_mask, v_lo, u_lo, ww,
+        up = ScanUpdate(t, n_beams, hit_g, _WindowCells(free_mask, v_lo, u_lo, ww,
                                                                 spec.width),
                         reported, observations, dropped)
         self.last_update = up
@@ -557,7 +566,7 @@ def _near_disc(theta: np.ndarray, u0: float, v0: float, eu: np.ndarray, ev: np.n
     return rho if rho > 2.0 else 0.0
 
 
-def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
+def _angle_gaps(theta: np.ndarray, compiled: bool = False) -> tuple[float, float]:
     """The widest gap between neighbouring beam directions and the typical one [rad].
 
     The typical gap is the angle the beams span (the full turn less the widest gap) over the
@@ -566,8 +575,11 @@ def _angle_gaps(theta: np.ndarray) -> tuple[float, float]:
     """
     if theta.size < 2:
         return 0.0, 0.0
-    a = np.sort(np.mod(theta, 2 * math.pi))
-    widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
+    a = np.mod(theta, 2 * math.pi)
+    widest = _kernels.widest_gap(a) if compiled else None
+    if widest is None:
+        a.sort()
+        widest = max(float(np.max(np.diff(a))), 2 * math.pi - float(a[-1] - a[0]))
     return widest, (2 * math.pi - widest) / (theta.size - 1)
 
 
