@@ -161,28 +161,18 @@ class _Worker:
             self._thread.join(timeout=2.0)
 
 
-class _Batcher:
+class _Batcher(_Worker):
     """Answers the queries a Zenoh callback hands over in batches on one thread: each time
     it wakes it takes every query waiting, calls ``fn([(key, payload, arrival_ns), ...])``
     once and sends the replies it returns (None: no reply). Under load the batches grow, so
-    one wake-up and one call of ``fn`` serve many queries."""
-
-    _STOP = object()
+    one wake-up and one call of ``fn`` serve many queries. (A :class:`_Worker` but for how
+    its thread takes the queue.)"""
 
     def __init__(self, fn, reply_key: str | None, name: str):
-        self._fn = fn
         self._reply_key = reply_key
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._closed = threading.Event()
-        self.entity: Any = None
         self.batches = 0
         self.served = 0
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-
-    def put(self, query: Any) -> None:
-        if not self._closed.is_set():
-            self._queue.put((time.monotonic_ns(), query))
+        super().__init__(fn, name)
 
     def _run(self) -> None:
         q = self._queue
@@ -221,19 +211,6 @@ class _Batcher:
                         query.reply(self._reply_key or query.key_expr, bytes(out))
             except Exception:  # noqa: BLE001 - a querier gone meanwhile
                 log.debug("reply on %s not sent", query.key_expr, exc_info=True)
-
-    def close(self) -> None:
-        if self._closed.is_set():
-            return
-        self._closed.set()
-        try:
-            if self.entity is not None:
-                self.entity.undeclare()
-        except Exception:  # noqa: BLE001 - already gone with its session
-            pass
-        self._queue.put(self._STOP)
-        if threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
 
 
 class _Declared:
