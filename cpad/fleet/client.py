@@ -257,14 +257,20 @@ class RemoteController:
             self._replanning = None
             raise
 
+    def _decode_pushed(self, payload: bytes) -> dict | None:
+        """A pushed decision decoded, or None (logged) if it is malformed."""
+        try:
+            return decode(payload, "decision")
+        except MessageError as e:
+            log.warning("%s: malformed pushed decision dropped: %s", self.robot, e)
+            return None
+
     def take_pushed(self, payload: bytes) -> dict | None:
         """A decision the arbiter pushed (:mod:`cpad.fleet.push`): taken if it is of this
         arbiter and session state (it answers our latest request) and newer than the one
         held; it renews no lease. Returns it, or None if not taken."""
-        try:
-            msg = decode(payload, "decision")
-        except MessageError as e:
-            log.warning("%s: malformed pushed decision dropped: %s", self.robot, e)
+        msg = self._decode_pushed(payload)
+        if msg is None:
             return None
         if msg["robot"] != str(self.robot) or msg["epoch"] != self.epoch \
                 or msg["seq"] != self._seq or not self._newer(msg):

@@ -133,7 +133,7 @@ class FreeRunningNode:
                                                            shard_map=shard_map, **ckw)
         else:
             if shards:
-                arbiter_key = FleetKeys(fleet).shard_arbiter(next(iter(shards)), robot)
+                arbiter_key = self.keys.shard_arbiter(next(iter(shards)), robot)
             self.ctl = RemoteController(robot, vehicle, coord, transport,
                                         arbiter_key=arbiter_key, **ckw)
         self.start_delay = check_range(start_delay, "start_delay", 0.0, None)

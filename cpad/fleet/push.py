@@ -47,12 +47,15 @@ class Pusher:
         granted a section in it."""
         svc = self.service
         last = self._last
+        if not svc.free_running or svc.recovering:   # nothing is pushed: only remember
+            last.update(decided)
+            return
         fed = set(fed)
         granted = set(granted)
         for r, d in decided.items():
             old = last.get(r)
             last[r] = d
-            if r in fed or not svc.free_running or svc.recovering:
+            if r in fed:
                 continue
             # made possible by someone else: a grant, or a limit raised for a robot held
             if r in granted or (old is not None and old.reason not in ("", "approaching")

@@ -13,7 +13,7 @@ import logging
 from typing import Any
 
 from .client import RemoteController
-from .messages import MessageError, decode
+from .messages import MessageError
 
 __all__ = ["ShardedController"]
 
@@ -90,10 +90,8 @@ class ShardedController(RemoteController):
                 "recovering": any(d["recovering"] for d in ds), "n": 0}
 
     def take_pushed(self, payload: bytes) -> dict | None:
-        try:
-            msg = decode(payload, "decision")
-        except MessageError as e:
-            log.warning("%s: malformed pushed decision dropped: %s", self.robot, e)
+        msg = self._decode_pushed(payload)
+        if msg is None:
             return None
         i = self._shard_of_epoch.get(msg["epoch"])
         old = self._last.get(i) if i is not None else None
