@@ -163,6 +163,26 @@ def gen_tamper(rng) -> dict:
             "op": str(rng.choice(TAMPERS)), "seed": int(rng.integers(0, 2**31))}
 
 
+
+def drop_region(d: dict, gone: int) -> None:
+    """Remove region ``gone`` (already taken out of ``d["regions"]``) from every place a
+    coordination document refers to it: sections (an emptied one goes), checkpoints,
+    priorities, trails, precedences, initial owners."""
+    for secs in d["sections"].values():
+        for s in secs:
+            s["regions"] = [x for x in s["regions"] if x != gone]
+    d["sections"] = {q: [s for s in v if s["regions"]] for q, v in d["sections"].items()}
+    live = {s["id"] for v in d["sections"].values() for s in v}
+    d["checkpoints"] = [c for c in d["checkpoints"] if c["section"] in live]
+    for c in d["checkpoints"]:
+        c["regions"] = [x for x in c["regions"] if x != gone]
+    d["priority"].pop(str(gone), None)
+    d["trails"] = [t for t in d.get("trails", []) if t["region"] != gone]
+    d["hard"] = [h for h in d["hard"] if h["region"] != gone]
+    d["forced"] = [h for h in d["forced"] if h["region"] != gone]
+    d["initial_owner"].pop(str(gone), None)
+    d["initial_convoy"].pop(str(gone), None)
+
 def tamper(d: dict, op: str, seed: int) -> dict:
     """Change ONE field of document ``d`` (a copy) as ``op`` says, the values from ``seed``."""
     rng = np.random.default_rng(seed)
@@ -170,21 +190,7 @@ def tamper(d: dict, op: str, seed: int) -> dict:
     robots = list(d["robots"])
     r = robots[int(rng.integers(0, len(robots)))]
     if op == "drop_region" and d["regions"]:
-        gone = d["regions"].pop(int(rng.integers(0, len(d["regions"]))))["id"]
-        for secs in d["sections"].values():
-            for s in secs:
-                s["regions"] = [x for x in s["regions"] if x != gone]
-        d["sections"] = {q: [s for s in v if s["regions"]] for q, v in d["sections"].items()}
-        live = {s["id"] for v in d["sections"].values() for s in v}
-        d["checkpoints"] = [c for c in d["checkpoints"] if c["section"] in live]
-        for c in d["checkpoints"]:
-            c["regions"] = [x for x in c["regions"] if x != gone]
-        d["priority"].pop(str(gone), None)
-        d["trails"] = [t for t in d.get("trails", []) if t["region"] != gone]
-        d["hard"] = [h for h in d["hard"] if h["region"] != gone]
-        d["forced"] = [h for h in d["forced"] if h["region"] != gone]
-        d["initial_owner"].pop(str(gone), None)
-        d["initial_convoy"].pop(str(gone), None)
+        drop_region(d, d["regions"].pop(int(rng.integers(0, len(d["regions"]))))["id"])
         d.pop("plans", None)
     elif op == "shrink_region" and d["regions"]:
         g = d["regions"][int(rng.integers(0, len(d["regions"])))]

@@ -185,8 +185,7 @@ class ArbiterJoin:
             if x.id == robot or x.failed:
                 continue
             for rid in list(x.owned):
-                hi = self._iv[(rid, x.id)][1]
-                if x.s >= hi - _EPS and hi < x.length - _EPS:
+                if self._passed(x, rid):
                     self._release(x.id, rid)
 
     def _stale_start(self, p, robot: RobotId) -> bool:

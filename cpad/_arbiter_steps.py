@@ -69,12 +69,10 @@ class ArbiterSteps:
             if self._dirty:
                 # changed by this decision (a grant): those after it in the order are decided
                 # in this step, those before it (or decided already) in the next
-                later = set()
-                for y in self._dirty:
-                    if y not in out and self._order(robots[y]) > key:
-                        heapq.heappush(heap, (self._order(robots[y]), y))
-                        later.add(y)
-                self._dirty -= later
+                for y in list(self._dirty):
+                    if y not in out and (k := self._order(robots[y])) > key:
+                        heapq.heappush(heap, (k, y))
+                        self._dirty.discard(y)
         return out
 
     def _decide_all(self, order: list) -> dict[RobotId, Decision]:

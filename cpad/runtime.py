@@ -463,8 +463,7 @@ class Arbiter(ArbiterSteps, ArbiterChanges):
             self._dirty.add(r.id)
         # Release what it has left. A region that reaches its goal is kept: it parks there.
         for rid in list(r.owned):
-            hi = self._iv[(rid, r.id)][1]
-            if r.s >= hi - _EPS and hi < r.length - _EPS and not r.failed:
+            if self._passed(r, rid) and not r.failed:
                 self._release(r.id, rid, r.t)  # when the report said it had left
         secs = self._sections[r.id]
         while r.next_sec < len(secs) and r.s >= secs[r.next_sec].span.hi - _EPS \

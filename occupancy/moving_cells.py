@@ -104,7 +104,7 @@ def group_moving_cells(spec: GridSpec, dm: DynamicModel, moving_g: np.ndarray, t
     px, py = (cx + depth * ux).tolist(), (cy + depth * uy).tolist()
     size = (2 * radius).tolist()
     obs = [Observation(t, (px[i], py[i]), size[i])
-           for i in np.flatnonzero(np.bincount(lab, minlength=n_comp)).tolist()]
+           for i in np.flatnonzero(counts >= need).tolist()]   # the components kept by good
     return obs, moving_g[good]
 
 

@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 
 import cpad  # noqa: E402
 from cpad import Convoy  # noqa: E402
+from benchmarks._redteam_cases import drop_region  # noqa: E402
 from cpad.executor import Executor  # noqa: E402
 
 FUZZ = settings(derandomize=True, max_examples=25, deadline=None, database=None,
@@ -110,21 +111,7 @@ def _tamper(d: dict, data) -> dict:
     r = data.draw(st.sampled_from(robots))
     if what == "drop_region" and d["regions"]:
         k = data.draw(st.integers(0, len(d["regions"]) - 1))
-        gone = d["regions"].pop(k)["id"]
-        for secs in d["sections"].values():   # and every reference to it
-            for s in secs:
-                s["regions"] = [x for x in s["regions"] if x != gone]
-        d["sections"] = {q: [s for s in v if s["regions"]] for q, v in d["sections"].items()}
-        d["checkpoints"] = [c for c in d["checkpoints"] if c["section"] in
-                            {s["id"] for v in d["sections"].values() for s in v}]
-        for c in d["checkpoints"]:
-            c["regions"] = [x for x in c["regions"] if x != gone]
-        d["priority"].pop(str(gone), None)
-        d["trails"] = [t for t in d.get("trails", []) if t["region"] != gone]
-        d["hard"] = [h for h in d["hard"] if h["region"] != gone]
-        d["forced"] = [h for h in d["forced"] if h["region"] != gone]
-        d["initial_owner"].pop(str(gone), None)
-        d["initial_convoy"].pop(str(gone), None)
+        drop_region(d, d["regions"].pop(k)["id"])   # and every reference to it
     elif what == "shrink_region" and d["regions"]:
         g = data.draw(st.sampled_from(d["regions"]))
         side = data.draw(st.sampled_from(["on_a", "on_b"]))

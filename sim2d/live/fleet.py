@@ -12,13 +12,9 @@ import time
 from typing import Any
 
 from .hub import Hub
-from .state import frame_doc, static_doc
+from .state import VEHICLE_MODES, frame_doc, static_doc
 
 __all__ = ["FleetView"]
-
-_MODE = {"moving": "moving", "holding": "holding", "arrived": "arrived", "stopped": "paused",
-         "fault": "failed", "lost": "failed", "closed": "failed", "idle": "idle",
-         "not_ready": "idle"}
 
 
 class FleetView:
@@ -76,7 +72,7 @@ class FleetView:
             held = list(m.get("held_regions") or ())
             for reg in held:
                 owners[reg] = k
-            mode = _MODE.get(str(m["mode"]), "moving")
+            mode = VEHICLE_MODES.get(str(m["mode"]), "moving")
             if str(r) in arrived:
                 mode = "arrived"
             elif mode == "moving" and m.get("reason") and float(m["speed"]) < 1e-3:

@@ -15,13 +15,9 @@ import time
 from typing import Any
 
 from .hub import CommandError, Hub
-from .state import frame_doc, static_doc
+from .state import VEHICLE_MODES, frame_doc, static_doc
 
 __all__ = ["ReplayPlayer"]
-
-_VEHICLE_MODE = {"moving": "moving", "holding": "holding", "arrived": "arrived",
-                 "stopped": "paused", "fault": "failed", "lost": "failed", "closed": "failed",
-                 "idle": "idle", "not_ready": "idle"}
 
 
 class ReplayPlayer:
@@ -67,7 +63,7 @@ class ReplayPlayer:
         modes, limits, owners = [], [], {}
         for r in fr.robots:
             k = self.index.get(r.id, self.index.get(str(r.id)))
-            mode = _VEHICLE_MODE.get(r.state, "moving")
+            mode = VEHICLE_MODES.get(r.state, "moving")
             first_path = (r.path_key or "#1").endswith("#1")
             for rid, lo, hi in self.intervals.get(k, ()):
                 if first_path and r.progress is not None and lo < r.progress < hi:

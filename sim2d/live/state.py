@@ -31,6 +31,10 @@ __all__ = ["MODES", "COLORS", "robot_color", "static_doc", "RunView", "frame_doc
 
 #: robot modes shown, by code (a frame's ``mode`` array holds these indices)
 MODES = ("idle", "moving", "holding", "inside", "paused", "failed", "arrived")
+#: a vehicle's own state (its status, or a recording's) -> the page's mode ("moving" if other)
+VEHICLE_MODES = {"moving": "moving", "holding": "holding", "arrived": "arrived",
+                 "stopped": "paused", "fault": "failed", "lost": "failed", "closed": "failed",
+                 "idle": "idle", "not_ready": "idle"}
 _CODE = {m: k for k, m in enumerate(MODES)}
 
 #: robots' fill colours (the page and the screenshot test share them), by robot index
